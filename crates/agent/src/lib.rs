@@ -10,6 +10,7 @@
 //! VLM reasoner can replace the built-in rule reasoner.
 
 pub mod agent;
+pub mod config;
 pub mod goal;
 pub mod memory;
 pub mod nav;
