@@ -235,6 +235,24 @@ impl SemanticField {
         &self.config
     }
 
+    /// A field known only by its values for `grid` (e.g. as the field stage published
+    /// it): `value`, `peak`, `values` and `dimensions` answer as on the field it came
+    /// from; it holds no sources, so only [`SemanticField::rebuild`] updates it. `None`
+    /// when `values` does not have one entry per cell.
+    pub fn from_values(
+        config: FieldConfig,
+        grid: &OccupancyGrid,
+        values: Vec<f32>,
+    ) -> Option<Self> {
+        if values.len() != grid.len() {
+            return None;
+        }
+        let mut field = Self::new(config);
+        field.geometry = Some(Geometry::of(grid));
+        field.values = values;
+        Some(field)
+    }
+
     /// Width and height of the grid the field was last built on.
     pub fn dimensions(&self) -> Option<(u32, u32)> {
         self.geometry.map(|g| (g.width, g.height))
