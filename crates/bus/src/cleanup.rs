@@ -84,3 +84,20 @@ pub fn remove_stale_resources(domain: &str) -> Result<usize, BusError> {
     }
     Ok(cleaned)
 }
+
+/// The names of every iceoryx2 service of `domain` that still exists (`<domain>/<channel>`,
+/// one entry per publish-subscribe or event service). After a clean shutdown of every
+/// process of the domain there are none; what is left is stale.
+pub fn list_services(domain: &str) -> Result<Vec<String>, BusError> {
+    use iceoryx2::service::Service;
+    let mut services = Vec::new();
+    ipc::Service::list(config(), |details| {
+        let name = details.static_details.name().as_str();
+        if in_domain(name, domain) {
+            services.push(name.to_owned());
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::iceoryx("service list", domain, e))?;
+    Ok(services)
+}

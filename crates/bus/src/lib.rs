@@ -21,6 +21,7 @@ mod cleanup;
 mod fixed;
 mod looping;
 mod message;
+mod process;
 
 use std::sync::OnceLock;
 
@@ -29,10 +30,11 @@ use iceoryx2::node::{Node, NodeBuilder, node_name::NodeName};
 use iceoryx2::service::ipc;
 use iceoryx2::service::service_name::ServiceName;
 
-pub use cleanup::{NodeEntry, NodeLiveness, list_nodes, remove_stale_resources};
+pub use cleanup::{NodeEntry, NodeLiveness, list_nodes, list_services, remove_stale_resources};
 pub use fixed::{FramePublisher, FrameSample, FrameSubscriber, Shm};
 pub use looping::{LoopExit, Wake, Wakeable, event_loop};
 pub use message::{BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber};
+pub use process::die_with_parent;
 
 /// The default domain: the first element of every service and node name.
 pub const DEFAULT_DOMAIN: &str = "cgfm";

@@ -171,6 +171,8 @@ impl Launcher {
         if let Some(rate_hz) = config.rate_hz {
             command.env("CGFM_RATE_HZ", rate_hz.to_string());
         }
+        // A SIGKILLed launcher must not leave its stages running unsupervised.
+        cgfm_bus::die_with_parent(&mut command);
         let child = command.spawn()?;
         Ok(Process {
             pid: child.id(),

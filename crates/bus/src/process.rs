@@ -1,0 +1,87 @@
+//! Child processes that cannot outlive their launcher.
+//!
+//! A stage is spawned by the launcher; if the launcher is SIGKILLed (or crashes) it has
+//! no chance to stop its stages, and they would keep publishing into a domain nobody
+//! supervises. [`die_with_parent`] makes the kernel send SIGKILL to the child the moment
+//! its parent dies (`prctl(PR_SET_PDEATHSIG)`).
+
+use std::os::unix::process::CommandExt;
+use std::process::Command;
+
+use nix::sys::prctl;
+use nix::sys::signal::Signal;
+use nix::unistd::{Pid, getpid, getppid};
+
+/// Arranges for the process `command` spawns to be SIGKILLed when the calling process
+/// dies, including when the parent already died before the child could ask for it.
+///
+/// Linux delivers the parent-death signal when the *thread* that forked the child exits,
+/// so spawn from a thread that lives as long as the supervisor (the launcher spawns from
+/// its supervision loop, which runs until shutdown).
+pub fn die_with_parent(command: &mut Command) {
+    // Taken before the fork: after it, the child compares its parent with this pid.
+    let parent: Pid = getpid();
+    // SAFETY: the closure runs in the forked child before exec, where only
+    // async-signal-safe functions may be called (another thread of the parent may have
+    // held the allocator's lock at the fork). It calls exactly two system calls, prctl(2)
+    // and getppid(2), both async-signal-safe; it allocates nothing, takes no lock and
+    // touches no shared state: `parent` is a copied integer, and the error values are
+    // built from an errno integer or a static kind without allocating
+    // (`io::Error::from_raw_os_error`, `io::ErrorKind::into`).
+    unsafe {
+        command.pre_exec(move || {
+            prctl::set_pdeathsig(Signal::SIGKILL)
+                .map_err(|errno| std::io::Error::from_raw_os_error(errno as i32))?;
+            // The parent may have died between fork and prctl: then the signal will never
+            // come (the child was already re-parented), so refuse to exec at all.
+            if getppid() != parent {
+                return Err(std::io::ErrorKind::BrokenPipe.into());
+            }
+            Ok(())
+        })
+    };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+    use std::time::{Duration, Instant};
+
+    /// The kernel ties the signal to the forking thread: a child spawned from a thread
+    /// that then ends is SIGKILLed, which is what happens to a stage when its launcher
+    /// dies. (Killing this test process itself would end the test.)
+    #[test]
+    fn child_is_killed_when_the_spawning_thread_ends() {
+        let spawner = std::thread::spawn(|| {
+            let mut command = Command::new("sleep");
+            command.arg("30");
+            die_with_parent(&mut command);
+            command.spawn()
+        });
+        let mut child = spawner
+            .join()
+            .expect("spawning thread")
+            .expect("spawn sleep");
+        let started = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().expect("wait for sleep") {
+                assert_eq!(status.signal(), Some(Signal::SIGKILL as i32), "{status:?}");
+                break;
+            }
+            if started.elapsed() > Duration::from_secs(2) {
+                let _ = child.kill();
+                panic!("child still alive 2 s after the spawning thread ended");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn child_runs_normally_while_the_parent_lives() {
+        let mut command = Command::new("true");
+        die_with_parent(&mut command);
+        let status = command.status().expect("run true");
+        assert!(status.success(), "{status:?}");
+    }
+}
