@@ -11,10 +11,14 @@
 
 pub mod agent;
 pub mod config;
+pub mod field_tracker;
 pub mod goal;
+pub mod mapping;
 pub mod memory;
 pub mod nav;
+pub mod navigator;
 pub mod picture;
+pub mod planner;
 pub mod policy;
 pub mod reasoner;
 pub mod report;

@@ -33,12 +33,16 @@ impl Route {
         if !mask.is_passable(destination) {
             return None;
         }
-        let destination_m = grid.cell_center_m(destination);
-        Some(Self {
+        Some(Self::to_point(grid.cell_center_m(destination), config))
+    }
+
+    /// A route to a world point (the centre of a cell [`Route::plan`] accepted).
+    pub fn to_point(destination_m: (f64, f64), config: &FollowerConfig) -> Self {
+        Self {
             destination_m,
             follower: PathFollower::new(config.clone(), destination_m.0, destination_m.1),
             config: config.clone(),
-        })
+        }
     }
 
     /// The same destination with a fresh plan (after the grid grew and cells shifted).

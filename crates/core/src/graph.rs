@@ -49,6 +49,15 @@ pub struct ViewFeedback {
     pub note: String,
 }
 
+/// A verification to record in a node: what reasoning hands mapping after verifying a
+/// candidate (paper §II-C4), the arguments of [`SceneGraph::record_verification`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VerdictRecord {
+    pub node: NodeId,
+    pub goal: GoalId,
+    pub feedback: ViewFeedback,
+}
+
 /// Verification statistics of one node for one goal.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct VerificationRecord {

@@ -4,7 +4,8 @@
 //! replica. A reader that (re)starts late rebuilds from a snapshot plus the deltas after
 //! its `seq` (DESIGN §2).
 
-use cgfm_core::graph::GraphDelta;
+use cgfm_core::detection::Detection;
+use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph};
 use serde::{Deserialize, Serialize};
 
 use crate::{Channel, Delivery, Message};
@@ -17,18 +18,64 @@ pub const DELTA: Channel = Channel {
     },
 };
 
-/// The deltas produced by one mapping step, in the order they must be applied.
+/// The deltas produced by one mapping step, in the order they must be applied, with the
+/// frame's detections (and the node each went to) for reasoning's verification.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GraphDeltaBatch {
-    /// Increases by one per batch of one mapping process; a gap means a lost batch.
+    /// Increases by one per batch across mapping restarts (it is checkpointed); a gap
+    /// means a lost batch. A batch sent again for a repeated frame keeps its `seq`.
     pub seq: u64,
     /// Sequence number of the frame whose processing produced the deltas.
     pub frame_seq: u64,
+    pub subtask_index: u32,
+    /// Clear the replica before applying `deltas` (a new episode in a new building).
+    pub reset: bool,
     pub deltas: Vec<GraphDelta>,
+    pub assignments: Vec<(NodeId, Detection)>,
+    /// Nodes in mapping's graph after this batch (a replica's check).
+    pub node_count: u64,
 }
 
 impl Message for GraphDeltaBatch {
     const CHANNEL: Channel = DELTA;
     const SCHEMA_ID: u16 = 10;
+    const VERSION: u16 = 2;
+}
+
+/// The request-response service that serves [`GraphSnapshot`]s (DESIGN §2).
+pub const SNAPSHOT_SERVICE: &str = "graph/snapshot";
+
+/// Asks mapping for its whole graph.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SnapshotRequest {
+    /// Who asks (for logs).
+    pub requester_pid: u32,
+}
+
+impl Message for SnapshotRequest {
+    const CHANNEL: Channel = Channel {
+        name: SNAPSHOT_SERVICE,
+        delivery: Delivery::LatestOnly,
+    };
+    const SCHEMA_ID: u16 = 12;
+    const VERSION: u16 = 1;
+}
+
+/// Mapping's whole graph as of batch `seq`: a replica equals mapping's graph after
+/// applying this and every batch with a larger `seq`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GraphSnapshot {
+    pub seq: u64,
+    pub frame_seq: Option<u64>,
+    pub episode_id: Option<String>,
+    pub graph: SceneGraph,
+}
+
+impl Message for GraphSnapshot {
+    const CHANNEL: Channel = Channel {
+        name: SNAPSHOT_SERVICE,
+        delivery: Delivery::LatestOnly,
+    };
+    const SCHEMA_ID: u16 = 13;
     const VERSION: u16 = 1;
 }

@@ -10,6 +10,7 @@
 
 pub mod channel;
 pub mod envelope;
+pub mod field;
 pub mod graph;
 pub mod launcher;
 pub mod map;

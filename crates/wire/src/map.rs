@@ -145,3 +145,76 @@ mod tests {
         assert_eq!(valid, 6, "3 states × explored flag");
     }
 }
+
+/// Why a grid could not be converted between the wire layout and core's grid.
+#[derive(Debug, thiserror::Error)]
+pub enum GridConversionError {
+    #[error(transparent)]
+    Header(#[from] GridError),
+    #[error("cell {index}: {source}")]
+    Cell { index: usize, source: InvalidCell },
+    #[error("core grid: {0}")]
+    Core(#[from] cgfm_core::GridError),
+}
+
+impl OccupancyGrid {
+    /// Writes `grid` into this payload (e.g. a loaned sample); `seq` is the frame the
+    /// grid is up to date with.
+    pub fn fill_from(
+        &mut self,
+        grid: &cgfm_core::grid::OccupancyGrid,
+        seq: u64,
+        stamp_ns: u64,
+    ) -> Result<(), GridConversionError> {
+        let (width, height) = (grid.width(), grid.height());
+        if width > MAX_CELLS_X || height > MAX_CELLS_Y {
+            return Err(GridError::BadSize { width, height }.into());
+        }
+        self.header = OccupancyHeader {
+            seq,
+            stamp_ns,
+            origin_x_m: grid.origin_x_m(),
+            origin_y_m: grid.origin_y_m(),
+            resolution_m: grid.resolution_m(),
+            width,
+            height,
+        };
+        for (i, (state, explored)) in grid.cells().iter().zip(grid.explored_mask()).enumerate() {
+            let state = match state {
+                cgfm_core::grid::CellState::Unknown => CellState::Unknown,
+                cgfm_core::grid::CellState::Free => CellState::Free,
+                cgfm_core::grid::CellState::Obstacle => CellState::Obstacle,
+            };
+            self.cells[i] = encode_cell(state, *explored);
+        }
+        Ok(())
+    }
+
+    /// Core's grid from this payload; a lying header or an invalid cell byte is an error.
+    pub fn to_core(&self) -> Result<cgfm_core::grid::OccupancyGrid, GridConversionError> {
+        self.validate()?;
+        let used = self.cells_used();
+        let mut codes = Vec::with_capacity(used.len());
+        let mut explored = Vec::with_capacity(used.len());
+        for (index, &byte) in used.iter().enumerate() {
+            let (state, seen) =
+                decode_cell(byte).map_err(|source| GridConversionError::Cell { index, source })?;
+            codes.push(match state {
+                CellState::Unknown => cgfm_core::grid::CellState::Unknown.code(),
+                CellState::Free => cgfm_core::grid::CellState::Free.code(),
+                CellState::Obstacle => cgfm_core::grid::CellState::Obstacle.code(),
+            });
+            explored.push(u8::from(seen));
+        }
+        let h = &self.header;
+        Ok(cgfm_core::grid::OccupancyGrid::from_codes(
+            h.origin_x_m,
+            h.origin_y_m,
+            h.resolution_m,
+            h.width,
+            h.height,
+            &codes,
+            &explored,
+        )?)
+    }
+}

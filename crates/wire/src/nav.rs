@@ -3,10 +3,12 @@
 //! - `nav/action` — the planner's next discrete action, at control rate (or once per step
 //!   in lock-step mode); read by the simulator or base driver. Lossless: in lock-step a
 //!   lost action would stall the graph.
-//! - `nav/destination` — where reasoning wants to go, once per decision cycle; read by
-//!   the planner. Lossless.
-//! - `nav/status` — the planner's progress towards the destination, at control rate;
-//!   read by reasoning. Latest-only: only the newest status matters.
+//! - `nav/destination` — reasoning's order for a frame: take this action (turn, stop), or
+//!   follow the route to a destination; read by the planner. Lossless.
+//! - `nav/status` — the planner's answer to a follow order: the action it took, or why
+//!   the route ended (arrived, unreachable); read by reasoning, which may then order
+//!   again for the same frame (`attempt` + 1). Lossless: in lock-step a lost answer would
+//!   stall the graph.
 
 use serde::{Deserialize, Serialize};
 
@@ -30,7 +32,10 @@ pub const DESTINATION: Channel = Channel {
 
 pub const STATUS: Channel = Channel {
     name: "nav/status",
-    delivery: Delivery::LatestOnly,
+    delivery: Delivery::Lossless {
+        queue_len: 16,
+        max_block_ms: 200,
+    },
 };
 
 /// GOAT-Bench's discrete action space.
@@ -61,58 +66,55 @@ impl Message for NavAction {
     const VERSION: u16 = 1;
 }
 
-/// The reasoner's choice (paper §II-C2: Object i | Image i | Explore).
+/// What reasoning orders for one frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub enum DestinationKind {
-    /// Go to scene-graph node `node_id` to verify it.
-    Object { node_id: u64 },
-    /// Go to where observation image `image_index` of node `node_id` was taken.
-    Image { node_id: u64, image_index: u32 },
-    /// Go to a frontier (or field peak) to explore.
-    Explore,
+pub enum NavOrder {
+    /// Take this action now (turning in place, looking at a target, stopping).
+    Act(Action),
+    /// Take the next action on the route to a destination. A new `route_id` starts a
+    /// fresh plan; the same id continues the current one.
+    Follow { route_id: u64, x_m: f64, y_m: f64 },
 }
 
+/// One order of reasoning to the planner (the reasoner's choice of paper §II-C2 turned
+/// into a route or an action).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NavDestination {
-    /// Decision cycle that chose this destination.
-    pub cycle: u64,
+    /// The frame the order is for.
+    pub frame_seq: u64,
+    /// 0 for the frame's first order, +1 after each route that ended within the frame.
+    pub attempt: u32,
     pub subtask_index: u32,
-    pub kind: DestinationKind,
-    /// Target position on the floor, world frame, metres.
-    pub x_m: f64,
-    pub y_m: f64,
-    /// Desired final heading, if the destination is a viewpoint.
-    pub yaw_rad: Option<f64>,
+    pub order: NavOrder,
 }
 
 impl Message for NavDestination {
     const CHANNEL: Channel = DESTINATION;
     const SCHEMA_ID: u16 = 4;
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// The planner's answer to a follow order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum NavProgress {
-    Idle,
-    Moving,
+    /// It took this action towards the destination (also sent on `nav/action`).
+    Moved(Action),
+    /// The destination is reached: no action taken.
     Arrived,
-    /// No path to the destination on the current map.
-    Unreachable,
+    /// No path to the destination on the current map: no action taken.
+    Unreachable(String),
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NavStatus {
-    /// Decision cycle of the destination this status refers to.
-    pub cycle: u64,
+    pub frame_seq: u64,
+    pub attempt: u32,
+    pub route_id: u64,
     pub progress: NavProgress,
-    /// Geodesic distance still to go, metres (`None` when unknown or unreachable).
-    pub remaining_m: Option<f64>,
-    /// Distance travelled in the current subtask, metres (for SPL).
-    pub travelled_m: f64,
 }
 
 impl Message for NavStatus {
     const CHANNEL: Channel = STATUS;
     const SCHEMA_ID: u16 = 5;
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 }

@@ -1,12 +1,14 @@
 //! Reasoning channels.
 //!
 //! - `reason/verdict` — the outcome of verifying a candidate node after arrival (paper
-//!   §II-C2), once per verification; read by mapping (stores it in the node) and field
-//!   (No-Confirmed suppresses the node). Lossless: a lost rejection would send the robot
+//!   §II-C2), one batch per frame; read by mapping, which stores it in the node (and so,
+//!   through the next graph delta, in the field's and reasoning's replicas: No-Confirmed
+//!   suppresses the node in the field). Lossless: a lost rejection would send the robot
 //!   back to the same object.
 //! - `reason/decision` — one entry of the decision memory per decision cycle, for viewers
 //!   and logs. Lossless.
 
+pub use cgfm_core::graph::VerdictRecord;
 use serde::{Deserialize, Serialize};
 
 use crate::{Channel, Delivery, Message};
@@ -27,30 +29,20 @@ pub const DECISION: Channel = Channel {
     },
 };
 
-/// Verification outcome (paper §II-C2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum VerificationOutcome {
-    /// The node is the goal: subtask done.
-    Yes,
-    /// Not confirmed from this view; try another viewpoint or defer.
-    NoUncertain,
-    /// Definitely not the goal: reject and suppress it in the field (m_i = 0).
-    NoConfirmed,
-}
-
+/// The verdicts reasoning reached on one frame (possibly none: in lock-step mapping
+/// waits for this batch of frame N before it integrates frame N + 1, so that a verdict is
+/// recorded at the same point in both run modes).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Verdict {
+    pub frame_seq: u64,
     pub subtask_index: u32,
-    pub node_id: u64,
-    pub outcome: VerificationOutcome,
-    /// Viewpoints tried so far for this node and goal.
-    pub viewpoints_tried: u32,
+    pub records: Vec<VerdictRecord>,
 }
 
 impl Message for Verdict {
     const CHANNEL: Channel = VERDICT;
     const SCHEMA_ID: u16 = 6;
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 }
 
 /// One line of the decision memory (DESIGN §3).
