@@ -8,6 +8,9 @@
 //! for the data and an event service of the same name that wakes subscribers, so nothing
 //! polls.
 //!
+//! Request-response services ([`Bus::request_server`], [`Bus::request_client`]) carry
+//! bytes both ways (e.g. a graph snapshot); a client waits at most its timeout.
+//!
 //! Delivery modes (see [`cgfm_wire::Delivery`]):
 //! - *LatestOnly*: subscriber buffer of one sample with safe overflow; the writer
 //!   overwrites what a slow reader has not taken and never waits.
@@ -22,6 +25,7 @@ mod fixed;
 mod looping;
 mod message;
 mod process;
+mod request;
 
 use std::sync::OnceLock;
 
@@ -35,6 +39,7 @@ pub use fixed::{FramePublisher, FrameSample, FrameSubscriber, Shm};
 pub use looping::{LoopExit, Wake, Wakeable, event_loop};
 pub use message::{BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber};
 pub use process::die_with_parent;
+pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};
 
 /// The default domain: the first element of every service and node name.
 pub const DEFAULT_DOMAIN: &str = "cgfm";
@@ -62,6 +67,12 @@ pub enum BusError {
         "`{service}`: a reader's queue stayed full for {max_block_ms} ms; message dropped for it"
     )]
     Undelivered { service: String, max_block_ms: u64 },
+    #[error("`{service}`: {len} bytes exceed the limit of {max}")]
+    Oversized {
+        service: String,
+        len: usize,
+        max: usize,
+    },
 }
 
 impl BusError {

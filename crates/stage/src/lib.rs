@@ -27,4 +27,19 @@ pub enum StageError {
         what: String,
         source: std::io::Error,
     },
+    /// An input (or request) the stage cannot use: undecodable bytes, impossible sizes,
+    /// NaN where numbers must be finite. The runtime logs and counts it
+    /// (`rejected_inputs`) and keeps running: bad input never stops a stage.
+    #[error("rejected input on `{channel}`: {reason}")]
+    BadInput { channel: String, reason: String },
+}
+
+impl StageError {
+    /// A [`StageError::BadInput`] on `channel` (a channel or service name).
+    pub fn bad_input(channel: impl Into<String>, reason: impl std::fmt::Display) -> Self {
+        StageError::BadInput {
+            channel: channel.into(),
+            reason: reason.to_string(),
+        }
+    }
 }

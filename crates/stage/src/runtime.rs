@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use cgfm_bus::{
     Bus, BusError, BytesPublisher, BytesSubscriber, FramePublisher, FrameSubscriber, LoopExit,
-    Wake, Wakeable, event_loop,
+    RequestClient, RequestServer, Wake, Wakeable, event_loop,
 };
 use cgfm_wire::launcher::LauncherEvent;
 use cgfm_wire::map::{OCCUPANCY, OccupancyGrid};
@@ -35,6 +35,18 @@ pub trait Outbox {
     fn grid(&mut self, write: &mut dyn FnMut(&mut OccupancyGrid)) -> Result<(), StageError>;
     /// Publishes an enveloped message on `channel`.
     fn bytes(&mut self, channel: Channel, bytes: &[u8]) -> Result<(), StageError>;
+    /// Sends `request` to the servers of `service` (declared in [`Stage::clients`]) and
+    /// waits at most `timeout` for the answer; `Ok(None)` when no server answered in time
+    /// (none running, it died, or it declined). The default, for in-memory outboxes that
+    /// have no servers, answers `Ok(None)` at once.
+    fn request(
+        &mut self,
+        _service: &str,
+        _request: &[u8],
+        _timeout: Duration,
+    ) -> Result<Option<Vec<u8>>, StageError> {
+        Ok(None)
+    }
 }
 
 impl dyn Outbox + '_ {
@@ -58,7 +70,25 @@ pub trait Stage {
     fn outputs(&self) -> Vec<Channel> {
         Vec::new()
     }
-    /// One input message. Returning an error stops the stage with a failure exit.
+    /// Request-response services the stage answers (e.g. `graph/snapshot`), through
+    /// [`Stage::serve`].
+    fn services(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
+    /// Services the stage calls through [`Outbox::request`].
+    fn clients(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
+    /// Answers one request to `service`. [`StageError::BadInput`] declines it (the client
+    /// gets no answer; the stage keeps running); any other error stops the stage.
+    fn serve(&mut self, service: &str, _request: &[u8]) -> Result<Vec<u8>, StageError> {
+        Err(StageError::Failed {
+            stage: String::new(),
+            reason: format!("declares service `{service}` but does not implement serve()"),
+        })
+    }
+    /// One input message. [`StageError::BadInput`] rejects it: the runtime logs and counts
+    /// it and hands over the next input. Any other error stops the stage (failure exit).
     fn handle(&mut self, _input: Input<'_>, _out: &mut dyn Outbox) -> Result<(), StageError> {
         Ok(())
     }
@@ -104,25 +134,56 @@ struct Counters {
     messages_in: u64,
     messages_out: u64,
     undelivered: u64,
+    /// Inputs and requests the stage refused with [`StageError::BadInput`].
+    rejected_inputs: u64,
+    requests_served: u64,
+}
+
+impl Counters {
+    /// Absorbs a [`StageError::BadInput`] (logged and counted); other results pass through.
+    fn absorb_bad_input(
+        &mut self,
+        stage: &str,
+        result: Result<(), StageError>,
+    ) -> Result<(), StageError> {
+        match result {
+            Err(StageError::BadInput { channel, reason }) => {
+                self.rejected_inputs += 1;
+                tracing::warn!(stage, channel, "rejected input: {reason}");
+                Ok(())
+            }
+            other => other,
+        }
+    }
 }
 
 struct BusOutbox {
     frame: Option<FramePublisher<RgbdFrame>>,
     grid: Option<FramePublisher<OccupancyGrid>>,
     bytes: Vec<BytesPublisher>,
+    clients: Vec<(&'static str, RequestClient)>,
     counters: Counters,
     stage: String,
 }
 
 impl BusOutbox {
-    fn open(bus: &Bus, stage: &str, channels: &[Channel]) -> Result<Self, BusError> {
+    fn open(
+        bus: &Bus,
+        stage: &str,
+        channels: &[Channel],
+        clients: &[&'static str],
+    ) -> Result<Self, BusError> {
         let mut outbox = BusOutbox {
             frame: None,
             grid: None,
             bytes: Vec::new(),
+            clients: Vec::new(),
             counters: Counters::default(),
             stage: stage.to_owned(),
         };
+        for service in clients {
+            outbox.clients.push((service, bus.request_client(service)?));
+        }
         for channel in channels {
             if *channel == RGBD {
                 outbox.frame = Some(bus.frame_publisher()?);
@@ -184,6 +245,23 @@ impl Outbox for BusOutbox {
             Err(error) => Err(error.into()),
         }
     }
+
+    fn request(
+        &mut self,
+        service: &str,
+        request: &[u8],
+        timeout: Duration,
+    ) -> Result<Option<Vec<u8>>, StageError> {
+        let (_, client) = self
+            .clients
+            .iter()
+            .find(|(name, _)| *name == service)
+            .ok_or_else(|| StageError::Failed {
+                stage: self.stage.clone(),
+                reason: format!("requests `{service}`, which is not in its clients()"),
+            })?;
+        Ok(client.request(request, timeout)?)
+    }
 }
 
 /// Runs `stage` on the bus until SIGTERM/SIGINT, the launcher's shutdown event, or a
@@ -198,7 +276,12 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
         .into_iter()
         .map(|channel| InputPort::open(&bus, channel))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut outbox = BusOutbox::open(&bus, &options.name, &stage.outputs())?;
+    let servers = stage
+        .services()
+        .into_iter()
+        .map(|service| Ok((service, bus.request_server(service)?)))
+        .collect::<Result<Vec<_>, BusError>>()?;
+    let mut outbox = BusOutbox::open(&bus, &options.name, &stage.outputs(), &stage.clients())?;
 
     let pid = std::process::id();
     let mut heartbeat_seq = 0;
@@ -221,13 +304,19 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
 
     let mut wakeables: Vec<&dyn Wakeable> = vec![&events];
     wakeables.extend(inputs.iter().map(InputPort::wakeable));
+    wakeables.extend(servers.iter().map(|(_, server)| server as &dyn Wakeable));
     let timers = [options.tick_period(), options.heartbeat_interval];
     let mut failure: Option<StageError> = None;
     let exit = event_loop(&wakeables, &timers, |wake| {
         let step = match wake {
             Wake::Input(0) => on_launcher_events(&events, stage, &mut outbox, &options.name),
-            Wake::Input(index) => match inputs.get(index - 1) {
-                Some(port) => on_input(port, stage, &mut outbox),
+            Wake::Input(index) if index <= inputs.len() => {
+                on_input(&inputs[index - 1], stage, &mut outbox)
+            }
+            Wake::Input(index) => match servers.get(index - 1 - inputs.len()) {
+                Some((service, server)) => {
+                    on_requests(service, server, stage, &mut outbox.counters, &options.name)
+                }
                 None => Ok(ControlFlow::Continue(())),
             },
             Wake::Timer(0) => {
@@ -289,27 +378,57 @@ fn on_input<S: Stage>(
         InputPort::Frame(subscriber) => {
             if let Some(frame) = subscriber.latest()? {
                 outbox.counters.messages_in += 1;
-                stage.handle(Input::Frame(&frame), outbox)?;
+                let handled = stage.handle(Input::Frame(&frame), outbox);
+                outbox.counters.absorb_bad_input(&outbox.stage, handled)?;
             }
         }
         InputPort::Grid(subscriber) => {
             if let Some(grid) = subscriber.latest()? {
                 outbox.counters.messages_in += 1;
-                stage.handle(Input::Grid(&grid), outbox)?;
+                let handled = stage.handle(Input::Grid(&grid), outbox);
+                outbox.counters.absorb_bad_input(&outbox.stage, handled)?;
             }
         }
         InputPort::Bytes(subscriber) => {
             let channel = subscriber.channel();
+            // After a fatal error the remaining pending messages are taken but not handled.
             let mut result = Ok(());
             let received = subscriber.receive_all(|bytes| {
                 if result.is_ok() {
-                    result = stage.handle(Input::Message { channel, bytes }, outbox);
+                    let handled = stage.handle(Input::Message { channel, bytes }, outbox);
+                    result = outbox.counters.absorb_bad_input(&outbox.stage, handled);
                 }
             })?;
             outbox.counters.messages_in += received as u64;
             result?;
         }
     }
+    Ok(ControlFlow::Continue(()))
+}
+
+/// Answers every pending request to `service` through [`Stage::serve`].
+fn on_requests<S: Stage>(
+    service: &str,
+    server: &RequestServer,
+    stage: &mut S,
+    counters: &mut Counters,
+    stage_name: &str,
+) -> Result<ControlFlow<()>, StageError> {
+    let mut failure = Ok(());
+    let served = server.serve_pending(|request| {
+        if failure.is_err() {
+            return None;
+        }
+        match stage.serve(service, request) {
+            Ok(response) => Some(response),
+            Err(error) => {
+                failure = counters.absorb_bad_input(stage_name, Err(error));
+                None
+            }
+        }
+    })?;
+    counters.requests_served += served as u64;
+    failure?;
     Ok(ControlFlow::Continue(()))
 }
 
