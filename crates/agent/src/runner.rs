@@ -282,26 +282,42 @@ pub fn run_episode_with(
     Ok(results)
 }
 
-/// The subtask picture: occupancy, field (cgfm), graph nodes, trajectory, goal points.
+/// The subtask picture of an agent: map, field, graph nodes, trajectory, goal points.
 pub fn draw(agent: &Agent, trajectory: &[[f64; 2]], goal_points: &[[f64; 2]]) -> Canvas {
-    let query = agent.goal_query();
-    let nodes: Vec<NodeMark> = agent
-        .graph()
+    let field = agent.policy().uses_field().then(|| agent.field());
+    draw_world(
+        agent.graph(),
+        agent.grid(),
+        field,
+        agent.goal_query().as_ref(),
+        trajectory,
+        goal_points,
+    )
+}
+
+/// [`draw`] from the parts (what a stage of the process graph holds).
+pub fn draw_world(
+    graph: &cgfm_core::graph::SceneGraph,
+    grid: Option<&cgfm_core::grid::OccupancyGrid>,
+    field: Option<&cgfm_core::field::SemanticField>,
+    query: Option<&cgfm_core::field::GoalQuery>,
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+) -> Canvas {
+    let nodes: Vec<NodeMark> = graph
         .nodes()
         .map(|n| NodeMark {
             x_m: n.position_m.x,
             y_m: n.position_m.y,
-            relevance: query
-                .as_ref()
-                .map_or(0.0, |q| cgfm_core::field::relevance(n, q)),
-            rejected: query.as_ref().is_some_and(|q| n.is_rejected_for(q.goal)),
+            relevance: query.map_or(0.0, |q| cgfm_core::field::relevance(n, q)),
+            rejected: query.is_some_and(|q| n.is_rejected_for(q.goal)),
         })
         .collect();
-    match agent.grid() {
+    match grid {
         Some(grid) => {
-            let field = (agent.policy().uses_field()
-                && agent.field().dimensions() == Some((grid.width(), grid.height())))
-            .then(|| agent.field().values());
+            let field = field
+                .filter(|f| f.dimensions() == Some((grid.width(), grid.height())))
+                .map(|f| f.values());
             draw_subtask(
                 &SubtaskScene {
                     grid,
