@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use cgfm_launch::control::{Request, Response, StageStatus, request};
-use cgfm_wire::Channel;
+use cgfm_wire::status::Direction;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -17,18 +17,21 @@ pub struct Args {
 
 #[derive(clap::Subcommand)]
 enum CtlCommand {
-    /// Every stage: pid, state, restarts, uptime, time since its last heartbeat.
+    /// Every stage: pid, state, restarts, uptime, time since its last heartbeat, input
+    /// rate, messages in/out, last handle latency, rejected inputs (`--json`: all heartbeat
+    /// fields, per-channel activity and gauges).
     Status {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
-    /// Every channel of the vocabulary: delivery mode, messages seen and rate over a
-    /// window (joins the domain as a reader, like `dora topic hz`).
+    /// Every channel the running stages read or write: delivery mode, publish rate,
+    /// publishers and subscribers with their rates (from the heartbeats, like
+    /// `dora topic hz`, without joining the domain as a reader).
     Topics {
-        /// Seconds to count for.
-        #[arg(long, default_value_t = 2.0)]
-        window_s: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
     },
     /// Stop a stage's process and start it again.
     Restart { stage: String },
@@ -47,7 +50,7 @@ enum CtlCommand {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let (message, timeout, json) = match args.command {
-        CtlCommand::Topics { window_s } => return topics(&args.domain, window_s),
+        CtlCommand::Topics { json } => return topics(&args.domain, json),
         CtlCommand::Status { json } => (Request::Status, Duration::from_secs(5), json),
         CtlCommand::Restart { stage } => {
             (Request::Restart { stage }, Duration::from_secs(5), false)
@@ -96,120 +99,130 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn print_table(domain: &str, stages: &[StageStatus]) {
     println!("domain {domain}");
     println!(
-        "{:<16} {:>8} {:<11} {:>8} {:>10} {:>9}  last exit",
-        "stage", "pid", "state", "restarts", "uptime_s", "hb_ms"
+        "{:<16} {:>8} {:<11} {:>8} {:>9} {:>6} {:>8} {:>9} {:>9} {:>8} {:>8}  last exit",
+        "stage",
+        "pid",
+        "state",
+        "restarts",
+        "uptime_s",
+        "hb_ms",
+        "rate_hz",
+        "in",
+        "out",
+        "lat_ms",
+        "rejected"
     );
     for stage in stages {
         let or_dash = |v: Option<String>| v.unwrap_or_else(|| "-".into());
+        let m = &stage.metrics;
         println!(
-            "{:<16} {:>8} {:<11} {:>8} {:>10} {:>9}  {}",
+            "{:<16} {:>8} {:<11} {:>8} {:>9} {:>6} {:>8.1} {:>9} {:>9} {:>8} {:>8}  {}",
             stage.name,
             or_dash(stage.pid.map(|p| p.to_string())),
             stage.state,
             stage.restarts,
             or_dash(stage.uptime_s.map(|u| format!("{u:.1}"))),
             or_dash(stage.ms_since_heartbeat.map(|m| m.to_string())),
+            m.rate_hz,
+            m.messages_in,
+            m.messages_out,
+            or_dash(m.last_latency_ms.map(|l| format!("{l:.2}"))),
+            m.rejected_inputs,
             stage.last_exit.as_deref().unwrap_or("-"),
         );
     }
 }
 
-/// The channels `ctl topics` reports (the wire vocabulary, heartbeats included).
-const TOPIC_CHANNELS: [Channel; 12] = [
-    cgfm_wire::sensor::RGBD,
-    cgfm_wire::sensor::ODOMETRY,
-    cgfm_wire::perception::DETECTIONS,
-    cgfm_wire::task::GOAL,
-    cgfm_wire::map::OCCUPANCY,
-    cgfm_wire::graph::DELTA,
-    cgfm_wire::nav::ACTION,
-    cgfm_wire::nav::DESTINATION,
-    cgfm_wire::nav::STATUS,
-    cgfm_wire::reason::VERDICT,
-    cgfm_wire::reason::DECISION,
-    cgfm_wire::status::HEARTBEAT,
-];
-
-enum TopicReader {
-    Frame(cgfm_bus::FrameSubscriber<cgfm_wire::sensor::RgbdFrame>),
-    Grid(cgfm_bus::FrameSubscriber<cgfm_wire::map::OccupancyGrid>),
-    Bytes(cgfm_bus::BytesSubscriber),
+/// One channel as `ctl topics` shows it, gathered from every stage's heartbeat.
+#[derive(Debug, Default, serde::Serialize)]
+struct Topic {
+    channel: String,
+    delivery: &'static str,
+    /// Messages per second published, summed over the publishers (≈ 2 s window).
+    rate_hz: f64,
+    /// Messages published so far by the current publisher processes.
+    messages: u64,
+    publishers: Vec<Endpoint>,
+    subscribers: Vec<Endpoint>,
 }
 
-impl TopicReader {
-    /// Messages taken now (frames: the newest plus the ones it skipped).
-    fn poll(&self) -> anyhow::Result<u64> {
-        Ok(match self {
-            TopicReader::Frame(s) => {
-                let before = s.skipped();
-                u64::from(s.latest()?.is_some()) + s.skipped() - before
-            }
-            TopicReader::Grid(s) => {
-                let before = s.skipped();
-                u64::from(s.latest()?.is_some()) + s.skipped() - before
-            }
-            TopicReader::Bytes(s) => s.receive_all(|_| {})? as u64,
-        })
-    }
+#[derive(Debug, serde::Serialize)]
+struct Endpoint {
+    stage: String,
+    messages: u64,
+    rate_hz: f64,
 }
 
-fn topics(domain: &str, window_s: f64) -> anyhow::Result<()> {
-    let window = Duration::try_from_secs_f64(window_s)
-        .ok()
-        .filter(|w| !w.is_zero())
-        .with_context(|| format!("--window-s {window_s}: expected a positive number"))?;
-    let bus = cgfm_bus::Bus::open(domain, &format!("ctl-topics-{}", std::process::id()))
-        .with_context(|| format!("joining domain `{domain}`"))?;
-    let mut readers = Vec::new();
-    for channel in TOPIC_CHANNELS {
-        let reader = if channel == cgfm_wire::sensor::RGBD {
-            bus.frame_subscriber().map(TopicReader::Frame)
-        } else if channel == cgfm_wire::map::OCCUPANCY {
-            bus.frame_subscriber().map(TopicReader::Grid)
-        } else {
-            bus.bytes_subscriber(channel).map(TopicReader::Bytes)
-        };
-        match reader {
-            Ok(reader) => readers.push((channel, Some(reader), 0u64)),
-            Err(error) => {
-                eprintln!("{}: cannot subscribe: {error}", channel.name);
-                readers.push((channel, None, 0));
+/// Every channel some running stage reads or writes, by name.
+fn topics_of(stages: &[StageStatus]) -> Vec<Topic> {
+    let mut topics: std::collections::BTreeMap<String, Topic> = Default::default();
+    for stage in stages.iter().filter(|s| s.pid.is_some()) {
+        for activity in &stage.metrics.channels {
+            let topic = topics
+                .entry(activity.channel.clone())
+                .or_insert_with(|| Topic {
+                    channel: activity.channel.clone(),
+                    ..Topic::default()
+                });
+            topic.delivery = if activity.lossless {
+                "lossless"
+            } else {
+                "latest-only"
+            };
+            let endpoint = Endpoint {
+                stage: stage.name.clone(),
+                messages: activity.messages,
+                rate_hz: activity.rate_hz,
+            };
+            match activity.direction {
+                Direction::Out => {
+                    topic.rate_hz += activity.rate_hz;
+                    topic.messages += activity.messages;
+                    topic.publishers.push(endpoint);
+                }
+                Direction::In => topic.subscribers.push(endpoint),
             }
         }
     }
-    let started = std::time::Instant::now();
-    while started.elapsed() < window {
-        for (_, reader, count) in readers.iter_mut() {
-            if let Some(reader) = reader {
-                *count += reader.poll()?;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(2));
+    topics.into_values().collect()
+}
+
+fn topics(domain: &str, json: bool) -> anyhow::Result<()> {
+    let Response::Status { domain, stages } =
+        request(domain, &Request::Status, Duration::from_secs(5))?
+    else {
+        bail!("the launcher did not answer with a status");
+    };
+    let topics = topics_of(&stages);
+    if json {
+        let value = serde_json::json!({ "domain": domain, "topics": topics });
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
     }
-    let elapsed_s = started.elapsed().as_secs_f64();
-    println!("domain {domain}, {elapsed_s:.1} s");
+    let endpoints = |list: &[Endpoint]| {
+        if list.is_empty() {
+            return "-".to_owned();
+        }
+        list.iter()
+            .map(|e| format!("{} ({:.1} Hz)", e.stage, e.rate_hz))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!("domain {domain} (rates over the stages' last ≈ 2 s)");
     println!(
-        "{:<24} {:<12} {:>9} {:>9}",
-        "channel", "delivery", "messages", "rate_hz"
+        "{:<24} {:<12} {:>8} {:>9}  {:<28} subscribers",
+        "channel", "delivery", "rate_hz", "messages", "publishers"
     );
-    for (channel, reader, count) in &readers {
-        let delivery = match channel.delivery {
-            cgfm_wire::Delivery::LatestOnly => "latest-only",
-            cgfm_wire::Delivery::Lossless { .. } => "lossless",
-        };
-        match reader {
-            Some(_) => println!(
-                "{:<24} {:<12} {:>9} {:>9.1}",
-                channel.name,
-                delivery,
-                count,
-                *count as f64 / elapsed_s
-            ),
-            None => println!(
-                "{:<24} {:<12} {:>9} {:>9}",
-                channel.name, delivery, "-", "-"
-            ),
-        }
+    for topic in &topics {
+        println!(
+            "{:<24} {:<12} {:>8.1} {:>9}  {:<28} {}",
+            topic.channel,
+            topic.delivery,
+            topic.rate_hz,
+            topic.messages,
+            endpoints(&topic.publishers),
+            endpoints(&topic.subscribers),
+        );
     }
     Ok(())
 }

@@ -21,6 +21,7 @@
 //!   launcher removes the dead node's resources.
 
 mod cleanup;
+mod clock;
 mod fixed;
 mod looping;
 mod message;
@@ -35,6 +36,7 @@ use iceoryx2::service::ipc;
 use iceoryx2::service::service_name::ServiceName;
 
 pub use cleanup::{NodeEntry, NodeLiveness, list_nodes, list_services, remove_stale_resources};
+pub use clock::monotonic_now_ns;
 pub use fixed::{FramePublisher, FrameSample, FrameSubscriber, Shm};
 pub use looping::{LoopExit, Wake, Wakeable, event_loop};
 pub use message::{BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber};

@@ -6,6 +6,7 @@ use std::os::unix::net::UnixStream;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use cgfm_wire::status::{ChannelActivity, Heartbeat};
 use serde::{Deserialize, Serialize};
 
 /// Folder of a domain's launcher files.
@@ -39,13 +40,53 @@ pub enum Request {
     },
 }
 
-/// Counters a stage reports in its heartbeats.
+/// What a stage reports in its newest heartbeat (see [`Heartbeat`] for each field).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct StageMetrics {
     pub ticks: u64,
     pub messages_in: u64,
     pub messages_out: u64,
     pub undelivered: u64,
+    pub rejected_inputs: u64,
+    pub requests_served: u64,
+    /// Inputs handled per second over the last ≈ 2 s.
+    pub rate_hz: f64,
+    /// Duration of the stage's last `handle`, milliseconds.
+    pub last_latency_ms: Option<f64>,
+    /// Age of the last frame when handled, milliseconds (monotonic stamps only).
+    pub last_frame_age_ms: Option<f64>,
+    pub channels: Vec<ChannelActivity>,
+    /// Stage-specific values, e.g. `graph_nodes`.
+    pub gauges: Vec<(String, f64)>,
+}
+
+impl From<&Heartbeat> for StageMetrics {
+    fn from(beat: &Heartbeat) -> Self {
+        StageMetrics {
+            ticks: beat.ticks,
+            messages_in: beat.messages_in,
+            messages_out: beat.messages_out,
+            undelivered: beat.undelivered,
+            rejected_inputs: beat.rejected_inputs,
+            requests_served: beat.requests_served,
+            rate_hz: beat.rate_hz,
+            last_latency_ms: beat.last_latency_ms,
+            last_frame_age_ms: beat.last_frame_age_ms,
+            channels: beat.channels.clone(),
+            gauges: beat.gauges.clone(),
+        }
+    }
+}
+
+impl StageMetrics {
+    /// The value of gauge `name`, if the stage reports it.
+    pub fn gauge(&self, name: &str) -> Option<f64> {
+        self.gauges
+            .iter()
+            .find(|(gauge, _)| gauge == name)
+            .map(|(_, value)| *value)
+    }
 }
 
 /// One stage as `ctl status` shows it.
@@ -65,7 +106,7 @@ pub struct StageStatus {
     pub command: String,
     /// How the last process ended, e.g. `exit status: 1` or `killed: no heartbeat for 500 ms`.
     pub last_exit: Option<String>,
-    /// From the newest heartbeat (room for rates and latencies in later versions).
+    /// From the newest heartbeat: counters, rates, latencies, channels, gauges.
     pub metrics: StageMetrics,
 }
 

@@ -301,12 +301,7 @@ impl Launcher {
         let Some(index) = self.stages.iter().position(|s| s.config.name == beat.stage) else {
             return;
         };
-        let metrics = StageMetrics {
-            ticks: beat.ticks,
-            messages_in: beat.messages_in,
-            messages_out: beat.messages_out,
-            undelivered: beat.undelivered,
-        };
+        let metrics = StageMetrics::from(beat);
         let stage = &mut self.stages[index];
         if let Some(process) = stage.process.as_mut().filter(|p| p.pid == beat.pid) {
             process.last_heartbeat = Some(now);

@@ -65,7 +65,11 @@ impl Stage for FrameSource {
 
     fn tick(&mut self, _now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
         let (seq, width, height) = (self.next_seq, self.width, self.height);
-        out.frame(&mut |frame| fill_test_pattern(frame, seq, width, height))?;
+        out.frame(&mut |frame| {
+            fill_test_pattern(frame, seq, width, height);
+            // A real capture time, so readers' heartbeats show the frame's age.
+            frame.header.stamp_ns = cgfm_bus::monotonic_now_ns();
+        })?;
         self.next_seq += 1;
         Ok(())
     }
@@ -164,6 +168,13 @@ impl Stage for FrameSink {
         }
         self.report.last_seq = Some(seq);
         Ok(())
+    }
+
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("frames_intact", self.report.intact as f64),
+            ("frames_corrupt", self.report.corrupt as f64),
+        ]
     }
 
     fn tick(&mut self, now: Duration, _out: &mut dyn Outbox) -> Result<(), StageError> {

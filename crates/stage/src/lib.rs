@@ -7,9 +7,11 @@
 //! ([`StageOptions::from_env`]), build the stage struct, [`run`] it.
 
 pub mod examples;
+mod metrics;
 mod options;
 mod runtime;
 
+pub use metrics::RATE_WINDOW;
 pub use options::StageOptions;
 pub use runtime::{Input, Outbox, Stage, run, run_main};
 

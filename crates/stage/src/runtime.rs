@@ -15,6 +15,7 @@ use cgfm_wire::sensor::{RGBD, RgbdFrame};
 use cgfm_wire::status::Heartbeat;
 use cgfm_wire::{Channel, Message};
 
+use crate::metrics::{Counters, HeartbeatBuilder};
 use crate::{StageError, StageOptions};
 
 /// One message handed to [`Stage::handle`]. Frames and grids are borrowed straight from
@@ -96,6 +97,11 @@ pub trait Stage {
     fn tick(&mut self, _now: Duration, _out: &mut dyn Outbox) -> Result<(), StageError> {
         Ok(())
     }
+    /// Stage-specific values for the heartbeat, read at every heartbeat (e.g.
+    /// `("graph_nodes", 42.0)`); `ctl status --json` shows them.
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
     /// Another stage of the graph was (re)started: resend state, forget sequence numbers.
     fn peer_restarted(&mut self, _peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
         Ok(())
@@ -126,17 +132,6 @@ impl InputPort {
             InputPort::Bytes(port) => port,
         }
     }
-}
-
-#[derive(Default)]
-struct Counters {
-    ticks: u64,
-    messages_in: u64,
-    messages_out: u64,
-    undelivered: u64,
-    /// Inputs and requests the stage refused with [`StageError::BadInput`].
-    rejected_inputs: u64,
-    requests_served: u64,
 }
 
 impl Counters {
@@ -172,13 +167,14 @@ impl BusOutbox {
         stage: &str,
         channels: &[Channel],
         clients: &[&'static str],
+        counters: Counters,
     ) -> Result<Self, BusError> {
         let mut outbox = BusOutbox {
             frame: None,
             grid: None,
             bytes: Vec::new(),
             clients: Vec::new(),
-            counters: Counters::default(),
+            counters,
             stage: stage.to_owned(),
         };
         for service in clients {
@@ -211,7 +207,7 @@ impl Outbox for BusOutbox {
             .as_ref()
             .ok_or_else(|| self.undeclared(RGBD.name))?;
         publisher.publish_with(write)?;
-        self.counters.messages_out += 1;
+        self.counters.published(RGBD);
         Ok(())
     }
 
@@ -221,7 +217,7 @@ impl Outbox for BusOutbox {
             .as_ref()
             .ok_or_else(|| self.undeclared(OCCUPANCY.name))?;
         publisher.publish_with(write)?;
-        self.counters.messages_out += 1;
+        self.counters.published(OCCUPANCY);
         Ok(())
     }
 
@@ -233,7 +229,7 @@ impl Outbox for BusOutbox {
             .ok_or_else(|| self.undeclared(channel.name))?;
         match publisher.publish(bytes) {
             Ok(()) => {
-                self.counters.messages_out += 1;
+                self.counters.published(channel);
                 Ok(())
             }
             // The lossless policy's report: count and log, keep running.
@@ -281,25 +277,18 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
         .into_iter()
         .map(|service| Ok((service, bus.request_server(service)?)))
         .collect::<Result<Vec<_>, BusError>>()?;
-    let mut outbox = BusOutbox::open(&bus, &options.name, &stage.outputs(), &stage.clients())?;
+    let (input_channels, output_channels) = (stage.inputs(), stage.outputs());
+    let counters = Counters::new(&input_channels, &output_channels);
+    let mut outbox = BusOutbox::open(
+        &bus,
+        &options.name,
+        &output_channels,
+        &stage.clients(),
+        counters,
+    )?;
 
-    let pid = std::process::id();
-    let mut heartbeat_seq = 0;
-    let mut send_heartbeat = |counters: &Counters| {
-        heartbeat_seq += 1;
-        let beat = Heartbeat {
-            stage: options.name.clone(),
-            pid,
-            seq: heartbeat_seq,
-            uptime_ms: started.elapsed().as_millis() as u64,
-            ticks: counters.ticks,
-            messages_in: counters.messages_in,
-            messages_out: counters.messages_out,
-            undelivered: counters.undelivered,
-        };
-        heartbeat.publish(&beat)
-    };
-    send_heartbeat(&outbox.counters)?;
+    let mut beats = HeartbeatBuilder::new(&options.name, started);
+    heartbeat.publish(&beats.beat(&outbox.counters, stage.gauges(), Instant::now()))?;
     tracing::info!(stage = %options.name, domain = %options.domain, rate_hz = options.rate_hz, "stage running");
 
     let mut wakeables: Vec<&dyn Wakeable> = vec![&events];
@@ -311,7 +300,7 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
         let step = match wake {
             Wake::Input(0) => on_launcher_events(&events, stage, &mut outbox, &options.name),
             Wake::Input(index) if index <= inputs.len() => {
-                on_input(&inputs[index - 1], stage, &mut outbox)
+                on_input(index - 1, &inputs[index - 1], stage, &mut outbox)
             }
             Wake::Input(index) => match servers.get(index - 1 - inputs.len()) {
                 Some((service, server)) => {
@@ -325,7 +314,8 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
                     .tick(started.elapsed(), &mut outbox)
                     .map(|()| ControlFlow::Continue(()))
             }
-            Wake::Timer(_) => send_heartbeat(&outbox.counters)
+            Wake::Timer(_) => heartbeat
+                .publish(&beats.beat(&outbox.counters, stage.gauges(), Instant::now()))
                 .map(|()| ControlFlow::Continue(()))
                 .map_err(StageError::from),
         };
@@ -369,7 +359,20 @@ fn on_launcher_events<S: Stage>(
     Ok(ControlFlow::Continue(()))
 }
 
+/// Hands one input to the stage, timing it (`last_latency_ms`) and absorbing bad input.
+fn handle_timed<S: Stage>(
+    stage: &mut S,
+    input: Input<'_>,
+    outbox: &mut BusOutbox,
+) -> Result<(), StageError> {
+    let started = Instant::now();
+    let handled = stage.handle(input, outbox);
+    outbox.counters.last_latency = Some(started.elapsed());
+    outbox.counters.absorb_bad_input(&outbox.stage, handled)
+}
+
 fn on_input<S: Stage>(
+    index: usize,
     port: &InputPort,
     stage: &mut S,
     outbox: &mut BusOutbox,
@@ -377,16 +380,17 @@ fn on_input<S: Stage>(
     match port {
         InputPort::Frame(subscriber) => {
             if let Some(frame) = subscriber.latest()? {
-                outbox.counters.messages_in += 1;
-                let handled = stage.handle(Input::Frame(&frame), outbox);
-                outbox.counters.absorb_bad_input(&outbox.stage, handled)?;
+                outbox.counters.received(index, 1);
+                outbox
+                    .counters
+                    .frame_stamped(frame.header.stamp_ns, cgfm_bus::monotonic_now_ns());
+                handle_timed(stage, Input::Frame(&frame), outbox)?;
             }
         }
         InputPort::Grid(subscriber) => {
             if let Some(grid) = subscriber.latest()? {
-                outbox.counters.messages_in += 1;
-                let handled = stage.handle(Input::Grid(&grid), outbox);
-                outbox.counters.absorb_bad_input(&outbox.stage, handled)?;
+                outbox.counters.received(index, 1);
+                handle_timed(stage, Input::Grid(&grid), outbox)?;
             }
         }
         InputPort::Bytes(subscriber) => {
@@ -395,11 +399,10 @@ fn on_input<S: Stage>(
             let mut result = Ok(());
             let received = subscriber.receive_all(|bytes| {
                 if result.is_ok() {
-                    let handled = stage.handle(Input::Message { channel, bytes }, outbox);
-                    result = outbox.counters.absorb_bad_input(&outbox.stage, handled);
+                    result = handle_timed(stage, Input::Message { channel, bytes }, outbox);
                 }
             })?;
-            outbox.counters.messages_in += received as u64;
+            outbox.counters.received(index, received as u64);
             result?;
         }
     }

@@ -1,7 +1,7 @@
-//! `status/heartbeat` — every stage's liveness and counters, published by the stage
-//! runtime every heartbeat interval (100 ms by default) independent of the stage's rate;
-//! read by the launcher (health timeout, `ctl status`). Latest-only per stage: the
-//! launcher only needs the newest heartbeat of each process.
+//! `status/heartbeat` — every stage's liveness, counters, rates and gauges, published by
+//! the stage runtime every heartbeat interval (100 ms by default) independent of the
+//! stage's rate; read by the launcher (health timeout, `ctl status`, `ctl topics`).
+//! Latest-only per stage: the launcher only needs the newest heartbeat of each process.
 
 use serde::{Deserialize, Serialize};
 
@@ -11,6 +11,30 @@ pub const HEARTBEAT: Channel = Channel {
     name: "status/heartbeat",
     delivery: Delivery::LatestOnly,
 };
+
+/// Which way messages flow on a channel, seen from the reporting stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Direction {
+    /// The stage reads the channel.
+    In,
+    /// The stage writes the channel.
+    Out,
+}
+
+/// One channel of one stage: what passed through it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChannelActivity {
+    /// Channel name, e.g. `sensor/rgbd`.
+    pub channel: String,
+    pub direction: Direction,
+    /// The channel's delivery is lossless (else latest-only).
+    pub lossless: bool,
+    /// Messages handed to the stage (in) or published by it (out) so far.
+    pub messages: u64,
+    /// Messages per second over the last rate window (≈ 2 s).
+    pub rate_hz: f64,
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Heartbeat {
@@ -29,10 +53,37 @@ pub struct Heartbeat {
     pub messages_out: u64,
     /// Lossless sends that gave up on a stalled or dead reader.
     pub undelivered: u64,
+    /// Inputs and requests the stage refused as bad input (it kept running).
+    pub rejected_inputs: u64,
+    /// Requests answered on the stage's request-response services.
+    pub requests_served: u64,
+    /// Inputs handled per second over the last rate window (≈ 2 s).
+    pub rate_hz: f64,
+    /// How long the stage's last `handle` took, milliseconds; `None` before the first.
+    pub last_latency_ms: Option<f64>,
+    /// Age of the last frame when it was handed to the stage (now − its CLOCK_MONOTONIC
+    /// stamp), milliseconds; `None` when no frame carried a monotonic stamp of the last
+    /// minute (e.g. lock-step simulators stamp sequence numbers).
+    pub last_frame_age_ms: Option<f64>,
+    /// Every input and output channel of the stage.
+    pub channels: Vec<ChannelActivity>,
+    /// Stage-specific values, e.g. `("graph_nodes", 42.0)`.
+    pub gauges: Vec<(String, f64)>,
+}
+
+impl Heartbeat {
+    /// The value of gauge `name`, if the stage reports it.
+    pub fn gauge(&self, name: &str) -> Option<f64> {
+        self.gauges
+            .iter()
+            .find(|(gauge, _)| gauge == name)
+            .map(|(_, value)| *value)
+    }
 }
 
 impl Message for Heartbeat {
     const CHANNEL: Channel = HEARTBEAT;
     const SCHEMA_ID: u16 = 8;
-    const VERSION: u16 = 1;
+    /// 2: rates, latencies, rejected inputs, requests served, channels, gauges.
+    const VERSION: u16 = 2;
 }
