@@ -11,5 +11,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 scripts/setup.sh
-cargo build --quiet -p cgfm -p cgfm-sim-stage -p cgfm-agent-stage
+cargo build --quiet -p cgfm -p cgfm-sim-stage -p cgfm-graph-stages
 exec target/debug/cgfm demo "$@"

@@ -35,6 +35,10 @@ impl FieldTracker {
     /// A new goal (or none: an image goal in which nothing was recognised): the next sync
     /// rebuilds.
     pub fn set_goal(&mut self, query: Option<GoalQuery>) {
+        if query.is_none() {
+            // Without a goal the field is empty (not the previous goal's).
+            self.field = SemanticField::new(self.field.config().clone());
+        }
         self.query = query;
         self.sources.clear();
         self.stale = true;

@@ -81,8 +81,10 @@ pub struct GoalFeature {
     pub text: String,
 }
 
-/// Words that describe "anything indoors": the mean similarity of a goal to them is the
-/// level any object reaches by being an object at all (DESIGN §3, b(q)).
+/// Words that describe "anything indoors". Their mean similarity to a goal is about the
+/// mean over every object category (MiniLM puts any two indoor words near 0.3), so as
+/// b(q) it leaves half of all objects relevant; kept for comparison
+/// ([`generic_words_baseline`]).
 pub const GENERIC_INDOOR_WORDS: [&str; 10] = [
     "an object",
     "a thing",
@@ -95,6 +97,66 @@ pub const GENERIC_INDOOR_WORDS: [&str; 10] = [
     "a house",
     "a place",
 ];
+
+/// A generic vocabulary of indoor object categories (the kind an open-vocabulary
+/// detector is prompted with; not the simulator's list). b(q) is a high quantile of the
+/// goal's similarity to these words: only objects closer to the goal than nearly all
+/// indoor categories are relevant (DESIGN §3, b(q) as a percentile over a vocabulary).
+pub const INDOOR_OBJECT_WORDS: [&str; 50] = [
+    "chair",
+    "sofa",
+    "bed",
+    "table",
+    "desk",
+    "cabinet",
+    "shelf",
+    "lamp",
+    "television",
+    "toilet",
+    "sink",
+    "bathtub",
+    "shower",
+    "mirror",
+    "plant",
+    "picture",
+    "clock",
+    "book",
+    "bottle",
+    "cup",
+    "bowl",
+    "plate",
+    "pot",
+    "pan",
+    "oven",
+    "microwave",
+    "refrigerator",
+    "stove",
+    "dishwasher",
+    "washing machine",
+    "towel",
+    "pillow",
+    "blanket",
+    "curtain",
+    "rug",
+    "door",
+    "window",
+    "stool",
+    "bench",
+    "box",
+    "basket",
+    "bag",
+    "shoe",
+    "computer",
+    "keyboard",
+    "phone",
+    "speaker",
+    "fan",
+    "vase",
+    "toy",
+];
+
+/// The quantile of the goal's similarity over [`INDOOR_OBJECT_WORDS`] used as b(q).
+pub const BASELINE_QUANTILE: f32 = 0.9;
 
 /// Weight of the central object against its context in an image-goal feature.
 pub const IMAGE_CENTRE_WEIGHT: f32 = 0.8;
@@ -149,11 +211,36 @@ pub fn image_goal_parts(
     Some((centre_text, context))
 }
 
-/// b(q): mean cosine similarity of `feature` to [`GENERIC_INDOOR_WORDS`].
+/// b(q): the [`BASELINE_QUANTILE`] quantile of the cosine similarity of `feature` to
+/// [`INDOOR_OBJECT_WORDS`] (linear interpolation between order statistics).
 pub fn background_baseline(embedder: &TextEmbedder, feature: &[f32]) -> Result<f32, EmbedError> {
+    let vocabulary = embedder.embed_batch(&INDOOR_OBJECT_WORDS)?;
+    let similarities: Vec<f32> = vocabulary
+        .iter()
+        .map(|v| cosine_similarity(feature, v))
+        .collect();
+    Ok(quantile(similarities, BASELINE_QUANTILE))
+}
+
+/// The old b(q): mean cosine similarity of `feature` to [`GENERIC_INDOOR_WORDS`].
+pub fn generic_words_baseline(embedder: &TextEmbedder, feature: &[f32]) -> Result<f32, EmbedError> {
     let generic = embedder.embed_batch(&GENERIC_INDOOR_WORDS)?;
     let total: f32 = generic.iter().map(|g| cosine_similarity(feature, g)).sum();
     Ok(total / generic.len() as f32)
+}
+
+/// The `q`-quantile (0..=1) of `values`, interpolating linearly; 0 for no values.
+pub fn quantile(mut values: Vec<f32>, q: f32) -> f32 {
+    values.retain(|v| v.is_finite());
+    if values.is_empty() {
+        return 0.0;
+    }
+    values.sort_by(f32::total_cmp);
+    let position = q.clamp(0.0, 1.0) * (values.len() - 1) as f32;
+    let below = position.floor() as usize;
+    let above = (below + 1).min(values.len() - 1);
+    let t = position - below as f32;
+    values[below] + t * (values[above] - values[below])
 }
 
 /// The embedding of a central object's text blended with the categories around it
@@ -250,6 +337,17 @@ mod tests {
         assert_eq!(centre, "red table");
         assert_eq!(context, vec!["mug".to_owned(), "chair".to_owned()]);
         assert!(image_goal_parts(&[], 320, 240).is_none());
+    }
+
+    #[test]
+    fn quantile_interpolates_between_order_statistics() {
+        let v = vec![0.4, 0.1, 0.3, 0.2, 0.5];
+        assert_eq!(quantile(v.clone(), 0.0), 0.1);
+        assert_eq!(quantile(v.clone(), 1.0), 0.5);
+        assert!((quantile(v.clone(), 0.5) - 0.3).abs() < 1e-6);
+        assert!((quantile(v.clone(), 0.9) - 0.46).abs() < 1e-6);
+        assert_eq!(quantile(vec![f32::NAN, 0.2], 0.9), 0.2);
+        assert_eq!(quantile(Vec::new(), 0.9), 0.0);
     }
 
     #[test]

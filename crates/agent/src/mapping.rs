@@ -63,6 +63,13 @@ impl MapBuilder {
         self.mask.as_ref()
     }
 
+    /// Forgets grid and graph (a new episode in another building).
+    pub fn reset(&mut self) {
+        self.grid = None;
+        self.mask = None;
+        self.graph = SceneGraph::new();
+    }
+
     /// Restores graph and grid (from a checkpoint).
     pub fn restore(&mut self, graph: SceneGraph, grid: Option<OccupancyGrid>) {
         self.mask = grid.as_ref().map(|g| traversable(&self.config, g));

@@ -67,7 +67,11 @@ impl RoutePlanner {
         mask: &TraversableMask,
         pose: Pose2,
     ) -> Result<AgentAction, RouteEnd> {
-        if self.route_id() != Some(request.route_id) {
+        let current = self
+            .route
+            .as_ref()
+            .map(|(id, route)| (*id, route.destination_m));
+        if current != Some((request.route_id, request.destination_m)) {
             let route = Route::to_point(request.destination_m, &self.config);
             self.route = Some((request.route_id, route));
         }

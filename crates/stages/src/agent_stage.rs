@@ -18,7 +18,8 @@ use cgfm_wire::{Channel, decode};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::StagesError;
-use crate::picture::{write_bytes_atomic, write_png};
+use crate::checkpoint::{read_checkpoint, write_checkpoint};
+use crate::picture::write_png;
 
 /// How the agent stage runs.
 #[derive(Clone, Debug, Default)]
@@ -44,22 +45,7 @@ pub struct AgentCheckpoint {
 impl AgentCheckpoint {
     /// Reads a checkpoint written by [`AgentStage`]; `Ok(None)` when there is none.
     pub fn read(path: &Path) -> Result<Option<Self>, StagesError> {
-        let bytes = match std::fs::read(path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(source) => {
-                return Err(StagesError::Io {
-                    what: format!("reading {}", path.display()),
-                    source,
-                });
-            }
-        };
-        bincode::serde::decode_from_slice(&bytes, bincode::config::standard())
-            .map(|(checkpoint, _)| Some(checkpoint))
-            .map_err(|e| StagesError::Io {
-                what: format!("decoding {}", path.display()),
-                source: std::io::Error::other(e.to_string()),
-            })
+        read_checkpoint(path)
     }
 }
 
@@ -130,12 +116,7 @@ impl AgentStage {
             graph: self.agent.graph().clone(),
             grid: self.agent.grid().cloned(),
         };
-        let bytes = bincode::serde::encode_to_vec(&checkpoint, bincode::config::standard())
-            .map_err(|e| StagesError::Io {
-                what: format!("encoding {}", path.display()),
-                source: std::io::Error::other(e.to_string()),
-            })?;
-        write_bytes_atomic(path, &bytes)
+        write_checkpoint(path, &checkpoint)
     }
 
     pub fn agent(&self) -> &Agent {

@@ -15,12 +15,24 @@
 //! `cgfm-core` and `cgfm-agent`) nor open bus ports (that is `cgfm-stage`'s job).
 
 mod agent_stage;
+mod checkpoint;
 mod episode;
+mod field_stage;
+pub mod frames;
+mod mapping_stage;
 mod picture;
+mod planner_stage;
+mod reasoning_stage;
+pub mod replica;
 mod sim_stage;
 
 pub use agent_stage::{AgentCheckpoint, AgentStage, AgentStageConfig};
+pub use checkpoint::{read_checkpoint, write_checkpoint};
 pub use episode::{DemoEpisode, demo_episode};
+pub use field_stage::FieldStage;
+pub use mapping_stage::{MappingCheckpoint, MappingStage, MappingStageConfig};
+pub use planner_stage::{PlannerStage, PlannerStageConfig};
+pub use reasoning_stage::{ReasoningStage, ReasoningStageConfig};
 pub use sim_stage::{EpisodeResult, SimStage, SimStageConfig};
 
 /// Why a stage could not be built or stopped working.

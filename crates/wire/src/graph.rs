@@ -6,6 +6,7 @@
 
 use cgfm_core::detection::Detection;
 use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph};
+use cgfm_core::grid::CellRect;
 use serde::{Deserialize, Serialize};
 
 use crate::{Channel, Delivery, Message};
@@ -32,6 +33,13 @@ pub struct GraphDeltaBatch {
     pub reset: bool,
     pub deltas: Vec<GraphDelta>,
     pub assignments: Vec<(NodeId, Detection)>,
+    /// Size of the frame's camera image (the detections' pixel frame).
+    pub image_width_px: u32,
+    pub image_height_px: u32,
+    /// Cells of `map/occupancy` whose state changed with this frame (all after growth).
+    pub changed: CellRect,
+    /// The grid grew with this frame (cell indices shifted).
+    pub grid_grew: bool,
     /// Nodes in mapping's graph after this batch (a replica's check).
     pub node_count: u64,
 }

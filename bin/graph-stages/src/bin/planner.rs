@@ -1,0 +1,25 @@
+//! `cgfm-planner`: routes and primitive actions; `nav/action`, `nav/status` out.
+
+use cgfm_agent::runner::RunConfig;
+use cgfm_graph_stages::RunMode;
+use cgfm_stages::{PlannerStage, PlannerStageConfig};
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(about = "Planner stage: orders, grid and odometry in; actions and route status out")]
+struct Args {
+    #[arg(long, env = "CGFM_MODE", value_enum, default_value = "lockstep")]
+    mode: RunMode,
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    cgfm_stage::run_main("planner", 20.0, |_| {
+        Ok(PlannerStage::new(
+            RunConfig::default().agent,
+            PlannerStageConfig {
+                lockstep: args.mode.is_lockstep(),
+            },
+        ))
+    })
+}

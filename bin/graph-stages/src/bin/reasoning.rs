@@ -1,0 +1,78 @@
+//! `cgfm-reasoning`: decisions and verification with the rule reasoner or a VLM;
+//! `nav/destination` and `reason/verdict` out.
+
+use std::path::PathBuf;
+
+use cgfm_agent::Policy;
+use cgfm_agent::navigator::Navigator;
+use cgfm_agent::runner::RunConfig;
+use cgfm_graph_stages::{RunMode, failed, run_file, text_embedder};
+use cgfm_reason::{ReasonerKind, VlmOptions, build_reasoner};
+use cgfm_stages::{ReasoningStage, ReasoningStageConfig, StagesError};
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    about = "Reasoning stage: graph deltas, grid, field, goal, odometry, route status in; orders and verdicts out"
+)]
+struct Args {
+    #[arg(long, env = "CGFM_MODE", value_enum, default_value = "lockstep")]
+    mode: RunMode,
+    /// cgfm, nearest-frontier or graph-only.
+    #[arg(long, env = "CGFM_POLICY", default_value = "cgfm")]
+    policy: String,
+    /// rule (built-in) or vlm (OpenAI-compatible endpoint with rule fallback).
+    #[arg(long, env = "CGFM_REASONER", default_value = "rule")]
+    reasoner: String,
+    #[arg(long, env = "CGFM_VLM_CONFIG")]
+    vlm_config: Option<PathBuf>,
+    #[arg(long, env = "CGFM_VLM_URL")]
+    vlm_url: Option<String>,
+    #[arg(long, env = "CGFM_VLM_MODEL")]
+    vlm_model: Option<String>,
+    /// Write one picture per subtask here (default: $CGFM_RUN_DIR/pictures when set).
+    #[arg(long)]
+    pictures: Option<PathBuf>,
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    cgfm_stage::run_main("reasoning", 20.0, |_| {
+        let policy = Policy::from_name(&args.policy)
+            .ok_or_else(|| failed("reasoning", format!("--policy {}: unknown", args.policy)))?;
+        let kind = ReasonerKind::from_name(&args.reasoner).ok_or_else(|| {
+            failed(
+                "reasoning",
+                format!("--reasoner {}: expected rule or vlm", args.reasoner),
+            )
+        })?;
+        let embedder = text_embedder("reasoning")?;
+        let config = RunConfig::default();
+        let options = VlmOptions {
+            config_path: args.vlm_config.clone(),
+            url: args.vlm_url.clone(),
+            model: args.vlm_model.clone(),
+        };
+        let agent_config = config.agent.clone();
+        let rule = config.rule.clone();
+        let make_navigator = move || -> Result<Navigator, StagesError> {
+            let built = build_reasoner(kind, &options, rule.clone())
+                .map_err(|e| StagesError::Episode(format!("reasoner: {e}")))?;
+            Ok(Navigator::new(
+                agent_config.clone(),
+                policy,
+                embedder.clone(),
+                built.reasoner,
+            ))
+        };
+        ReasoningStage::new(
+            config.agent,
+            ReasoningStageConfig {
+                lockstep: args.mode.is_lockstep(),
+                pictures_dir: args.pictures.clone().or_else(|| run_file("pictures")),
+            },
+            Box::new(make_navigator),
+        )
+        .map_err(cgfm_stage::StageError::from)
+    })
+}

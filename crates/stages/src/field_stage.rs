@@ -1,0 +1,199 @@
+//! [`FieldStage`]: the semantic-frontier field of the current goal (DESIGN §2 `field`).
+//!
+//! In: `map/occupancy`, `graph/delta`, `task/goal`. Out: `field/frontiers`. Keeps a graph
+//! replica (resynchronised from mapping's snapshot on a gap or a mapping restart) and a
+//! [`FieldTracker`] updated locally per delta batch, and publishes the field for each
+//! frame it processed. A restarted field stage rebuilds its field on the first frame; the
+//! values are the same as if it had never stopped (local updates equal a rebuild).
+
+use std::sync::Arc;
+
+use cgfm_agent::field_tracker::FieldTracker;
+use cgfm_agent::goal::goal_feature;
+use cgfm_core::field::{FieldConfig, GoalQuery};
+use cgfm_core::graph::GoalId;
+use cgfm_core::grid::OccupancyGrid;
+use cgfm_embed::TextEmbedder;
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::field::{FIELD, FieldFrame};
+use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
+use cgfm_wire::map::OCCUPANCY;
+use cgfm_wire::task::{GOAL, Goal};
+use cgfm_wire::{Channel, decode};
+
+use crate::StagesError;
+use crate::frames::{FrameQueue, agent_goal};
+use crate::replica::{GraphReplica, Received};
+
+/// The field stage.
+pub struct FieldStage {
+    tracker: FieldTracker,
+    embedder: Arc<TextEmbedder>,
+    replica: GraphReplica,
+    goal: Option<Goal>,
+    /// Episode and subtask the tracker holds the goal of.
+    active: Option<(String, u32)>,
+    grids: FrameQueue<OccupancyGrid>,
+    batches: FrameQueue<GraphDeltaBatch>,
+    last: Option<FieldFrame>,
+    published: u64,
+}
+
+impl FieldStage {
+    pub fn new(config: FieldConfig, embedder: Arc<TextEmbedder>) -> Self {
+        Self {
+            tracker: FieldTracker::new(config),
+            embedder,
+            replica: GraphReplica::new(),
+            goal: None,
+            active: None,
+            grids: FrameQueue::new(4),
+            batches: FrameQueue::new(64),
+            last: None,
+            published: 0,
+        }
+    }
+
+    /// Processes every frame whose batch and grid are both here, oldest first.
+    fn try_publish(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        while let Some(seq) = self.next_ready() {
+            let (Some(batch), Some(grid)) = (self.batches.take(seq), self.grids.take(seq)) else {
+                return Ok(());
+            };
+            self.process(&batch, &grid, out)?;
+            self.batches.drop_through(seq);
+            self.grids.drop_through(seq);
+        }
+        Ok(())
+    }
+
+    fn next_ready(&self) -> Option<u64> {
+        let seq = self.batches.newest_seq()?;
+        self.grids.get(seq)?;
+        let goal = self.goal.as_ref()?;
+        let batch = self.batches.get(seq)?;
+        (goal.subtask_index == batch.subtask_index).then_some(seq)
+    }
+
+    fn process(
+        &mut self,
+        batch: &GraphDeltaBatch,
+        grid: &OccupancyGrid,
+        out: &mut dyn Outbox,
+    ) -> Result<(), StageError> {
+        if self
+            .last
+            .as_ref()
+            .is_some_and(|l| l.frame_seq == batch.frame_seq)
+        {
+            // The same frame again (a stage downstream restarted): send the same field.
+            if let Some(last) = &self.last {
+                out.message(last)?;
+            }
+            return Ok(());
+        }
+        match self.replica.receive(batch, out, "field")? {
+            Received::Applied | Received::AlreadyHad => {}
+            Received::OutOfSync => return Ok(()),
+        }
+        if batch.reset {
+            self.tracker.reset();
+            self.active = None;
+        }
+        let Some(goal) = self.goal.clone() else {
+            return Ok(());
+        };
+        let key = (goal.episode_id.clone(), goal.subtask_index);
+        if self.active.as_ref() != Some(&key) {
+            let spec = agent_goal(&goal.spec);
+            let feature = goal_feature(&self.embedder, &spec)
+                .map_err(|e| StageError::from(StagesError::Agent(e.into())))?;
+            self.tracker.set_goal(feature.map(|f| GoalQuery {
+                goal: GoalId(u64::from(goal.subtask_index)),
+                feature: f.feature,
+                baseline: f.baseline,
+            }));
+            self.active = Some(key);
+        }
+        self.tracker
+            .observe(self.replica.graph(), batch.changed, batch.grid_grew);
+        let has_goal = self.tracker.query().is_some();
+        let field = self.tracker.sync(grid);
+        let values = if has_goal && field.dimensions() == Some((grid.width(), grid.height())) {
+            field.values().to_vec()
+        } else {
+            vec![0.0; grid.len()]
+        };
+        let frame = FieldFrame {
+            frame_seq: batch.frame_seq,
+            subtask_index: batch.subtask_index,
+            delta_seq: self.replica.seq(),
+            has_goal,
+            origin_x_m: grid.origin_x_m(),
+            origin_y_m: grid.origin_y_m(),
+            resolution_m: grid.resolution_m(),
+            width: grid.width(),
+            height: grid.height(),
+            values,
+            peak: field.peak().map(|(c, v)| (c.col, c.row, v)),
+        };
+        out.message(&frame)?;
+        self.published += 1;
+        self.last = Some(frame);
+        Ok(())
+    }
+}
+
+impl Stage for FieldStage {
+    fn inputs(&self) -> Vec<Channel> {
+        vec![GOAL, DELTA, OCCUPANCY]
+    }
+
+    fn outputs(&self) -> Vec<Channel> {
+        vec![FIELD]
+    }
+
+    fn clients(&self) -> Vec<&'static str> {
+        vec![SNAPSHOT_SERVICE]
+    }
+
+    fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match input {
+            Input::Grid(grid) => {
+                let core = grid
+                    .to_core()
+                    .map_err(|e| StageError::bad_input(OCCUPANCY.name, e))?;
+                self.grids.insert(grid.header.seq, core);
+            }
+            Input::Message { channel, bytes } if channel == GOAL => {
+                let goal =
+                    decode::<Goal>(bytes).map_err(|e| StageError::bad_input(GOAL.name, e))?;
+                self.goal = Some(goal);
+            }
+            Input::Message { channel, bytes } if channel == DELTA => {
+                let batch = decode::<GraphDeltaBatch>(bytes)
+                    .map_err(|e| StageError::bad_input(DELTA.name, e))?;
+                self.batches.insert(batch.frame_seq, batch);
+            }
+            _ => {}
+        }
+        self.try_publish(out)
+    }
+
+    fn tick(&mut self, _now: std::time::Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.try_publish(out)
+    }
+
+    fn peer_restarted(&mut self, peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
+        match peer {
+            "mapping" => self.replica.invalidate(),
+            "sim" => {
+                self.batches.clear();
+                self.grids.clear();
+                self.last = None;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,168 @@
+//! What the stages keep of the channels between messages: a depth frame copied out of
+//! shared memory, a grid converted to core's, and the per-frame join of lock-step mode.
+
+use std::collections::BTreeMap;
+
+use cgfm_agent::AgentObservation;
+use cgfm_agent::planner::Pose2;
+use cgfm_core::camera::PinholeIntrinsics;
+use cgfm_core::detection::Detection;
+use cgfm_core::grid::{OccupancyGrid, TraversableMask};
+use cgfm_wire::sensor::{Odometry, RgbdFrame};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+
+/// A depth frame kept until its detections and odometry arrive.
+pub struct HeldFrame {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub t_world_camera: Isometry3<f64>,
+    pub intrinsics: PinholeIntrinsics,
+    pub depth_m: Vec<f32>,
+}
+
+impl HeldFrame {
+    /// Copies what mapping needs out of a shared-memory frame; an invalid frame (bad
+    /// size, checksum) is an error naming why.
+    pub fn from_wire(frame: &RgbdFrame) -> Result<Self, String> {
+        frame
+            .validate()
+            .map_err(|e| format!("frame {}: {e}", frame.header.seq))?;
+        let h = &frame.header;
+        let [x, y, z] = h.t_world_camera_xyz_m;
+        let [qx, qy, qz, qw] = h.t_world_camera_quat_xyzw;
+        if ![x, y, z, qx, qy, qz, qw].iter().all(|v| v.is_finite()) {
+            return Err(format!("frame {}: pose is not finite", h.seq));
+        }
+        // The quaternion's coordinates travel bit for bit, so this is the sender's pose.
+        let rotation = UnitQuaternion::new_unchecked(Quaternion::new(qw, qx, qy, qz));
+        Ok(Self {
+            seq: h.seq,
+            stamp_ns: h.stamp_ns,
+            t_world_camera: Isometry3::from_parts(Translation3::new(x, y, z), rotation),
+            intrinsics: PinholeIntrinsics {
+                fx: h.intrinsics.fx,
+                fy: h.intrinsics.fy,
+                cx: h.intrinsics.cx,
+                cy: h.intrinsics.cy,
+                width: h.width,
+                height: h.height,
+            },
+            depth_m: frame.depth_used_m().to_vec(),
+        })
+    }
+
+    /// The frame as the agent's logic takes it.
+    pub fn observation<'a>(
+        &'a self,
+        odometry: &Odometry,
+        detections: &'a [Detection],
+    ) -> AgentObservation<'a> {
+        AgentObservation {
+            frame_seq: self.seq,
+            x_m: odometry.x_m,
+            y_m: odometry.y_m,
+            yaw_rad: odometry.yaw_rad,
+            t_world_camera: &self.t_world_camera,
+            intrinsics: &self.intrinsics,
+            depth_m: &self.depth_m,
+            detections,
+        }
+    }
+}
+
+/// The planar pose of an odometry message.
+pub fn pose_of(odometry: &Odometry) -> Pose2 {
+    Pose2 {
+        x_m: odometry.x_m,
+        y_m: odometry.y_m,
+        yaw_rad: odometry.yaw_rad,
+    }
+}
+
+/// A grid received on `map/occupancy` with the mask every stage derives from it.
+pub struct ReceivedGrid {
+    /// The frame the grid is up to date with.
+    pub frame_seq: u64,
+    pub grid: OccupancyGrid,
+    pub mask: TraversableMask,
+}
+
+/// Messages of one kind waiting for the other parts of their frame, by frame sequence.
+pub struct FrameQueue<T> {
+    items: BTreeMap<u64, T>,
+    capacity: usize,
+}
+
+impl<T> FrameQueue<T> {
+    /// Keeps at most `capacity` frames (the oldest go first).
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            items: BTreeMap::new(),
+            capacity: capacity.max(1),
+        }
+    }
+
+    pub fn insert(&mut self, frame_seq: u64, item: T) {
+        self.items.insert(frame_seq, item);
+        while self.items.len() > self.capacity {
+            self.items.pop_first();
+        }
+    }
+
+    pub fn get(&self, frame_seq: u64) -> Option<&T> {
+        self.items.get(&frame_seq)
+    }
+
+    pub fn take(&mut self, frame_seq: u64) -> Option<T> {
+        self.items.remove(&frame_seq)
+    }
+
+    pub fn newest_seq(&self) -> Option<u64> {
+        self.items.last_key_value().map(|(k, _)| *k)
+    }
+
+    /// Drops every frame up to and including `frame_seq`.
+    pub fn drop_through(&mut self, frame_seq: u64) {
+        self.items = self.items.split_off(&(frame_seq + 1));
+    }
+
+    /// Takes every frame, oldest first.
+    pub fn drain_all(&mut self) -> Vec<(u64, T)> {
+        std::mem::take(&mut self.items).into_iter().collect()
+    }
+
+    pub fn clear(&mut self) {
+        self.items.clear();
+    }
+}
+
+/// The agent's goal from a `task/goal` message.
+pub fn agent_goal(spec: &cgfm_wire::task::GoalSpec) -> cgfm_agent::GoalSpec {
+    use cgfm_agent::GoalSpec as AgentGoal;
+    use cgfm_wire::task::GoalSpec as WireGoal;
+    match spec {
+        WireGoal::Category(category) => AgentGoal::Category {
+            category: category.clone(),
+        },
+        WireGoal::Language(description) => AgentGoal::Language {
+            description: description.clone(),
+        },
+        WireGoal::ImageDetections {
+            detections,
+            width_px,
+            height_px,
+        } => AgentGoal::Image {
+            detections: detections.clone(),
+            width_px: *width_px,
+            height_px: *height_px,
+        },
+        WireGoal::Image(_) => {
+            // Pixels would need an image detector in this stage; the simulator sends the
+            // detector's view of the picture instead.
+            tracing::warn!("image goal without detections: treated as an unknown category");
+            AgentGoal::Category {
+                category: "object".to_owned(),
+            }
+        }
+    }
+}

@@ -1,0 +1,369 @@
+//! [`MappingStage`]: occupancy grid and scene graph (DESIGN §2 `mapping`).
+//!
+//! In: `sensor/rgbd`, `perception/detections`, `sensor/odometry`, `reason/verdict`,
+//! `task/goal`. Out: `map/occupancy`, `graph/delta`; serves `graph/snapshot`.
+//! Per frame (once its depth, detections and odometry are there — and in lock-step the
+//! verdicts of the previous frame) it runs [`MapBuilder::observe`] and publishes the grid
+//! and one delta batch. The graph, the grid and the batch sequence are checkpointed, so a
+//! restarted mapping continues the same sequence with nothing lost.
+
+use std::path::PathBuf;
+
+use cgfm_agent::mapping::{MapBuilder, VerdictRecord};
+use cgfm_core::detection::Detection;
+use cgfm_core::graph::SceneGraph;
+use cgfm_core::grid::OccupancyGrid;
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::graph::{DELTA, GraphDeltaBatch, GraphSnapshot, SNAPSHOT_SERVICE, SnapshotRequest};
+use cgfm_wire::map::OCCUPANCY;
+use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
+use cgfm_wire::reason::{VERDICT, Verdict};
+use cgfm_wire::sensor::{ODOMETRY, Odometry, RGBD};
+use cgfm_wire::task::{GOAL, Goal};
+use cgfm_wire::{Channel, decode, encode};
+use serde::{Deserialize, Serialize};
+
+use crate::StagesError;
+use crate::checkpoint::{read_checkpoint, write_checkpoint};
+use crate::frames::{FrameQueue, HeldFrame};
+
+/// How the mapping stage runs.
+#[derive(Clone, Debug, Default)]
+pub struct MappingStageConfig {
+    /// Lock-step: integrate frame N + 1 only after reasoning's verdicts for frame N.
+    pub lockstep: bool,
+    /// Checkpoint graph, grid and sequence here, and reload them on start.
+    pub checkpoint_path: Option<PathBuf>,
+    /// Frames between checkpoints (0: only on shutdown). 1 loses nothing even on SIGKILL.
+    pub checkpoint_every_frames: u32,
+}
+
+/// What the mapping stage checkpoints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MappingCheckpoint {
+    pub episode_id: Option<String>,
+    /// The last batch published (sent again if its frame is).
+    pub last_batch: Option<GraphDeltaBatch>,
+    pub verdicts_through: Option<u64>,
+    pub graph: SceneGraph,
+    pub grid: Option<OccupancyGrid>,
+}
+
+impl MappingCheckpoint {
+    pub fn read(path: &std::path::Path) -> Result<Option<Self>, StagesError> {
+        read_checkpoint(path)
+    }
+}
+
+/// The mapping stage.
+pub struct MappingStage {
+    builder: MapBuilder,
+    config: MappingStageConfig,
+    episode_id: Option<String>,
+    /// The episode the next frame belongs to, if it differs from `episode_id`.
+    next_episode: Option<String>,
+    frames: FrameQueue<HeldFrame>,
+    detections: FrameQueue<Vec<Detection>>,
+    odometry: FrameQueue<Odometry>,
+    verdicts: FrameQueue<Vec<VerdictRecord>>,
+    last_batch: Option<GraphDeltaBatch>,
+    /// The newest frame whose verdicts are recorded.
+    verdicts_through: Option<u64>,
+    frames_since_checkpoint: u32,
+    rejected_frames: u64,
+}
+
+impl MappingStage {
+    /// Builds the stage; with a checkpoint path, what is found there is restored.
+    pub fn new(mut builder: MapBuilder, config: MappingStageConfig) -> Result<Self, StagesError> {
+        let mut episode_id = None;
+        let mut last_batch = None;
+        let mut verdicts_through = None;
+        if let Some(path) = &config.checkpoint_path
+            && let Some(checkpoint) = MappingCheckpoint::read(path)?
+        {
+            tracing::info!(
+                nodes = checkpoint.graph.node_count(),
+                seq = checkpoint.last_batch.as_ref().map(|b| b.seq),
+                "restored the scene graph and grid from {}",
+                path.display()
+            );
+            builder.restore(checkpoint.graph, checkpoint.grid);
+            episode_id = checkpoint.episode_id;
+            last_batch = checkpoint.last_batch;
+            verdicts_through = checkpoint.verdicts_through;
+        }
+        Ok(Self {
+            builder,
+            config,
+            episode_id,
+            next_episode: None,
+            frames: FrameQueue::new(4),
+            detections: FrameQueue::new(16),
+            odometry: FrameQueue::new(16),
+            verdicts: FrameQueue::new(16),
+            last_batch,
+            verdicts_through,
+            frames_since_checkpoint: 0,
+            rejected_frames: 0,
+        })
+    }
+
+    pub fn graph(&self) -> &SceneGraph {
+        self.builder.graph()
+    }
+
+    /// Sequence number of the last batch published.
+    pub fn seq(&self) -> u64 {
+        self.last_batch.as_ref().map_or(0, |b| b.seq)
+    }
+
+    fn last_frame(&self) -> Option<u64> {
+        self.last_batch.as_ref().map(|b| b.frame_seq)
+    }
+
+    /// Writes the checkpoint if a path is configured.
+    pub fn checkpoint(&mut self) -> Result<(), StagesError> {
+        let Some(path) = &self.config.checkpoint_path else {
+            return Ok(());
+        };
+        self.frames_since_checkpoint = 0;
+        write_checkpoint(
+            path,
+            &MappingCheckpoint {
+                episode_id: self.episode_id.clone(),
+                last_batch: self.last_batch.clone(),
+                verdicts_through: self.verdicts_through,
+                graph: self.builder.graph().clone(),
+                grid: self.builder.grid().cloned(),
+            },
+        )
+    }
+
+    fn snapshot(&self) -> GraphSnapshot {
+        GraphSnapshot {
+            seq: self.seq(),
+            frame_seq: self.last_frame(),
+            episode_id: self.episode_id.clone(),
+            graph: self.builder.graph().clone(),
+        }
+    }
+
+    fn publish(&self, batch: &GraphDeltaBatch, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if let Some(grid) = self.builder.grid() {
+            let mut failure = None;
+            out.grid(&mut |wire| {
+                if let Err(e) = wire.fill_from(grid, batch.frame_seq, batch.frame_seq) {
+                    failure = Some(e);
+                }
+            })?;
+            if let Some(e) = failure {
+                return Err(StageError::Failed {
+                    stage: "mapping".to_owned(),
+                    reason: format!("publishing the grid: {e}"),
+                });
+            }
+        }
+        out.message(batch)
+    }
+
+    /// Integrates every frame whose parts are complete, in order.
+    fn try_integrate(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        loop {
+            let Some(seq) = self.next_ready() else {
+                return Ok(());
+            };
+            if self.last_frame() == Some(seq) {
+                // The simulator sent the frame again: its results went missing somewhere.
+                self.frames.take(seq);
+                if let Some(batch) = self.last_batch.clone() {
+                    self.publish(&batch, out)?;
+                }
+                continue;
+            }
+            self.integrate(seq, out)?;
+        }
+    }
+
+    /// The oldest frame (newer than the last one) whose depth, detections and odometry
+    /// are here; in lock-step also the previous frame's verdicts.
+    fn next_ready(&self) -> Option<u64> {
+        let newest = self.frames.newest_seq()?;
+        let last = self.last_frame();
+        // The newest frame: in lock-step the simulator sends one at a time; free-running,
+        // older frames are stale.
+        let seq = newest;
+        if last.is_some_and(|l| seq < l) {
+            return None;
+        }
+        if self.detections.get(seq).is_none() || self.odometry.get(seq).is_none() {
+            return None;
+        }
+        if self.config.lockstep
+            && let Some(l) = last
+            && l != seq
+            && self.verdicts.get(l).is_none()
+        {
+            return None;
+        }
+        Some(seq)
+    }
+
+    fn integrate(&mut self, seq: u64, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let (Some(frame), Some(detections), Some(odometry)) = (
+            self.frames.take(seq),
+            self.detections.take(seq),
+            self.odometry.take(seq),
+        ) else {
+            return Ok(());
+        };
+        let mut verdicts = Vec::new();
+        for (frame_seq, records) in self.verdicts.drain_all() {
+            verdicts.extend(records);
+            self.verdicts_through = Some(frame_seq);
+        }
+        let reset = match self.next_episode.take() {
+            Some(episode) => {
+                let known = self.episode_id.is_some();
+                tracing::info!(episode = %episode, "new episode: a new map and graph");
+                self.builder.reset();
+                self.episode_id = Some(episode);
+                known
+            }
+            None => false,
+        };
+        let update = self
+            .builder
+            .observe(&frame.observation(&odometry, &detections), &verdicts)
+            .map_err(StagesError::from)?;
+        let batch = GraphDeltaBatch {
+            seq: self.seq() + 1,
+            frame_seq: seq,
+            subtask_index: odometry.subtask_index,
+            reset,
+            deltas: update.deltas,
+            assignments: update.assignments,
+            image_width_px: frame.intrinsics.width,
+            image_height_px: frame.intrinsics.height,
+            changed: update.changed,
+            grid_grew: update.grew,
+            node_count: self.builder.graph().node_count() as u64,
+        };
+        self.publish(&batch, out)?;
+        self.last_batch = Some(batch);
+        self.frames.drop_through(seq);
+        self.detections.drop_through(seq);
+        self.odometry.drop_through(seq);
+        self.frames_since_checkpoint += 1;
+        let every = self.config.checkpoint_every_frames;
+        if every > 0 && self.frames_since_checkpoint >= every {
+            self.checkpoint()?;
+        }
+        Ok(())
+    }
+
+    fn bad_input(channel: Channel, reason: String) -> StageError {
+        StageError::bad_input(channel.name, reason)
+    }
+}
+
+impl Drop for MappingStage {
+    fn drop(&mut self) {
+        if let Err(error) = self.checkpoint() {
+            tracing::warn!("checkpoint on shutdown: {error}");
+        }
+    }
+}
+
+impl Stage for MappingStage {
+    fn inputs(&self) -> Vec<Channel> {
+        vec![GOAL, VERDICT, DETECTIONS, ODOMETRY, RGBD]
+    }
+
+    fn outputs(&self) -> Vec<Channel> {
+        vec![OCCUPANCY, DELTA]
+    }
+
+    fn services(&self) -> Vec<&'static str> {
+        vec![SNAPSHOT_SERVICE]
+    }
+
+    fn serve(&mut self, service: &str, request: &[u8]) -> Result<Vec<u8>, StageError> {
+        if service != SNAPSHOT_SERVICE {
+            return Err(StageError::Failed {
+                stage: "mapping".to_owned(),
+                reason: format!("no service `{service}`"),
+            });
+        }
+        let request = decode::<SnapshotRequest>(request)
+            .map_err(|e| StageError::bad_input(SNAPSHOT_SERVICE, e))?;
+        let snapshot = self.snapshot();
+        tracing::info!(
+            requester = request.requester_pid,
+            seq = snapshot.seq,
+            nodes = snapshot.graph.node_count(),
+            "serving a graph snapshot"
+        );
+        encode(&snapshot).map_err(|e| StageError::Failed {
+            stage: "mapping".to_owned(),
+            reason: format!("encoding the snapshot: {e}"),
+        })
+    }
+
+    fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match input {
+            Input::Frame(frame) => match HeldFrame::from_wire(frame) {
+                Ok(held) => self.frames.insert(held.seq, held),
+                Err(reason) => {
+                    self.rejected_frames += 1;
+                    return Err(Self::bad_input(RGBD, reason));
+                }
+            },
+            Input::Grid(_) => {}
+            Input::Message { channel, bytes } if channel == GOAL => {
+                let goal =
+                    decode::<Goal>(bytes).map_err(|e| Self::bad_input(GOAL, e.to_string()))?;
+                if self.episode_id.as_deref() != Some(goal.episode_id.as_str()) {
+                    self.next_episode = Some(goal.episode_id);
+                }
+            }
+            Input::Message { channel, bytes } if channel == DETECTIONS => {
+                let batch = decode::<DetectionBatch>(bytes)
+                    .map_err(|e| Self::bad_input(DETECTIONS, e.to_string()))?;
+                self.detections.insert(batch.frame_seq, batch.detections);
+            }
+            Input::Message { channel, bytes } if channel == ODOMETRY => {
+                let odometry = decode::<Odometry>(bytes)
+                    .map_err(|e| Self::bad_input(ODOMETRY, e.to_string()))?;
+                self.odometry.insert(odometry.frame_seq, odometry);
+            }
+            Input::Message { channel, bytes } if channel == VERDICT => {
+                let verdict = decode::<Verdict>(bytes)
+                    .map_err(|e| Self::bad_input(VERDICT, e.to_string()))?;
+                // A batch sent again after a restart may already be recorded.
+                if self.verdicts_through.is_none_or(|t| verdict.frame_seq > t) {
+                    self.verdicts.insert(verdict.frame_seq, verdict.records);
+                }
+            }
+            Input::Message { .. } => {}
+        }
+        self.try_integrate(out)
+    }
+
+    fn tick(&mut self, _now: std::time::Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.try_integrate(out)
+    }
+
+    /// A restarted simulator numbers frames from scratch; a restarted reasoning sends its
+    /// last verdicts again (see [`crate::ReasoningStage`]).
+    fn peer_restarted(&mut self, peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
+        if peer == "sim" {
+            tracing::info!("simulator restarted: frame sequence numbers reset");
+            self.frames.clear();
+            self.detections.clear();
+            self.odometry.clear();
+            self.verdicts.clear();
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,490 @@
+//! [`ReasoningStage`]: decisions and verification (DESIGN §2 `reasoning`, paper §II-C).
+//!
+//! In: `graph/delta`, `map/occupancy`, `field/frontiers`, `task/goal`, `sensor/odometry`,
+//! `nav/status`. Out: `nav/destination`, `reason/verdict`. Per frame it runs the
+//! [`Navigator`] on its graph replica, the frame's grid and the field stage's field, and
+//! orders the planner: an action, or the next step on a route. When the planner answers
+//! that the route ended, the navigator continues within the same frame (`attempt` + 1).
+//! When the frame is done it sends the frame's verdicts (possibly none) to mapping.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cgfm_agent::AgentConfig;
+use cgfm_agent::mapping::traversable;
+use cgfm_agent::nav::{AgentAction, RouteEnd};
+use cgfm_agent::navigator::{Navigator, StepOutcome, WorldView};
+use cgfm_agent::runner::draw_world;
+use cgfm_core::detection::Detection;
+use cgfm_core::field::SemanticField;
+use cgfm_core::graph::{GoalId, NodeId};
+use cgfm_core::grid::{OccupancyGrid, TraversableMask};
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::field::{FIELD, FieldFrame};
+use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
+use cgfm_wire::map::OCCUPANCY;
+use cgfm_wire::nav::{
+    Action, DESTINATION, NavDestination, NavOrder, NavProgress, NavStatus, STATUS,
+};
+use cgfm_wire::reason::{VERDICT, Verdict};
+use cgfm_wire::sensor::{ODOMETRY, Odometry};
+use cgfm_wire::task::{GOAL, Goal};
+use cgfm_wire::{Channel, decode};
+
+use crate::StagesError;
+use crate::frames::{FrameQueue, agent_goal, pose_of};
+use crate::picture::write_png;
+use crate::replica::{GraphReplica, Received};
+
+/// An order is sent again if the planner has not answered it this long.
+const ORDER_RESEND_AFTER: Duration = Duration::from_millis(1000);
+
+/// How the reasoning stage runs.
+#[derive(Clone, Debug, Default)]
+pub struct ReasoningStageConfig {
+    /// Lock-step: every frame is decided, each with the field of exactly that frame.
+    pub lockstep: bool,
+    /// Write `subtask_<k>.png` (map, field, graph, trajectory) here when a subtask ends.
+    pub pictures_dir: Option<PathBuf>,
+}
+
+/// What the subtask picture is drawn from.
+#[derive(Default)]
+struct PictureState {
+    subtask_index: Option<u32>,
+    trajectory: Vec<[f64; 2]>,
+    grid: Option<OccupancyGrid>,
+    field: Option<SemanticField>,
+    pending: bool,
+}
+
+/// The frame being decided: everything the navigator saw when it started it.
+struct Deciding {
+    frame_seq: u64,
+    subtask_index: u32,
+    attempt: u32,
+    grid: OccupancyGrid,
+    mask: TraversableMask,
+    field: SemanticField,
+    assignments: Vec<(NodeId, Detection)>,
+    image_size_px: (u32, u32),
+    /// The follow order waiting for the planner's answer.
+    waiting: Option<(NavDestination, Duration)>,
+}
+
+struct FrameAssignments {
+    subtask_index: u32,
+    assignments: Vec<(NodeId, Detection)>,
+    image_size_px: (u32, u32),
+}
+
+/// The reasoning stage.
+pub struct ReasoningStage {
+    navigator: Navigator,
+    agent_config: AgentConfig,
+    config: ReasoningStageConfig,
+    replica: GraphReplica,
+    goal: Option<Goal>,
+    active: Option<(String, u32)>,
+    /// Per frame: subtask, detections with their nodes, camera image size.
+    assignments: FrameQueue<FrameAssignments>,
+    grids: FrameQueue<OccupancyGrid>,
+    fields: FrameQueue<FieldFrame>,
+    odometry: FrameQueue<Odometry>,
+    deciding: Option<Deciding>,
+    /// The last frame decided and its last order and verdicts (sent again on restarts).
+    done: Option<(u64, NavDestination, Verdict)>,
+    now: Duration,
+    picture: PictureState,
+    /// Builds a fresh navigator for a new episode.
+    make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
+}
+
+impl ReasoningStage {
+    pub fn new(
+        agent_config: AgentConfig,
+        config: ReasoningStageConfig,
+        mut make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
+    ) -> Result<Self, StagesError> {
+        Ok(Self {
+            navigator: make_navigator()?,
+            agent_config,
+            config,
+            replica: GraphReplica::new(),
+            goal: None,
+            active: None,
+            assignments: FrameQueue::new(64),
+            grids: FrameQueue::new(4),
+            fields: FrameQueue::new(4),
+            odometry: FrameQueue::new(64),
+            deciding: None,
+            done: None,
+            now: Duration::ZERO,
+            picture: PictureState::default(),
+            make_navigator,
+        })
+    }
+
+    pub fn navigator(&self) -> &Navigator {
+        &self.navigator
+    }
+
+    /// Starts the oldest frame that is ready (lock-step) or the newest one (free-running).
+    fn try_start(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if self.deciding.is_some() {
+            return Ok(());
+        }
+        let Some(seq) = self.grids.newest_seq() else {
+            return Ok(());
+        };
+        if self.done.as_ref().is_some_and(|(d, _, _)| seq <= *d) {
+            if let Some((d, order, verdict)) = &self.done
+                && *d == seq
+            {
+                // The frame came again: our order or verdicts went missing.
+                out.message(order)?;
+                out.message(verdict)?;
+            }
+            self.grids.take(seq);
+            return Ok(());
+        }
+        let (Some(frame), Some(odometry)) = (self.assignments.get(seq), self.odometry.get(seq))
+        else {
+            return Ok(());
+        };
+        let subtask_index = frame.subtask_index;
+        let odometry = *odometry;
+        let Some(goal) = self.goal.clone() else {
+            return Ok(());
+        };
+        if goal.subtask_index != subtask_index {
+            return Ok(());
+        }
+        let uses_field = self.navigator.policy().uses_field();
+        let field_frame = self.fields.get(seq);
+        if uses_field && self.config.lockstep && field_frame.is_none() {
+            return Ok(());
+        }
+        let field_frame = field_frame.cloned().or_else(|| {
+            // Free-running: the newest field there is.
+            self.fields
+                .newest_seq()
+                .and_then(|s| self.fields.get(s).cloned())
+        });
+        let (Some(grid), Some(frame)) = (self.grids.take(seq), self.assignments.take(seq)) else {
+            return Ok(());
+        };
+        let FrameAssignments {
+            assignments,
+            image_size_px,
+            ..
+        } = frame;
+        self.grids.drop_through(seq);
+        self.odometry.drop_through(seq);
+        self.fields.drop_through(seq);
+        self.assignments.drop_through(seq);
+
+        let key = (goal.episode_id.clone(), goal.subtask_index);
+        if self.active.as_ref() != Some(&key) {
+            self.write_picture()?;
+            self.picture = PictureState {
+                subtask_index: Some(goal.subtask_index),
+                pending: self.config.pictures_dir.is_some(),
+                ..PictureState::default()
+            };
+            if self
+                .active
+                .as_ref()
+                .is_some_and(|(episode, _)| *episode != goal.episode_id)
+            {
+                self.navigator = (self.make_navigator)().map_err(StageError::from)?;
+            }
+            if self.replica.resyncs > 0 && self.active.is_none() {
+                // Joining an episode under way (a restart: the replica came from a
+                // snapshot): no initial look-around.
+                self.navigator.mark_episode_started();
+            }
+            self.navigator
+                .begin_subtask(
+                    GoalId(u64::from(goal.subtask_index)),
+                    agent_goal(&goal.spec),
+                )
+                .map_err(|e| StageError::from(StagesError::Agent(e)))?;
+            self.active = Some(key);
+        }
+        let field = field_frame
+            .filter(|f| f.has_goal)
+            .and_then(|f| {
+                SemanticField::from_values(self.agent_config.field.clone(), &grid, f.values)
+            })
+            .unwrap_or_else(|| SemanticField::new(self.agent_config.field.clone()));
+        let mask = traversable(&self.agent_config, &grid);
+        self.picture.trajectory.push([odometry.x_m, odometry.y_m]);
+        self.navigator
+            .begin_frame(pose_of(&odometry))
+            .map_err(|e| StageError::from(StagesError::Agent(e)))?;
+        self.deciding = Some(Deciding {
+            frame_seq: seq,
+            subtask_index,
+            attempt: 0,
+            grid,
+            mask,
+            field,
+            assignments,
+            image_size_px,
+            waiting: None,
+        });
+        self.advance(None, out)
+    }
+
+    /// Runs the navigator on the frame being decided (with the planner's answer, if any).
+    fn advance(
+        &mut self,
+        followed: Option<Result<AgentAction, RouteEnd>>,
+        out: &mut dyn Outbox,
+    ) -> Result<(), StageError> {
+        let Some(d) = self.deciding.as_mut() else {
+            return Ok(());
+        };
+        let world = WorldView {
+            graph: self.replica.graph(),
+            grid: Some(&d.grid),
+            mask: Some(&d.mask),
+            assignments: &d.assignments,
+            image_size_px: d.image_size_px,
+        };
+        // After a Moved answer the planner already took the frame's action; after a route
+        // ended, the next order is a further attempt on the same frame.
+        let moved = matches!(followed, Some(Ok(_)));
+        if matches!(followed, Some(Err(_))) {
+            d.attempt += 1;
+        }
+        d.waiting = None;
+        let outcome = match followed {
+            None => self.navigator.step(&world, &mut d.field),
+            Some(followed) => self.navigator.resume(&world, &mut d.field, followed),
+        }
+        .map_err(|e| StageError::from(StagesError::Agent(e)))?;
+        match outcome {
+            StepOutcome::Act(action) => {
+                let order = NavDestination {
+                    frame_seq: d.frame_seq,
+                    attempt: d.attempt,
+                    subtask_index: d.subtask_index,
+                    order: NavOrder::Act(wire_action(action)),
+                };
+                if !moved {
+                    out.message(&order)?;
+                }
+                let verdict = Verdict {
+                    frame_seq: d.frame_seq,
+                    subtask_index: d.subtask_index,
+                    records: self.navigator.end_frame(action),
+                };
+                out.message(&verdict)?;
+                self.done = Some((d.frame_seq, order, verdict));
+                if let Some(d) = self.deciding.take() {
+                    self.picture.grid = Some(d.grid);
+                    self.picture.field = Some(d.field);
+                }
+                if action == AgentAction::Stop {
+                    self.write_picture()?;
+                }
+            }
+            StepOutcome::Follow(route) => {
+                let order = NavDestination {
+                    frame_seq: d.frame_seq,
+                    attempt: d.attempt,
+                    subtask_index: d.subtask_index,
+                    order: NavOrder::Follow {
+                        route_id: route.route_id,
+                        x_m: route.destination_m.0,
+                        y_m: route.destination_m.1,
+                    },
+                };
+                out.message(&order)?;
+                d.waiting = Some((order, self.now));
+            }
+        }
+        Ok(())
+    }
+
+    fn on_status(&mut self, status: NavStatus, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let Some(d) = self.deciding.as_ref() else {
+            return Ok(());
+        };
+        let Some((order, _)) = &d.waiting else {
+            return Ok(());
+        };
+        if status.frame_seq != order.frame_seq || status.attempt != order.attempt {
+            return Ok(()); // an answer to an earlier order
+        }
+        let followed = match status.progress {
+            NavProgress::Moved(action) => Ok(agent_action(action)),
+            NavProgress::Arrived => Err(RouteEnd::Arrived),
+            NavProgress::Unreachable(reason) => Err(RouteEnd::Unreachable(reason)),
+        };
+        self.advance(Some(followed), out)
+    }
+}
+
+impl ReasoningStage {
+    fn write_picture(&mut self) -> Result<(), StagesError> {
+        let (Some(dir), Some(k)) = (&self.config.pictures_dir, self.picture.subtask_index) else {
+            return Ok(());
+        };
+        if !self.picture.pending {
+            return Ok(());
+        }
+        self.picture.pending = false;
+        let query = self.navigator.goal_query();
+        let field = self
+            .navigator
+            .policy()
+            .uses_field()
+            .then_some(self.picture.field.as_ref())
+            .flatten();
+        let canvas = draw_world(
+            self.replica.graph(),
+            self.picture.grid.as_ref(),
+            field,
+            query.as_ref(),
+            &self.picture.trajectory,
+            &[],
+        );
+        write_png(&dir.join(format!("subtask_{k:02}.png")), &canvas)
+    }
+}
+
+impl Drop for ReasoningStage {
+    /// The last subtask may end on the step budget, with no later goal to trigger its
+    /// picture: write it when the stage stops.
+    fn drop(&mut self) {
+        if let Err(error) = self.write_picture() {
+            tracing::warn!("subtask picture: {error}");
+        }
+    }
+}
+
+fn wire_action(action: AgentAction) -> Action {
+    match action {
+        AgentAction::MoveForward => Action::MoveForward,
+        AgentAction::TurnLeft => Action::TurnLeft,
+        AgentAction::TurnRight => Action::TurnRight,
+        AgentAction::Stop => Action::Stop,
+    }
+}
+
+fn agent_action(action: Action) -> AgentAction {
+    match action {
+        Action::MoveForward => AgentAction::MoveForward,
+        Action::TurnLeft => AgentAction::TurnLeft,
+        Action::TurnRight => AgentAction::TurnRight,
+        Action::Stop => AgentAction::Stop,
+    }
+}
+
+impl Stage for ReasoningStage {
+    fn inputs(&self) -> Vec<Channel> {
+        vec![GOAL, DELTA, ODOMETRY, STATUS, FIELD, OCCUPANCY]
+    }
+
+    fn outputs(&self) -> Vec<Channel> {
+        vec![DESTINATION, VERDICT]
+    }
+
+    fn clients(&self) -> Vec<&'static str> {
+        vec![SNAPSHOT_SERVICE]
+    }
+
+    fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match input {
+            Input::Grid(grid) => {
+                let core = grid
+                    .to_core()
+                    .map_err(|e| StageError::bad_input(OCCUPANCY.name, e))?;
+                self.grids.insert(grid.header.seq, core);
+            }
+            Input::Frame(_) => {}
+            Input::Message { channel, bytes } => {
+                if channel == GOAL {
+                    self.goal = Some(
+                        decode::<Goal>(bytes).map_err(|e| StageError::bad_input(GOAL.name, e))?,
+                    );
+                } else if channel == DELTA {
+                    let batch = decode::<GraphDeltaBatch>(bytes)
+                        .map_err(|e| StageError::bad_input(DELTA.name, e))?;
+                    match self.replica.receive(&batch, out, "reasoning")? {
+                        Received::Applied | Received::AlreadyHad => {}
+                        Received::OutOfSync => {
+                            tracing::warn!(seq = batch.seq, "graph replica behind: frame kept");
+                        }
+                    }
+                    if batch.reset {
+                        self.active = None;
+                    }
+                    self.assignments.insert(
+                        batch.frame_seq,
+                        FrameAssignments {
+                            subtask_index: batch.subtask_index,
+                            assignments: batch.assignments,
+                            image_size_px: (batch.image_width_px, batch.image_height_px),
+                        },
+                    );
+                } else if channel == ODOMETRY {
+                    let odometry = decode::<Odometry>(bytes)
+                        .map_err(|e| StageError::bad_input(ODOMETRY.name, e))?;
+                    self.odometry.insert(odometry.frame_seq, odometry);
+                } else if channel == FIELD {
+                    let field = decode::<FieldFrame>(bytes)
+                        .map_err(|e| StageError::bad_input(FIELD.name, e))?;
+                    self.fields.insert(field.frame_seq, field);
+                } else if channel == STATUS {
+                    let status = decode::<NavStatus>(bytes)
+                        .map_err(|e| StageError::bad_input(STATUS.name, e))?;
+                    self.on_status(status, out)?;
+                }
+            }
+        }
+        self.try_start(out)
+    }
+
+    fn tick(&mut self, now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.now = now;
+        if let Some(d) = self.deciding.as_mut()
+            && let Some((order, sent)) = d.waiting.as_mut()
+            && now.saturating_sub(*sent) >= ORDER_RESEND_AFTER
+        {
+            // The planner may have restarted and lost the order.
+            *sent = now;
+            out.message(&*order)?;
+        }
+        self.try_start(out)
+    }
+
+    fn peer_restarted(&mut self, peer: &str, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match peer {
+            "mapping" => {
+                self.replica.invalidate();
+                if let Some((_, _, verdict)) = &self.done {
+                    out.message(verdict)?;
+                }
+            }
+            "planner" => {
+                if let Some((order, _)) = self.deciding.as_ref().and_then(|d| d.waiting.as_ref()) {
+                    out.message(order)?;
+                }
+            }
+            "sim" => {
+                self.grids.clear();
+                self.odometry.clear();
+                self.fields.clear();
+                self.assignments.clear();
+                self.deciding = None;
+                self.done = None;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
