@@ -1,128 +1,177 @@
-//! The lock-step graph survives losing its agent: during an episode the agent stage is
-//! killed with SIGKILL, then restarted through `ctl restart`; each time the launcher
-//! respawns it, it reloads the scene graph and grid from its checkpoint (written every
-//! frame and on shutdown), the simulator re-sends the current goal and frame, and the
-//! episode runs to the end with valid results. The checkpoint's node count never drops.
+//! The lock-step graph survives losing stages mid-episode (issue #8): during one episode
+//! `ctl restart mapping`, then `ctl replace field -- <same binary>`, then kill -9 of
+//! `reasoning`. Mapping reloads graph, grid and delta sequence from its checkpoint
+//! (written every frame); field and reasoning rebuild their replicas from mapping's
+//! snapshot; the simulator re-sends the waiting frame. The episode runs to the end with
+//! valid results, and the graph's node count (mapping's checkpoint and its `graph_nodes`
+//! gauge) never drops.
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-use cgfm_stages::{AgentCheckpoint, EpisodeResult};
+use cgfm_launch::control::StageStatus;
+use cgfm_stages::{EpisodeResult, MappingCheckpoint};
 use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 200;
 
-#[test]
-fn episode_completes_after_agent_kill_and_restart() {
-    let domain = unique_domain("graph-restart");
-    let scratch = Scratch::new(&domain);
-    let result_path = scratch.path("result.json");
-    let checkpoint_path = scratch.path("agent-checkpoint.bin");
-    let mut max_nodes = 0usize;
-    let mut check_nodes = |when: &str| {
-        let nodes = AgentCheckpoint::read(&checkpoint_path)
-            .expect("readable checkpoint")
-            .map_or(0, |c| c.graph.node_count());
-        eprintln!("{when}: checkpoint holds {nodes} nodes");
-        assert!(
-            nodes >= max_nodes,
-            "{when}: node count dropped from {max_nodes} to {nodes}"
-        );
-        max_nodes = nodes;
-    };
-    let graph = scratch.write(
-        "graph.toml",
-        &format!(
-            r#"
+fn stage_toml(name: &str, command: &Path, args: &str) -> String {
+    format!(
+        r#"
 [[stage]]
-name = "sim"
-command = "{sim}"
-args = ["--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{result}"]
-rate_hz = 20
-restart = "on-failure"
-health_timeout_ms = 10000
-startup_timeout_ms = 20000
-
-[[stage]]
-name = "agent"
-command = "{agent}"
-args = ["--checkpoint", "{checkpoint}"]
+name = "{name}"
+command = "{command}"
+args = [{args}]
 rate_hz = 20
 restart = "on-failure"
 restart_delay_ms = 50
 health_timeout_ms = 20000
 startup_timeout_ms = 30000
 "#,
-            sim = binary("cgfm-sim").display(),
-            agent = binary("cgfm-agent-stage").display(),
-            result = result_path.display(),
-            checkpoint = checkpoint_path.display(),
+        command = command.display()
+    )
+}
+
+fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
+    stage
+        .metrics
+        .gauges
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| *v)
+}
+
+#[test]
+fn episode_completes_through_restart_replace_and_kill() {
+    let domain = unique_domain("graph-restart");
+    let scratch = Scratch::new(&domain);
+    let result_path = scratch.path("result.json");
+    let checkpoint_path = scratch.path("mapping-checkpoint.bin");
+    let mut max_nodes = 0usize;
+    let mut check_nodes = |when: &str| {
+        let nodes = MappingCheckpoint::read(&checkpoint_path)
+            .expect("readable checkpoint")
+            .map_or(0, |c| c.graph.node_count());
+        eprintln!("{when}: mapping's checkpoint holds {nodes} nodes");
+        assert!(
+            nodes >= max_nodes,
+            "{when}: node count dropped from {max_nodes} to {nodes}"
+        );
+        max_nodes = nodes;
+    };
+    let mut graph = stage_toml(
+        "sim",
+        &binary("cgfm-sim"),
+        &format!(
+            r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
+            result_path.display()
         ),
     );
+    graph.push_str(&stage_toml(
+        "mapping",
+        &binary("cgfm-mapping"),
+        &format!(r#""--checkpoint", "{}""#, checkpoint_path.display()),
+    ));
+    for (name, bin) in [
+        ("field", "cgfm-field"),
+        ("reasoning", "cgfm-reasoning"),
+        ("planner", "cgfm-planner"),
+    ] {
+        graph.push_str(&stage_toml(name, &binary(bin), ""));
+    }
+    let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
-    let acting = |min_actions: u64| {
-        move |stages: &[cgfm_launch::control::StageStatus]| {
-            stages.iter().any(|s| {
-                s.name == "agent" && s.state == "running" && s.metrics.messages_out >= min_actions
-            })
-        }
-    };
-    launcher.wait_for(Duration::from_secs(30), "the agent acting", acting(20));
-    check_nodes("before kill -9");
-    let first = launcher.stage("agent");
-    let first_pid = first.pid.expect("agent pid");
-
-    let killed = Instant::now();
-    kill_9(first_pid);
-    let stages = launcher.wait_for(
-        Duration::from_secs(30),
-        "the agent respawned after kill -9",
-        |stages| {
-            stages.iter().any(|s| {
-                s.name == "agent"
-                    && s.state == "running"
-                    && s.restarts >= 1
-                    && s.pid.is_some_and(|p| p != first_pid)
-            })
-        },
-    );
-    let respawned_s = killed.elapsed().as_secs_f64();
-    launcher.wait_for(
-        Duration::from_secs(30),
-        "the respawned agent acting",
-        acting(1),
-    );
-    let acting_again_s = killed.elapsed().as_secs_f64();
-    check_nodes("after the respawn");
-    eprintln!(
-        "kill -9 agent: running again after {respawned_s:.2} s, acting again after {acting_again_s:.2} s ({:?})",
+    let planner_out = |stages: &[StageStatus]| {
         stages
             .iter()
-            .find(|s| s.name == "agent")
-            .map(|s| s.restarts)
-    );
+            .find(|s| s.name == "planner")
+            .map_or(0, |s| s.metrics.messages_out)
+    };
+    let mut gauge_max = 0.0f64;
+    let mut check_gauge = |stages: &[StageStatus], when: &str| {
+        if let Some(nodes) = stages
+            .iter()
+            .find(|s| s.name == "mapping" && s.state == "running")
+            .and_then(|s| gauge(s, "graph_nodes"))
+        {
+            assert!(
+                nodes >= gauge_max,
+                "{when}: graph_nodes gauge dropped from {gauge_max} to {nodes}"
+            );
+            gauge_max = nodes;
+        }
+    };
+    let stages = launcher.wait_for(Duration::from_secs(60), "the graph acting", |s| {
+        planner_out(s) >= 30
+    });
+    check_gauge(&stages, "before the restarts");
+    check_nodes("before the restarts");
 
+    // 1. ctl restart mapping.
+    let old = launcher.stage("mapping").pid.expect("mapping pid");
+    let acted = planner_out(&launcher.status());
+    let t = Instant::now();
+    let output = launcher.ctl(&["restart", "mapping"]);
+    assert!(output.status.success(), "ctl restart mapping: {output:?}");
+    let stages = launcher.wait_for(Duration::from_secs(30), "mapping back, graph acting", |s| {
+        s.iter()
+            .any(|m| m.name == "mapping" && m.state == "running" && m.pid != Some(old))
+            && planner_out(s) > acted
+    });
+    eprintln!(
+        "ctl restart mapping: acting again after {:.2} s",
+        t.elapsed().as_secs_f64()
+    );
+    check_gauge(&stages, "after restarting mapping");
+    check_nodes("after restarting mapping");
+
+    // 2. ctl replace field -- <same binary>.
+    let old = launcher.stage("field").pid.expect("field pid");
+    let acted = planner_out(&launcher.status());
+    let t = Instant::now();
+    let field_bin = binary("cgfm-field");
+    let output = launcher.ctl(&["replace", "field", "--", &field_bin.display().to_string()]);
+    assert!(output.status.success(), "ctl replace field: {output:?}");
+    let stages = launcher.wait_for(
+        Duration::from_secs(30),
+        "field replaced, graph acting",
+        |s| {
+            s.iter().any(|m| {
+                m.name == "field" && m.state == "running" && m.pid.is_some_and(|p| p != old)
+            }) && planner_out(s) > acted
+        },
+    );
+    eprintln!(
+        "ctl replace field: acting again after {:.2} s",
+        t.elapsed().as_secs_f64()
+    );
+    check_gauge(&stages, "after replacing field");
+    check_nodes("after replacing field");
+
+    // 3. kill -9 reasoning.
     if !result_path.exists() {
-        let second_pid = launcher.stage("agent").pid.expect("agent pid");
-        let restarted = Instant::now();
-        let output = launcher.ctl(&["restart", "agent"]);
-        assert!(
-            output.status.success(),
-            "ctl restart agent: {}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        launcher.wait_for(Duration::from_secs(30), "the agent restarted", |stages| {
-            stages.iter().any(|s| {
-                s.name == "agent"
-                    && s.state == "running"
-                    && s.pid.is_some_and(|p| p != second_pid)
-                    && s.metrics.messages_out >= 1
+        let old = launcher.stage("reasoning").pid.expect("reasoning pid");
+        let acted = planner_out(&launcher.status());
+        let t = Instant::now();
+        kill_9(old);
+        launcher.wait_for(Duration::from_secs(30), "reasoning respawned", |s| {
+            s.iter().any(|m| {
+                m.name == "reasoning"
+                    && m.state == "running"
+                    && m.restarts >= 1
+                    && m.pid.is_some_and(|p| p != old)
             })
         });
+        let respawned_s = t.elapsed().as_secs_f64();
+        let stages = launcher.wait_for(Duration::from_secs(30), "acting after the kill", |s| {
+            planner_out(s) > acted || result_path.exists()
+        });
         eprintln!(
-            "ctl restart agent: acting again after {:.2} s",
-            restarted.elapsed().as_secs_f64()
+            "kill -9 reasoning: respawned after {respawned_s:.2} s, acting again after {:.2} s",
+            t.elapsed().as_secs_f64()
         );
-        check_nodes("after ctl restart");
+        check_gauge(&stages, "after killing reasoning");
+        check_nodes("after killing reasoning");
     }
 
     let result: EpisodeResult =
@@ -140,11 +189,13 @@ startup_timeout_ms = 30000
     }
     check_nodes("at the end");
     assert!(max_nodes > 0, "the graph has nodes");
-    let sim = launcher.stage("sim");
-    assert_eq!(sim.restarts, 0, "the simulator itself never restarted");
+    assert_eq!(
+        launcher.stage("sim").restarts,
+        0,
+        "the simulator never restarted"
+    );
     eprintln!(
-        "episode completed {:.1} s after the kill; outcomes {:?}",
-        killed.elapsed().as_secs_f64(),
+        "episode completed; outcomes {:?}",
         result
             .outcomes
             .iter()

@@ -157,6 +157,14 @@ impl Stage for FieldStage {
         vec![SNAPSHOT_SERVICE]
     }
 
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("replica_nodes", self.replica.graph().node_count() as f64),
+            ("delta_seq", self.replica.seq() as f64),
+            ("resyncs", self.replica.resyncs as f64),
+        ]
+    }
+
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Grid(grid) => {

@@ -310,6 +310,14 @@ impl Stage for MappingStage {
         })
     }
 
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("graph_nodes", self.builder.graph().node_count() as f64),
+            ("delta_seq", self.seq() as f64),
+            ("rejected_frames", self.rejected_frames as f64),
+        ]
+    }
+
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Frame(frame) => match HeldFrame::from_wire(frame) {

@@ -95,6 +95,8 @@ pub struct ReasoningStage {
     /// The last frame decided and its last order and verdicts (sent again on restarts).
     done: Option<(u64, NavDestination, Verdict)>,
     now: Duration,
+    /// When the last frame was done (verdicts are sent again while no new one comes).
+    done_at: Duration,
     picture: PictureState,
     /// Builds a fresh navigator for a new episode.
     make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
@@ -120,6 +122,7 @@ impl ReasoningStage {
             deciding: None,
             done: None,
             now: Duration::ZERO,
+            done_at: Duration::ZERO,
             picture: PictureState::default(),
             make_navigator,
         })
@@ -283,6 +286,7 @@ impl ReasoningStage {
                 };
                 out.message(&verdict)?;
                 self.done = Some((d.frame_seq, order, verdict));
+                self.done_at = self.now;
                 if let Some(d) = self.deciding.take() {
                     self.picture.grid = Some(d.grid);
                     self.picture.field = Some(d.field);
@@ -397,6 +401,14 @@ impl Stage for ReasoningStage {
         vec![SNAPSHOT_SERVICE]
     }
 
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("replica_nodes", self.replica.graph().node_count() as f64),
+            ("delta_seq", self.replica.seq() as f64),
+            ("resyncs", self.replica.resyncs as f64),
+        ]
+    }
+
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Grid(grid) => {
@@ -451,6 +463,15 @@ impl Stage for ReasoningStage {
 
     fn tick(&mut self, now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
         self.now = now;
+        if self.deciding.is_none()
+            && let Some((_, _, verdict)) = &self.done
+            && now.saturating_sub(self.done_at) >= ORDER_RESEND_AFTER
+        {
+            // No new frame for a while: mapping may have restarted and lost our verdicts
+            // (in lock-step it waits for them). It ignores verdicts it already recorded.
+            self.done_at = now;
+            out.message(verdict)?;
+        }
         if let Some(d) = self.deciding.as_mut()
             && let Some((order, sent)) = d.waiting.as_mut()
             && now.saturating_sub(*sent) >= ORDER_RESEND_AFTER
