@@ -1,6 +1,7 @@
 //! `cgfm`: one command-line tool for the whole stack. Each subcommand lives in its own
 //! module; this file only parses and dispatches.
 
+mod bench_bus;
 mod bench_core;
 mod bench_perception;
 mod bench_render;
@@ -54,6 +55,11 @@ enum BenchCommand {
     Render(bench_render::Args),
     /// Median ms per frame of each configured ONNX model and of the whole perception chain.
     Perception(bench_perception::Args),
+    /// One-way latency of the bus (iceoryx2) and of a Unix socket, per payload size.
+    Bus(bench_bus::Args),
+    /// A subscriber process of `bench bus` (started by it).
+    #[command(hide = true)]
+    BusWorker(bench_bus::WorkerArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -76,6 +82,8 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Core(args)) => bench_core::run(args),
         Command::Bench(BenchCommand::Render(args)) => bench_render::run(args),
         Command::Bench(BenchCommand::Perception(args)) => bench_perception::run(args),
+        Command::Bench(BenchCommand::Bus(args)) => bench_bus::run(args),
+        Command::Bench(BenchCommand::BusWorker(args)) => bench_bus::run_worker(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -20,6 +20,7 @@
 //!   SIGKILLed reader thus costs the writer at most `max_block_ms` per send until the
 //!   launcher removes the dead node's resources.
 
+pub mod bench;
 mod cleanup;
 mod clock;
 mod fixed;
