@@ -677,7 +677,9 @@ impl Renderer {
     }
 
     /// Renders the view from base pose (x, y, yaw) into `image` and `labels` (resized if
-    /// their dimensions differ from the camera's).
+    /// their dimensions differ from the camera's), with the column caster: about three
+    /// times faster than the grid walk and pixel-identical to it in depth, RGB and labels
+    /// on evaluation frames (`column_identity` test).
     pub fn render(
         &self,
         x_m: f64,
@@ -686,7 +688,7 @@ impl Renderer {
         image: &mut RgbdImage,
         labels: &mut LabelImage,
     ) {
-        self.render_with(CastMethod::Grid, x_m, y_m, yaw_rad, image, labels);
+        self.render_with(CastMethod::Columns, x_m, y_m, yaw_rad, image, labels);
     }
 
     pub fn render_with(
@@ -945,5 +947,67 @@ mod tests {
                 (a, b) => panic!("{o:?} {d:?}: {a:?} vs {b:?}"),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod column_identity {
+    use super::*;
+
+    /// Renders many poses of several generated houses at the evaluation's 160 × 120 with the
+    /// column caster and the grid caster and counts pixels whose depth, RGB or label differ.
+    #[test]
+    fn columns_equal_grid_on_evaluation_frames() {
+        let mut differing = [0usize; 3];
+        let mut total = 0usize;
+        for seed in 1..=6u64 {
+            let scene = crate::generate::generate_house(&crate::generate::GeneratorConfig {
+                seed,
+                target_objects: None,
+            });
+            let camera = CameraConfig {
+                width: 160,
+                height: 120,
+                ..CameraConfig::default()
+            };
+            let renderer = Renderer::new(&scene, camera);
+            let (lo, hi) = scene.bounds_m();
+            let (mut a, mut b) = (RgbdImage::new(1, 1), RgbdImage::new(1, 1));
+            let (mut la, mut lb) = (LabelImage::new(1, 1), LabelImage::new(1, 1));
+            for i in 0..60 {
+                let t = f64::from(i) / 60.0;
+                let (x, y, yaw) = (
+                    lo[0] + 0.5 + ((t * 7.3) % 1.0) * (hi[0] - lo[0] - 1.0),
+                    lo[1] + 0.5 + ((t * 3.1) % 1.0) * (hi[1] - lo[1] - 1.0),
+                    t * 37.0,
+                );
+                renderer.render_with(CastMethod::Columns, x, y, yaw, &mut a, &mut la);
+                renderer.render_with(CastMethod::Grid, x, y, yaw, &mut b, &mut lb);
+                total += la.labels.len();
+                differing[0] += a
+                    .depth_m
+                    .iter()
+                    .zip(&b.depth_m)
+                    .filter(|(p, q)| p != q)
+                    .count();
+                differing[1] += a
+                    .rgb
+                    .chunks(3)
+                    .zip(b.rgb.chunks(3))
+                    .filter(|(p, q)| p != q)
+                    .count();
+                differing[2] += la
+                    .labels
+                    .iter()
+                    .zip(&lb.labels)
+                    .filter(|(p, q)| p != q)
+                    .count();
+            }
+        }
+        assert_eq!(
+            differing,
+            [0, 0, 0],
+            "of {total} pixels (depth, rgb, label)"
+        );
     }
 }
