@@ -1,12 +1,20 @@
-//! `cgfm-sim`: the embedded simulator as the graph's robot, for one lock-step episode
-//! (the episode `cgfm eval --episodes 1 --seed S` runs). Writes the scored episode to
-//! `--result` when its last subtask ends.
+//! `cgfm-sim`: the embedded simulator as the graph's robot: the episode
+//! `cgfm eval --episodes 1 --seed S` runs (or `--episodes N` of them back to back, each
+//! in its own house; 0 = endless, for soak runs), in lock-step or free-running. Writes
+//! the scored episode to `--result` when the last one ends, and every episode as one
+//! JSON line to `$CGFM_RUN_DIR/episodes.jsonl`.
 
 use std::path::PathBuf;
 
 use cgfm_stage::StageError;
-use cgfm_stages::{SimStage, SimStageConfig, demo_episode};
+use cgfm_stages::{SimStage, SimStageConfig, demo_episode, demo_episode_at};
 use clap::Parser;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum RunMode {
+    Lockstep,
+    Free,
+}
 
 #[derive(Parser)]
 #[command(
@@ -23,6 +31,13 @@ struct Args {
     /// Step budget per subtask.
     #[arg(long, env = "CGFM_DEMO_MAX_STEPS", default_value_t = 500)]
     max_steps: u32,
+    /// Episodes back to back (0: endless).
+    #[arg(long, env = "CGFM_DEMO_EPISODES", default_value_t = 1)]
+    episodes: usize,
+    /// lockstep: the next frame after each action; free: a frame every tick (the stage's
+    /// rate_hz is the camera rate).
+    #[arg(long, env = "CGFM_MODE", value_enum, default_value = "lockstep")]
+    mode: RunMode,
     /// Where to write the episode's result (JSON) when it ends (default:
     /// $CGFM_RUN_DIR/result.json when CGFM_RUN_DIR is set).
     #[arg(long)]
@@ -32,23 +47,31 @@ struct Args {
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     cgfm_stage::run_main("sim", 20.0, |_| {
-        let demo = demo_episode(
-            args.seed,
-            (args.min_subtasks, args.max_subtasks),
-            args.max_steps,
-        )
-        .map_err(StageError::from)?;
-        SimStage::new(
+        let subtasks = (args.min_subtasks, args.max_subtasks);
+        let demo = demo_episode(args.seed, subtasks, args.max_steps).map_err(StageError::from)?;
+        let run_dir = std::env::var_os("CGFM_RUN_DIR").map(PathBuf::from);
+        let stage = SimStage::new(
             demo.scene,
             demo.episode,
             demo.run.sim,
             SimStageConfig {
-                result_path: args.result.clone().or_else(|| {
-                    std::env::var_os("CGFM_RUN_DIR").map(|d| PathBuf::from(d).join("result.json"))
-                }),
+                result_path: args
+                    .result
+                    .clone()
+                    .or_else(|| run_dir.as_ref().map(|d| d.join("result.json"))),
+                episodes_path: run_dir.as_ref().map(|d| d.join("episodes.jsonl")),
+                free_running: args.mode == RunMode::Free,
                 ..SimStageConfig::default()
             },
         )
-        .map_err(StageError::from)
+        .map_err(StageError::from)?;
+        let (seed, episodes, max_steps) = (args.seed, args.episodes, args.max_steps);
+        Ok(stage.with_next_episodes(Box::new(move |done| {
+            if episodes != 0 && done >= episodes {
+                return Ok(None);
+            }
+            let demo = demo_episode_at(seed, done, subtasks, max_steps)?;
+            Ok(Some((demo.scene, demo.episode, demo.run.sim)))
+        })))
     })
 }

@@ -25,8 +25,19 @@ pub fn demo_episode(
     subtasks: (usize, usize),
     max_steps: u32,
 ) -> Result<DemoEpisode, StagesError> {
-    let scene = generate_house(&seeding::house(seed, 0));
-    let config = seeding::episodes(seed, 0, subtasks, max_steps);
+    demo_episode_at(seed, 0, subtasks, max_steps)
+}
+
+/// Episode `index` of the run `cgfm eval --seed seed` makes (each in its own house): what
+/// the simulator stage runs when it runs several episodes back to back.
+pub fn demo_episode_at(
+    seed: u64,
+    index: usize,
+    subtasks: (usize, usize),
+    max_steps: u32,
+) -> Result<DemoEpisode, StagesError> {
+    let scene = generate_house(&seeding::house(seed, index));
+    let config = seeding::episodes(seed, index, subtasks, max_steps);
     let episode = generate_episodes(&scene, 1, &config)
         .map_err(|e| StagesError::Episode(e.to_string()))?
         .into_iter()

@@ -28,12 +28,12 @@ mod sim_stage;
 
 pub use agent_stage::{AgentCheckpoint, AgentStage, AgentStageConfig};
 pub use checkpoint::{read_checkpoint, write_checkpoint};
-pub use episode::{DemoEpisode, demo_episode};
+pub use episode::{DemoEpisode, demo_episode, demo_episode_at};
 pub use field_stage::FieldStage;
 pub use mapping_stage::{MappingCheckpoint, MappingStage, MappingStageConfig};
 pub use planner_stage::{PlannerStage, PlannerStageConfig};
 pub use reasoning_stage::{ReasoningStage, ReasoningStageConfig};
-pub use sim_stage::{EpisodeResult, SimStage, SimStageConfig};
+pub use sim_stage::{EpisodeResult, NextEpisode, SimStage, SimStageConfig};
 
 /// Why a stage could not be built or stopped working.
 #[derive(Debug, thiserror::Error)]

@@ -42,3 +42,21 @@ pub(crate) fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<(), Stages
     std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)
 }
+
+/// Appends one line to `path` (creating it).
+pub(crate) fn append_line(path: &Path, line: &str) -> Result<(), StagesError> {
+    use std::io::Write;
+    let io = |source: std::io::Error| StagesError::Io {
+        what: format!("appending to {}", path.display()),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(io)?;
+    writeln!(file, "{line}").map_err(io)
+}

@@ -101,6 +101,14 @@ impl PlannerStage {
             }
             return Ok(true);
         }
+        if self
+            .answered
+            .as_ref()
+            .is_some_and(|(last, _, _)| last.subtask_index != order.subtask_index)
+        {
+            // A new subtask: its routes start afresh (as the in-process agent's do).
+            self.planner.clear();
+        }
         let (status, action) = match &order.order {
             NavOrder::Act(action) => (None, Some(*action)),
             NavOrder::Follow { route_id, x_m, y_m } => {

@@ -1,4 +1,7 @@
-//! [`SimStage`]: the simulator as the graph's robot, in lock-step.
+//! [`SimStage`]: the simulator as the graph's robot — in lock-step (the next frame only
+//! after the action for the current one) or free-running (a frame every tick, the newest
+//! action applied) — for one episode or several back to back (a new building each, frame
+//! numbers continuing).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -19,7 +22,7 @@ use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
 use crate::StagesError;
-use crate::picture::write_atomic;
+use crate::picture::{append_line, write_atomic};
 
 /// How the simulator stage runs.
 #[derive(Clone, Debug)]
@@ -27,15 +30,28 @@ pub struct SimStageConfig {
     /// Publish the current goal and frame again if no action for it came this long
     /// (stages that joined late, or a restarted planner, then still get them).
     pub resend_after: Duration,
-    /// Where the episode's result is written when its last subtask ends.
+    /// Where the episode's result is written when its last subtask ends (with several
+    /// episodes: the last one's; every episode is also appended to `episodes_path`).
     pub result_path: Option<PathBuf>,
+    /// One JSON line per finished episode.
+    pub episodes_path: Option<PathBuf>,
+    /// Free-running: render a frame every tick (the camera rate) and apply the newest
+    /// action that arrived since the last one.
+    pub free_running: bool,
 }
+
+/// The next episode after `index` episodes ran: scene, episode and simulator settings,
+/// or `None` when the run is over.
+pub type NextEpisode =
+    Box<dyn FnMut(usize) -> Result<Option<(Scene, Episode, SimConfig)>, StagesError> + Send>;
 
 impl Default for SimStageConfig {
     fn default() -> Self {
         Self {
             resend_after: Duration::from_millis(1000),
             result_path: None,
+            episodes_path: None,
+            free_running: false,
         }
     }
 }
@@ -67,6 +83,14 @@ pub struct SimStage {
     started: bool,
     result: EpisodeResult,
     finished: bool,
+    next_episode: Option<NextEpisode>,
+    episodes_done: usize,
+    /// Added to the simulator's frame numbers: frames count on across episodes.
+    frame_offset: u64,
+    /// Free-running: the newest action not applied yet, and the frame of the last one
+    /// applied.
+    latest_action: Option<NavAction>,
+    acted_frame: Option<u64>,
 }
 
 impl SimStage {
@@ -104,7 +128,62 @@ impl SimStage {
             started: false,
             result,
             finished: false,
+            next_episode: None,
+            episodes_done: 0,
+            frame_offset: 0,
+            latest_action: None,
+            acted_frame: None,
         })
+    }
+
+    /// Runs further episodes after this one, as `next` provides them.
+    pub fn with_next_episodes(mut self, next: NextEpisode) -> Self {
+        self.next_episode = Some(next);
+        self
+    }
+
+    /// The simulator's observation with frame numbers continuing across episodes.
+    fn observe(&mut self) -> Observation {
+        let mut obs = self.sim.observe();
+        obs.frame_seq += self.frame_offset;
+        obs
+    }
+
+    /// Writes the finished episode and starts the next one, if any; false when the run
+    /// is over.
+    fn next_episode(&mut self) -> Result<bool, StageError> {
+        self.episodes_done += 1;
+        if let Some(path) = &self.config.episodes_path {
+            let line = serde_json::to_string(&self.result).map_err(|e| StageError::Failed {
+                stage: "sim".to_owned(),
+                reason: format!("encoding the result: {e}"),
+            })?;
+            append_line(path, &line)?;
+        }
+        let Some(next) = self.next_episode.as_mut() else {
+            return Ok(false);
+        };
+        let Some((scene, episode, sim_config)) = next(self.episodes_done)? else {
+            return Ok(false);
+        };
+        let last_frame = self.observe().frame_seq;
+        let mut sim = Simulator::new(scene.clone(), sim_config).map_err(StagesError::from)?;
+        sim.start_episode(episode.clone())
+            .map_err(StagesError::from)?;
+        tracing::info!(episode = %episode.episode_id, "next episode");
+        self.result = EpisodeResult {
+            episode_id: episode.episode_id.clone(),
+            outcomes: Vec::new(),
+            trajectories: vec![vec![[sim.pose().x_m, sim.pose().y_m]]],
+            viewpoints: vec![episode.viewpoints_m(0)],
+        };
+        self.sim = sim;
+        self.scene = scene;
+        self.episode = episode;
+        self.subtask = 0;
+        self.frame_offset = last_frame + 1;
+        self.goal = Some(self.make_goal()?);
+        Ok(true)
     }
 
     /// Whether the last subtask has ended.
@@ -200,12 +279,26 @@ impl SimStage {
     }
 
     fn on_action(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if self.config.free_running {
+            // Applied at the next tick; only the newest counts.
+            if self
+                .latest_action
+                .is_none_or(|a| action.frame_seq >= a.frame_seq)
+            {
+                self.latest_action = Some(*action);
+            }
+            return Ok(());
+        }
         match &self.pending {
             Some(obs) if obs.frame_seq == action.frame_seq => {}
             // A repeated action for a frame already acted on.
             _ => return Ok(()),
         }
         self.pending = None;
+        self.apply(action, out)
+    }
+
+    fn apply(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
         let sim_action = match action.action {
             Action::MoveForward => cgfm_sim::body::Action::MoveForward,
             Action::TurnLeft => cgfm_sim::body::Action::TurnLeft,
@@ -248,28 +341,36 @@ impl SimStage {
                 "subtask ended"
             );
             if next_goal.is_none() {
-                self.finished = true;
-                self.goal = None;
-                if let Some(path) = &self.config.result_path {
-                    let text = serde_json::to_string_pretty(&self.result).map_err(|e| {
-                        StageError::Failed {
-                            stage: "sim".to_owned(),
-                            reason: format!("encoding the result: {e}"),
-                        }
-                    })?;
-                    write_atomic(path, &text)?;
+                tracing::info!(episode = %self.result.episode_id, "episode finished");
+                let finished_result = self.result.clone();
+                if !self.next_episode()? {
+                    self.finished = true;
+                    self.goal = None;
+                    if let Some(path) = &self.config.result_path {
+                        let text = serde_json::to_string_pretty(&finished_result).map_err(|e| {
+                            StageError::Failed {
+                                stage: "sim".to_owned(),
+                                reason: format!("encoding the result: {e}"),
+                            }
+                        })?;
+                        write_atomic(path, &text)?;
+                    }
+                    return Ok(());
                 }
-                tracing::info!("episode finished");
-                return Ok(());
+            } else {
+                self.subtask += 1;
+                self.goal = Some(self.make_goal()?);
+                self.result.trajectories.push(vec![[pose.x_m, pose.y_m]]);
+                self.result
+                    .viewpoints
+                    .push(self.episode.viewpoints_m(self.subtask));
             }
-            self.subtask += 1;
-            self.goal = Some(self.make_goal()?);
-            self.result.trajectories.push(vec![[pose.x_m, pose.y_m]]);
-            self.result
-                .viewpoints
-                .push(self.episode.viewpoints_m(self.subtask));
         }
-        self.pending = Some(self.sim.observe());
+        if self.config.free_running {
+            // The next frame comes with the next tick.
+            return Ok(());
+        }
+        self.pending = Some(self.observe());
         self.send(out)
     }
 }
@@ -308,7 +409,21 @@ impl Stage for SimStage {
             // Same order as the in-process runner: goal first, then the first frame.
             self.started = true;
             self.goal = Some(self.make_goal()?);
-            self.pending = Some(self.sim.observe());
+            self.pending = Some(self.observe());
+            return self.send(out);
+        }
+        if self.config.free_running {
+            // The camera's rate: a frame every tick, after the newest action.
+            if let Some(action) = self.latest_action.take()
+                && self.acted_frame.is_none_or(|f| action.frame_seq > f)
+            {
+                self.acted_frame = Some(action.frame_seq);
+                self.apply(&action, out)?;
+                if self.finished {
+                    return Ok(());
+                }
+            }
+            self.pending = Some(self.observe());
             return self.send(out);
         }
         if now.saturating_sub(self.last_sent) >= self.config.resend_after {
