@@ -68,6 +68,10 @@ pub struct Args {
     vlm_model: Option<String>,
 }
 
+/// Texts each worker's embedder keeps: a whole run's vocabulary of detection, context
+/// and goal texts fits, so the cache is never emptied mid-run.
+const EMBEDDING_CACHE_TEXTS: usize = 1 << 16;
+
 fn load_scenes(args: &Args) -> anyhow::Result<Vec<Scene>> {
     if args.scenes == "procedural" {
         let n = args.houses.unwrap_or(args.episodes.min(12)).max(1);
@@ -122,18 +126,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         model: args.vlm_model.clone(),
     };
     let started = Instant::now();
-    let embedder = Arc::new(
-        TextEmbedder::new(
-            &ModelPaths::discover().context("finding the text embedder")?,
-            // One text per ONNX Runtime call: an embedding then never depends on which
-            // texts it happened to be batched with, so threads cannot change results.
-            EmbedderOptions {
-                max_batch: 1,
-                ..EmbedderOptions::default()
-            },
-        )
-        .context("loading the text embedder")?,
-    );
+    let threads = args.threads.max(1);
+    let model_paths = ModelPaths::discover().context("finding the text embedder")?;
+    // One embedder (ONNX Runtime session and cache) per worker: a shared session
+    // serialises its calls, and text embedding is about half of an episode's CPU time.
+    let embedders: Vec<Arc<TextEmbedder>> = (0..threads)
+        .map(|_| {
+            TextEmbedder::new(
+                &model_paths,
+                // One text per ONNX Runtime call: an embedding then never depends on
+                // which texts it happened to be batched with, so threads cannot change
+                // results.
+                EmbedderOptions {
+                    max_batch: 1,
+                    cache_capacity: EMBEDDING_CACHE_TEXTS,
+                    ..EmbedderOptions::default()
+                },
+            )
+            .map(Arc::new)
+            .context("loading the text embedder")
+        })
+        .collect::<anyhow::Result<_>>()?;
     let scenes = load_scenes(&args)?;
     let episodes = make_episodes(&args, &scenes)?;
     let subtasks: usize = episodes.iter().map(|(_, e)| e.tasks.len()).sum();
@@ -167,47 +180,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let results: Mutex<Vec<Option<anyhow::Result<Vec<SubtaskResult>>>>> =
         Mutex::new((0..jobs.len()).map(|_| None).collect());
+    // Longest episodes first, so that the workers finish together.
+    let mut schedule: Vec<usize> = (0..episodes.len()).collect();
+    schedule.sort_by_key(|&e| std::cmp::Reverse(episodes[e].1.tasks.len()));
     let next = AtomicUsize::new(0);
     std::thread::scope(|scope| {
-        for _ in 0..args.threads.max(1) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(policy, e)) = jobs.get(i) else {
-                        break;
-                    };
-                    let (scene_index, episode) = &episodes[e];
-                    let result = build_reasoner(reasoner_kind, &vlm_options, config.rule)
-                        .context("setting up the reasoner")
-                        .and_then(|built| {
-                            if let (Some(stats), Ok(mut all)) = (built.vlm_stats, vlm_stats.lock())
-                            {
-                                all.push((policy, stats));
-                            }
-                            run_episode_with(
-                                &scenes[*scene_index],
-                                episode,
-                                policy,
-                                &embedder,
-                                &config,
-                                pictures,
-                                built.reasoner,
-                            )
-                            .map_err(anyhow::Error::from)
-                        })
-                        .with_context(|| {
-                            format!("{} on episode {}", policy.name(), episode.episode_id)
-                        });
-                    if let Ok(mut slots) = results.lock() {
-                        slots[i] = Some(result);
+        for embedder in &embedders {
+            let (jobs, episodes, scenes, config, schedule) =
+                (&jobs, &episodes, &scenes, &config, &schedule);
+            let (results, next, progress, vlm_stats, vlm_options) =
+                (&results, &next, &progress, &vlm_stats, &vlm_options);
+            // A worker takes a whole episode and runs every policy on it in turn: its
+            // embedder's cache then serves the texts the policies share (same house).
+            scope.spawn(move || {
+                while let Some(&e) = schedule.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    for (i, &(policy, _)) in jobs.iter().enumerate().filter(|(_, (_, je))| *je == e)
+                    {
+                        let (scene_index, episode) = &episodes[e];
+                        let result = build_reasoner(reasoner_kind, vlm_options, config.rule)
+                            .context("setting up the reasoner")
+                            .and_then(|built| {
+                                if let (Some(stats), Ok(mut all)) =
+                                    (built.vlm_stats, vlm_stats.lock())
+                                {
+                                    all.push((policy, stats));
+                                }
+                                run_episode_with(
+                                    &scenes[*scene_index],
+                                    episode,
+                                    policy,
+                                    embedder,
+                                    config,
+                                    pictures,
+                                    built.reasoner,
+                                )
+                                .map_err(anyhow::Error::from)
+                            })
+                            .with_context(|| {
+                                format!("{} on episode {}", policy.name(), episode.episode_id)
+                            });
+                        if let Ok(mut slots) = results.lock() {
+                            slots[i] = Some(result);
+                        }
+                        progress.set_message(policy.name());
+                        progress.inc(1);
                     }
-                    progress.set_message(policy.name());
-                    progress.inc(1);
                 }
             });
         }
     });
     progress.finish_and_clear();
+    let (hits, misses) = embedders.iter().fold((0, 0), |(h, m), e| {
+        let stats = e.cache_stats();
+        (h + stats.hits, m + stats.misses)
+    });
+    eprintln!("eval: text embeddings {misses} computed, {hits} from the cache");
     let slots = results
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
@@ -336,4 +363,65 @@ fn write_report(
         }
     }
     write_text(&dir.join("report.md"), &md)
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        eval: Args,
+    }
+
+    fn eval_json(threads: usize, dir: &Path) -> String {
+        let json = dir.join(format!("threads{threads}.json"));
+        let cli = Cli::parse_from([
+            "eval",
+            "--episodes",
+            "2",
+            "--houses",
+            "1",
+            "--seed",
+            "3",
+            "--policy",
+            "all",
+            "--min-subtasks",
+            "2",
+            "--max-subtasks",
+            "2",
+            "--max-steps",
+            "60",
+            "--threads",
+            &threads.to_string(),
+            "--json",
+            json.to_str().expect("utf-8 path"),
+        ]);
+        run(cli.eval).expect("eval runs");
+        std::fs::read_to_string(&json).expect("json written")
+    }
+
+    /// Episodes run on worker threads, each with its own embedder, in any order: the
+    /// summary must not depend on how many workers there were.
+    #[test]
+    fn one_and_two_workers_give_identical_json() {
+        let dir = std::env::temp_dir().join(format!("cgfm-eval-threads-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let one = eval_json(1, &dir);
+        let two = eval_json(2, &dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(one, two);
+        let parsed: serde_json::Value = serde_json::from_str(&one).expect("json");
+        let policies = parsed.as_array().expect("a list with --policy all");
+        assert_eq!(policies.len(), 3);
+        assert!(
+            policies
+                .iter()
+                .all(|p| p["subtasks"].as_u64() == Some(4) && p["episodes"].as_u64() == Some(2)),
+            "{one}"
+        );
+    }
 }

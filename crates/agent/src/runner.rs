@@ -19,6 +19,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::agent::{Agent, AgentConfig, AgentError, AgentObservation};
 use crate::goal::{GoalSpec, Modality};
+use crate::memory::{DecisionRecord, DestinationKind};
 use crate::nav::AgentAction;
 use cgfm_sim::picture::Canvas;
 
@@ -254,6 +255,13 @@ pub fn run_episode_with(
         };
         let picture = pictures.then(|| draw(&agent, &trajectory, &episode.viewpoints_m(subtask)));
         let mut notes = agent.memory().compressed();
+        let explored = exploration_counts(agent.memory().records());
+        if explored.iter().any(|&n| n > 0) {
+            notes.push(format!(
+                "exploration targets: {} by field score, {} nearest (weak field), {} semantic peak",
+                explored[0], explored[1], explored[2]
+            ));
+        }
         notes.push(format!(
             "decisions {}, verifications {}, rejections {}",
             agent.log().decisions,
@@ -280,6 +288,22 @@ pub fn run_episode_with(
         trajectory = vec![[pose.x_m, pose.y_m]];
     }
     Ok(results)
+}
+
+/// Exploration decisions of a subtask by how their target was chosen: [best U(f|q),
+/// nearest frontier because every U was weak (or the policy ignores the field), semantic
+/// peak], read from the decision records' excerpts.
+pub fn exploration_counts(records: &[DecisionRecord]) -> [usize; 3] {
+    let mut counts = [0; 3];
+    for r in records {
+        match r.kind {
+            DestinationKind::Frontier if r.excerpt.contains("BestScore") => counts[0] += 1,
+            DestinationKind::Frontier => counts[1] += 1,
+            DestinationKind::SemanticPeak => counts[2] += 1,
+            DestinationKind::Object | DestinationKind::Image => {}
+        }
+    }
+    counts
 }
 
 /// The subtask picture of an agent: map, field, graph nodes, trajectory, goal points.

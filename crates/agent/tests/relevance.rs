@@ -4,7 +4,9 @@
 
 mod support;
 
-use cgfm_agent::goal::{GoalSpec, goal_feature};
+use cgfm_agent::goal::{
+    BASELINE_QUANTILE, GoalSpec, INDOOR_OBJECT_WORDS, generic_words_baseline, goal_feature,
+};
 use cgfm_core::detection::{Detection, ObservationView};
 use cgfm_core::field::{GoalQuery, relevance};
 use cgfm_core::graph::{GoalId, GraphConfig, SceneGraph};
@@ -80,4 +82,50 @@ fn relevance_subtracts_the_background_baseline() {
         "bathtub relevance {bathtub_relevance}"
     );
     assert!(mug_relevance > 3.0 * bathtub_relevance.max(0.01));
+}
+
+/// The quantile baseline keeps the field selective: for every goal only the few
+/// categories closest to it stay relevant, while the mean over generic words (the old
+/// b(q)) left a large share of all indoor categories relevant.
+#[test]
+fn quantile_baseline_leaves_few_categories_relevant() {
+    let embedder = support::embedder();
+    let vocabulary = embedder
+        .embed_batch(&INDOOR_OBJECT_WORDS)
+        .expect("vocabulary");
+    for goal_text in [
+        "mug",
+        "bed",
+        "potted plant",
+        "the red mug on the counter next to the sink",
+    ] {
+        let goal = goal_feature(
+            &embedder,
+            &GoalSpec::Language {
+                description: goal_text.into(),
+            },
+        )
+        .expect("embed")
+        .expect("feature");
+        let generic = generic_words_baseline(&embedder, &goal.feature).expect("generic");
+        let relevant_share = |baseline: f32| {
+            vocabulary
+                .iter()
+                .filter(|v| cosine_similarity(&goal.feature, v) > baseline)
+                .count() as f32
+                / vocabulary.len() as f32
+        };
+        let (quantile_share, generic_share) =
+            (relevant_share(goal.baseline), relevant_share(generic));
+        assert!(
+            quantile_share <= 1.0 - BASELINE_QUANTILE + 0.02,
+            "{goal_text}: {quantile_share} of the vocabulary above b(q) = {}",
+            goal.baseline
+        );
+        assert!(
+            generic_share >= 0.25 && generic > 0.0 && goal.baseline > generic,
+            "{goal_text}: generic b = {generic} leaves {generic_share}, quantile b = {}",
+            goal.baseline
+        );
+    }
 }
