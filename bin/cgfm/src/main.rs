@@ -7,11 +7,13 @@ mod bench_perception;
 mod bench_render;
 mod ctl;
 mod demo;
+mod drill;
 mod episodes;
 mod eval;
 mod launch;
 mod map;
 mod scene;
+mod soak;
 
 use clap::{Parser, Subcommand};
 
@@ -34,12 +36,16 @@ enum Command {
     Launch(launch::Args),
     /// Talk to a running launcher: status, restart, stop, replace a stage.
     Ctl(ctl::Args),
+    /// Fault drill: kill -9 random stages during an episode; respawn times, node counts, stale resources.
+    Drill(drill::Args),
     /// Inspect ROS map_server maps (PGM + YAML): areas, frontiers, paths.
     Map(map::Args),
     /// Generate, render and import simulator scenes.
     Scene(scene::Args),
     /// Generate GOAT-style lifelong episodes.
     Episodes(episodes::Args),
+    /// Run the demo graph for a long time, episodes back to back; RSS and CPU per stage, plot.
+    Soak(soak::Args),
     /// Run lifelong episodes in-process on the simulator and print SR/SPL per policy.
     Eval(eval::Args),
     /// Benchmarks with a baseline in the same run.
@@ -75,10 +81,12 @@ fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Ctl(args) => ctl::run(args),
+        Command::Drill(args) => drill::run(args),
         Command::Map(args) => map::run(args),
         Command::Scene(args) => scene::run(args),
         Command::Episodes(args) => episodes::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Soak(args) => soak::run(args),
         Command::Bench(BenchCommand::Core(args)) => bench_core::run(args),
         Command::Bench(BenchCommand::Render(args)) => bench_render::run(args),
         Command::Bench(BenchCommand::Perception(args)) => bench_perception::run(args),

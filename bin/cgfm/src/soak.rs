@@ -1,0 +1,658 @@
+//! `cgfm soak`: run the demo graph for a long time, episodes back to back, and sample the
+//! resident memory (VmRSS) and CPU of every stage process and the launcher from /proc.
+//! Writes `soak.json`, `soak.csv` and `soak.png` (RSS over time, one colour per process)
+//! into the run folder and prints start/end/max RSS per stage and the least-squares slope
+//! over the second half of the run, the number that says whether memory is bounded.
+//! See docs/drills.md.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use serde::Serialize;
+
+use crate::drill::{EpisodeEnv, GraphRun, stages};
+
+/// Clock ticks per second of /proc/<pid>/stat times: USER_HZ, 100 in Linux's user ABI.
+const USER_HZ: f64 = 100.0;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The graph to launch.
+    #[arg(long, default_value = "config/sim.toml")]
+    config: PathBuf,
+    #[arg(long, default_value_t = 1800.0)]
+    duration_s: f64,
+    #[arg(long, default_value_t = 5.0)]
+    sample_every_s: f64,
+    /// Seed of the first episode; each relaunch takes the next seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 3)]
+    min_subtasks: usize,
+    #[arg(long, default_value_t = 5)]
+    max_subtasks: usize,
+    #[arg(long, default_value_t = 300)]
+    max_steps: u32,
+    /// Run folder [default: runs/soak].
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Sample {
+    /// Seconds since the soak began.
+    pub t_s: f64,
+    /// Stage name, or `launcher`.
+    pub process: String,
+    pub pid: u32,
+    pub rss_kib: u64,
+    /// CPU time over wall time since the previous sample of the same pid (100 = one core).
+    pub cpu_percent: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ProcessSummary {
+    pub process: String,
+    pub samples: usize,
+    pub start_rss_kib: u64,
+    pub end_rss_kib: u64,
+    pub max_rss_kib: u64,
+    /// Least-squares slope of RSS over the second half of the run.
+    pub slope_kib_per_min: Option<f64>,
+    pub mean_cpu_percent: Option<f64>,
+    /// Distinct pids seen (a restart or relaunch starts a new process).
+    pub pids: usize,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SoakReport {
+    pub config: String,
+    pub duration_s: f64,
+    pub sample_every_s: f64,
+    /// `endless` (CGFM_DEMO_EPISODES=0 kept the simulator running episodes) or
+    /// `relaunch` (the graph ended its episode and was launched again with the next seed).
+    pub episodes_mode: String,
+    /// Episode results written (result.json appearing or being rewritten).
+    pub episodes_completed: u32,
+    pub relaunches: u32,
+    pub summary: Vec<ProcessSummary>,
+    pub samples: Vec<Sample>,
+}
+
+/// VmRSS in KiB and utime+stime in ticks of a live process.
+fn read_proc(pid: u32) -> Option<(u64, u64)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kib = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())?;
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name (which may hold spaces): state is
+    // field 3, utime 14 and stime 15.
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some((rss_kib, utime + stime))
+}
+
+/// Least-squares slope of `points` (x, y); `None` under two distinct x.
+pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
+    let n = points.len() as f64;
+    if points.len() < 2 {
+        return None;
+    }
+    let mean_x = points.iter().map(|p| p.0).sum::<f64>() / n;
+    let mean_y = points.iter().map(|p| p.1).sum::<f64>() / n;
+    let sxx: f64 = points.iter().map(|p| (p.0 - mean_x).powi(2)).sum();
+    let sxy: f64 = points.iter().map(|p| (p.0 - mean_x) * (p.1 - mean_y)).sum();
+    (sxx > 0.0).then(|| sxy / sxx)
+}
+
+pub fn summarize(samples: &[Sample], duration_s: f64) -> Vec<ProcessSummary> {
+    let mut names: Vec<&str> = Vec::new();
+    for s in samples {
+        if !names.contains(&s.process.as_str()) {
+            names.push(&s.process);
+        }
+    }
+    names
+        .into_iter()
+        .filter_map(|name| {
+            let mine: Vec<&Sample> = samples.iter().filter(|s| s.process == name).collect();
+            let first = mine.first()?;
+            let last = mine.last()?;
+            let second_half: Vec<(f64, f64)> = mine
+                .iter()
+                .filter(|s| s.t_s >= duration_s / 2.0)
+                .map(|s| (s.t_s / 60.0, s.rss_kib as f64))
+                .collect();
+            let cpu: Vec<f64> = mine.iter().filter_map(|s| s.cpu_percent).collect();
+            let mut pids: Vec<u32> = mine.iter().map(|s| s.pid).collect();
+            pids.sort_unstable();
+            pids.dedup();
+            Some(ProcessSummary {
+                process: name.to_owned(),
+                samples: mine.len(),
+                start_rss_kib: first.rss_kib,
+                end_rss_kib: last.rss_kib,
+                max_rss_kib: mine.iter().map(|s| s.rss_kib).max().unwrap_or(0),
+                slope_kib_per_min: slope(&second_half),
+                mean_cpu_percent: (!cpu.is_empty())
+                    .then(|| cpu.iter().sum::<f64>() / cpu.len() as f64),
+                pids: pids.len(),
+            })
+        })
+        .collect()
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let duration = Duration::try_from_secs_f64(args.duration_s).context("--duration-s")?;
+    let every = Duration::try_from_secs_f64(args.sample_every_s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .context("--sample-every-s: expected a positive number of seconds")?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/soak"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let domain = format!("soak-{}", std::process::id());
+    let mut seed = args.seed;
+    let launch = |seed: u64| {
+        GraphRun::start(
+            &args.config,
+            &domain,
+            &out.join("graph"),
+            &EpisodeEnv {
+                seed,
+                min_subtasks: args.min_subtasks,
+                max_subtasks: args.max_subtasks,
+                max_steps: args.max_steps,
+            },
+            // Endless episodes where the simulator stage supports it.
+            &[("CGFM_DEMO_EPISODES", "0".to_owned())],
+        )
+    };
+    eprintln!(
+        "soak: {} for {:.0} s, a sample every {:.1} s, run folder {}",
+        args.config.display(),
+        args.duration_s,
+        args.sample_every_s,
+        out.display()
+    );
+    let mut graph = launch(seed)?;
+    graph.wait_all_running(Duration::from_secs(60))?;
+    let started = Instant::now();
+    let mut samples: Vec<Sample> = Vec::new();
+    let mut last_cpu: std::collections::HashMap<u32, (u64, Instant)> = Default::default();
+    let mut episodes_completed = 0u32;
+    // Episodes counted in earlier graphs (relaunch mode), and result files of this one.
+    let mut episodes_before_graph = 0u32;
+    let mut episodes_of_ended_graphs = 0u32;
+    let mut relaunches = 0u32;
+    let mut result_stamp: Option<std::time::SystemTime> = None;
+    // The simulator's messages_out and when it last grew: a finished episode stops it.
+    let mut sim_progress: (u64, Instant) = (0, Instant::now());
+    let mut next_sample = Instant::now();
+    while started.elapsed() < duration {
+        let now = Instant::now();
+        if now < next_sample {
+            std::thread::sleep((next_sample - now).min(Duration::from_millis(200)));
+            continue;
+        }
+        next_sample += every;
+        let t_s = started.elapsed().as_secs_f64();
+        let status = graph.status();
+        let mut processes: Vec<(String, u32)> = vec![("launcher".to_owned(), graph.pid())];
+        if let Some(status) = &status {
+            for s in stages(status) {
+                if let (Some(name), Some(pid)) = (s["name"].as_str(), s["pid"].as_u64()) {
+                    processes.push((name.to_owned(), pid as u32));
+                }
+            }
+        }
+        for (process, pid) in processes {
+            let Some((rss_kib, ticks)) = read_proc(pid) else {
+                continue;
+            };
+            let now = Instant::now();
+            let cpu_percent = last_cpu.get(&pid).map(|(t0, w0)| {
+                let wall = now.duration_since(*w0).as_secs_f64().max(1e-3);
+                (ticks.saturating_sub(*t0) as f64 / USER_HZ) / wall * 100.0
+            });
+            last_cpu.insert(pid, (ticks, now));
+            samples.push(Sample {
+                t_s,
+                process,
+                pid,
+                rss_kib,
+                cpu_percent,
+            });
+        }
+        // Episode bookkeeping: the simulator appends one line per finished episode to
+        // episodes.jsonl (endless mode); a single-episode graph writes result.json.
+        let stamp = std::fs::metadata(graph.run_dir.join("result.json"))
+            .and_then(|m| m.modified())
+            .ok();
+        if stamp.is_some() && stamp != result_stamp {
+            result_stamp = stamp;
+            episodes_of_ended_graphs += 1;
+        }
+        let lines = std::fs::read_to_string(graph.run_dir.join("episodes.jsonl"))
+            .map_or(0, |text| {
+                text.lines().filter(|l| !l.trim().is_empty()).count() as u32
+            });
+        episodes_completed = episodes_before_graph + lines.max(episodes_of_ended_graphs);
+        let sim_out = status
+            .as_ref()
+            .and_then(|s| crate::drill::stage(s, "sim"))
+            .and_then(|s| s["metrics"]["messages_out"].as_u64());
+        if let Some(out) = sim_out
+            && out != sim_progress.0
+        {
+            sim_progress = (out, Instant::now());
+        }
+        let launcher_ended = graph.ensure_alive().is_err();
+        let episode_over =
+            result_stamp.is_some() && sim_progress.1.elapsed() > every.max(Duration::from_secs(5));
+        if launcher_ended || episode_over {
+            // No endless mode here: start the next episode in a new graph.
+            graph.stop(Duration::from_secs(10))?;
+            drop(graph);
+            seed += 1;
+            relaunches += 1;
+            eprintln!("soak: episode over at {t_s:.0} s; relaunching with seed {seed}");
+            graph = launch(seed)?;
+            graph.wait_all_running(Duration::from_secs(60))?;
+            result_stamp = None;
+            episodes_before_graph = episodes_completed;
+            episodes_of_ended_graphs = 0;
+            sim_progress = (0, Instant::now());
+        }
+    }
+    graph.stop(Duration::from_secs(10))?;
+    drop(graph);
+
+    let elapsed_s = started.elapsed().as_secs_f64();
+    let summary = summarize(&samples, elapsed_s);
+    let report = SoakReport {
+        config: args.config.display().to_string(),
+        duration_s: elapsed_s,
+        sample_every_s: args.sample_every_s,
+        episodes_mode: if relaunches == 0 {
+            "endless"
+        } else {
+            "relaunch"
+        }
+        .to_owned(),
+        episodes_completed,
+        relaunches,
+        summary,
+        samples,
+    };
+    write_outputs(&out, &report)?;
+    print_summary(&report);
+    Ok(())
+}
+
+fn write_outputs(out: &Path, report: &SoakReport) -> anyhow::Result<()> {
+    crate::scene::write_text(
+        &out.join("soak.json"),
+        &serde_json::to_string_pretty(report)?,
+    )?;
+    let mut csv = String::from("t_s,process,pid,rss_kib,cpu_percent\n");
+    for s in &report.samples {
+        csv.push_str(&format!(
+            "{:.3},{},{},{},{}\n",
+            s.t_s,
+            s.process,
+            s.pid,
+            s.rss_kib,
+            s.cpu_percent.map_or(String::new(), |c| format!("{c:.2}"))
+        ));
+    }
+    crate::scene::write_text(&out.join("soak.csv"), &csv)?;
+    let names: Vec<&str> = report.summary.iter().map(|s| s.process.as_str()).collect();
+    let series: Vec<Vec<(f64, f64)>> = names
+        .iter()
+        .map(|name| {
+            report
+                .samples
+                .iter()
+                .filter(|s| s.process == *name)
+                .map(|s| (s.t_s / 60.0, s.rss_kib as f64 / 1024.0))
+                .collect()
+        })
+        .collect();
+    let plot = plot::LinePlot {
+        title: "RSS MIB OVER MINUTES",
+        series: names
+            .iter()
+            .copied()
+            .zip(series.iter().map(Vec::as_slice))
+            .collect(),
+    };
+    plot.write_png(&out.join("soak.png"))
+}
+
+fn print_summary(report: &SoakReport) {
+    println!(
+        "soak of {} for {:.0} s: {} episodes completed, mode {} ({} relaunches)",
+        report.config,
+        report.duration_s,
+        report.episodes_completed,
+        report.episodes_mode,
+        report.relaunches
+    );
+    println!(
+        "| process | samples | pids | start RSS MiB | end RSS MiB | max RSS MiB | slope 2nd half KiB/min | mean CPU % |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    let mib = |kib: u64| kib as f64 / 1024.0;
+    for s in &report.summary {
+        println!(
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} |",
+            s.process,
+            s.samples,
+            s.pids,
+            mib(s.start_rss_kib),
+            mib(s.end_rss_kib),
+            mib(s.max_rss_kib),
+            s.slope_kib_per_min
+                .map_or("-".into(), |v| format!("{v:.1}")),
+            s.mean_cpu_percent.map_or("-".into(), |v| format!("{v:.1}"))
+        );
+    }
+}
+
+/// A minimal line plot into a PNG: axes with ticks and numbers, one colour per series,
+/// a legend; text in a 3×5 pixel font scaled up.
+mod plot {
+    use std::path::Path;
+
+    use anyhow::Context;
+
+    const WIDTH: usize = 960;
+    const HEIGHT: usize = 540;
+    const LEFT: usize = 90;
+    const RIGHT: usize = 200;
+    const TOP: usize = 40;
+    const BOTTOM: usize = 60;
+    const SCALE: usize = 2;
+    const COLOURS: [[u8; 3]; 8] = [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [227, 119, 194],
+        [23, 190, 207],
+    ];
+
+    pub struct LinePlot<'a> {
+        pub title: &'a str,
+        pub series: Vec<(&'a str, &'a [(f64, f64)])>,
+    }
+
+    struct Canvas {
+        rgb: Vec<u8>,
+    }
+
+    impl Canvas {
+        fn set(&mut self, x: i64, y: i64, colour: [u8; 3]) {
+            if (0..WIDTH as i64).contains(&x) && (0..HEIGHT as i64).contains(&y) {
+                let i = (y as usize * WIDTH + x as usize) * 3;
+                self.rgb[i..i + 3].copy_from_slice(&colour);
+            }
+        }
+
+        fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), colour: [u8; 3]) {
+            let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
+            for i in 0..=steps {
+                let t = i as f64 / steps as f64;
+                let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
+                // Two pixels thick.
+                self.set(x.round() as i64, y.round() as i64, colour);
+                self.set(x.round() as i64, y.round() as i64 + 1, colour);
+            }
+        }
+
+        fn text(&mut self, x: usize, y: usize, text: &str, colour: [u8; 3]) {
+            for (k, c) in text.chars().enumerate() {
+                let glyph = glyph(c);
+                for (row, bits) in glyph.iter().enumerate() {
+                    for col in 0..3 {
+                        if bits & (0b100 >> col) != 0 {
+                            for dy in 0..SCALE {
+                                for dx in 0..SCALE {
+                                    self.set(
+                                        (x + (k * 4 + col) * SCALE + dx) as i64,
+                                        (y + row * SCALE + dy) as i64,
+                                        colour,
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn text_width(text: &str) -> usize {
+        text.chars().count() * 4 * SCALE
+    }
+
+    /// 3×5 glyphs, one row per entry, bit 2 the left column. Unknown characters are blank.
+    fn glyph(c: char) -> [u8; 5] {
+        match c.to_ascii_uppercase() {
+            '0' => [7, 5, 5, 5, 7],
+            '1' => [2, 6, 2, 2, 7],
+            '2' => [7, 1, 7, 4, 7],
+            '3' => [7, 1, 7, 1, 7],
+            '4' => [5, 5, 7, 1, 1],
+            '5' => [7, 4, 7, 1, 7],
+            '6' => [7, 4, 7, 5, 7],
+            '7' => [7, 1, 1, 1, 1],
+            '8' => [7, 5, 7, 5, 7],
+            '9' => [7, 5, 7, 1, 7],
+            '.' => [0, 0, 0, 0, 2],
+            '-' => [0, 0, 7, 0, 0],
+            '_' => [0, 0, 0, 0, 7],
+            '/' => [1, 1, 2, 4, 4],
+            'A' => [2, 5, 7, 5, 5],
+            'B' => [6, 5, 6, 5, 6],
+            'C' => [7, 4, 4, 4, 7],
+            'D' => [6, 5, 5, 5, 6],
+            'E' => [7, 4, 6, 4, 7],
+            'F' => [7, 4, 6, 4, 4],
+            'G' => [7, 4, 5, 5, 7],
+            'H' => [5, 5, 7, 5, 5],
+            'I' => [7, 2, 2, 2, 7],
+            'J' => [1, 1, 1, 5, 7],
+            'K' => [5, 5, 6, 5, 5],
+            'L' => [4, 4, 4, 4, 7],
+            'M' => [5, 7, 7, 5, 5],
+            'N' => [6, 5, 5, 5, 5],
+            'O' => [7, 5, 5, 5, 7],
+            'P' => [7, 5, 7, 4, 4],
+            'Q' => [7, 5, 5, 7, 1],
+            'R' => [6, 5, 6, 5, 5],
+            'S' => [7, 4, 7, 1, 7],
+            'T' => [7, 2, 2, 2, 2],
+            'U' => [5, 5, 5, 5, 7],
+            'V' => [5, 5, 5, 5, 2],
+            'W' => [5, 5, 7, 7, 5],
+            'X' => [5, 5, 2, 5, 5],
+            'Y' => [5, 5, 2, 2, 2],
+            'Z' => [7, 1, 2, 4, 7],
+            _ => [0; 5],
+        }
+    }
+
+    /// A round tick step giving about `target` ticks over `span`.
+    fn tick_step(span: f64, target: f64) -> f64 {
+        let raw = (span / target).max(f64::MIN_POSITIVE);
+        let magnitude = 10f64.powf(raw.log10().floor());
+        [1.0, 2.0, 5.0, 10.0]
+            .into_iter()
+            .map(|m| m * magnitude)
+            .find(|step| *step >= raw)
+            .unwrap_or(10.0 * magnitude)
+    }
+
+    fn label(value: f64, step: f64) -> String {
+        let decimals = if step >= 1.0 {
+            0
+        } else {
+            (-step.log10().floor()) as usize
+        };
+        format!("{value:.decimals$}")
+    }
+
+    impl LinePlot<'_> {
+        pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
+            let mut canvas = Canvas {
+                rgb: vec![255; WIDTH * HEIGHT * 3],
+            };
+            let points = self.series.iter().flat_map(|(_, s)| s.iter());
+            let (mut x_max, mut y_max) = (0.0f64, 0.0f64);
+            for &(x, y) in points {
+                x_max = x_max.max(x);
+                y_max = y_max.max(y);
+            }
+            let x_max = if x_max > 0.0 { x_max } else { 1.0 };
+            let y_max = if y_max > 0.0 { y_max * 1.05 } else { 1.0 };
+            let (plot_w, plot_h) = (
+                (WIDTH - LEFT - RIGHT) as f64,
+                (HEIGHT - TOP - BOTTOM) as f64,
+            );
+            let to_px = |x: f64, y: f64| {
+                (
+                    LEFT as f64 + x / x_max * plot_w,
+                    (HEIGHT - BOTTOM) as f64 - y / y_max * plot_h,
+                )
+            };
+            let (black, grey) = ([0, 0, 0], [225, 225, 225]);
+            let x_step = tick_step(x_max, 8.0);
+            let mut x = 0.0;
+            while x <= x_max + 1e-9 {
+                let (px, _) = to_px(x, 0.0);
+                canvas.line((px, TOP as f64), (px, (HEIGHT - BOTTOM) as f64), grey);
+                canvas.line(
+                    (px, (HEIGHT - BOTTOM) as f64),
+                    (px, (HEIGHT - BOTTOM + 6) as f64),
+                    black,
+                );
+                let text = label(x, x_step);
+                canvas.text(
+                    (px as usize).saturating_sub(text_width(&text) / 2),
+                    HEIGHT - BOTTOM + 12,
+                    &text,
+                    black,
+                );
+                x += x_step;
+            }
+            let y_step = tick_step(y_max, 6.0);
+            let mut y = 0.0;
+            while y <= y_max + 1e-9 {
+                let (_, py) = to_px(0.0, y);
+                canvas.line((LEFT as f64, py), ((WIDTH - RIGHT) as f64, py), grey);
+                canvas.line(((LEFT - 6) as f64, py), (LEFT as f64, py), black);
+                let text = label(y, y_step);
+                canvas.text(
+                    LEFT.saturating_sub(10 + text_width(&text)),
+                    (py as usize).saturating_sub(5),
+                    &text,
+                    black,
+                );
+                y += y_step;
+            }
+            let origin = to_px(0.0, 0.0);
+            canvas.line(origin, ((WIDTH - RIGHT) as f64, origin.1), black);
+            canvas.line(origin, (origin.0, TOP as f64), black);
+            canvas.text(LEFT, 12, self.title, black);
+            for (i, (name, series)) in self.series.iter().enumerate() {
+                let colour = COLOURS[i % COLOURS.len()];
+                for pair in series.windows(2) {
+                    canvas.line(
+                        to_px(pair[0].0, pair[0].1),
+                        to_px(pair[1].0, pair[1].1),
+                        colour,
+                    );
+                }
+                let legend_y = TOP + 10 + i * 22;
+                let legend_x = WIDTH - RIGHT + 16;
+                canvas.line(
+                    (legend_x as f64, legend_y as f64 + 4.0),
+                    (legend_x as f64 + 20.0, legend_y as f64 + 4.0),
+                    colour,
+                );
+                canvas.text(legend_x + 28, legend_y, name, colour);
+            }
+            let file = std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            let mut encoder =
+                png::Encoder::new(std::io::BufWriter::new(file), WIDTH as u32, HEIGHT as u32);
+            encoder.set_color(png::ColorType::Rgb);
+            encoder.set_depth(png::BitDepth::Eight);
+            let mut writer = encoder
+                .write_header()
+                .with_context(|| format!("writing {}", path.display()))?;
+            writer
+                .write_image_data(&canvas.rgb)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slope_of_a_line_and_of_flat_memory() {
+        let line: Vec<(f64, f64)> = (0..10).map(|i| (i as f64, 3.0 * i as f64 + 7.0)).collect();
+        assert!((slope(&line).expect("slope") - 3.0).abs() < 1e-9);
+        let flat: Vec<(f64, f64)> = (0..10).map(|i| (i as f64, 100.0)).collect();
+        assert_eq!(slope(&flat), Some(0.0));
+        assert_eq!(slope(&[(1.0, 2.0)]), None);
+        assert_eq!(slope(&[(1.0, 2.0), (1.0, 3.0)]), None);
+    }
+
+    #[test]
+    fn summary_takes_the_slope_over_the_second_half_only() {
+        let mut samples = Vec::new();
+        for i in 0..=20 {
+            let t_s = i as f64 * 6.0; // 0..120 s
+            // Grows in the first minute (start-up), flat after.
+            let rss_kib = if t_s < 60.0 { 1000 + i * 100 } else { 2000 };
+            samples.push(Sample {
+                t_s,
+                process: "agent".into(),
+                pid: 7,
+                rss_kib,
+                cpu_percent: Some(50.0),
+            });
+        }
+        let summary = summarize(&samples, 120.0);
+        assert_eq!(summary.len(), 1);
+        let s = &summary[0];
+        assert_eq!(
+            (s.start_rss_kib, s.end_rss_kib, s.max_rss_kib),
+            (1000, 2000, 2000)
+        );
+        assert_eq!(s.slope_kib_per_min, Some(0.0));
+        assert_eq!(s.mean_cpu_percent, Some(50.0));
+        assert_eq!(s.pids, 1);
+    }
+
+    #[test]
+    fn own_process_is_readable_from_proc() {
+        let (rss_kib, _ticks) = read_proc(std::process::id()).expect("/proc/self");
+        assert!(rss_kib > 100, "{rss_kib} KiB");
+    }
+}

@@ -1,0 +1,93 @@
+//! A short `cgfm soak` of the demo graph: every stage and the launcher are sampled about
+//! once a second, the RSS and CPU values are plausible, and soak.json, soak.csv and the
+//! PNG plot agree.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use cgfm_system_tests::{Scratch, binary, unique_domain};
+
+#[test]
+fn short_soak_samples_every_stage() {
+    let scratch = Scratch::new(&unique_domain("soak"));
+    let out = scratch.path("soak");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
+    let output = Command::new(binary("cgfm"))
+        .args(["soak", "--duration-s", "15", "--sample-every-s", "1"])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .env("CGFM_LOG", "warn")
+        .output()
+        .expect("run cgfm soak");
+    eprintln!("{}", String::from_utf8_lossy(&output.stdout));
+    assert!(
+        output.status.success(),
+        "cgfm soak failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("soak.json")).expect("soak.json"))
+            .expect("JSON");
+
+    // Every stage of the graph file, plus the launcher, has a summary.
+    let graph = cgfm_launch::GraphConfig::load(&config).expect("graph file");
+    let summary = report["summary"].as_array().expect("summary");
+    let mut expected: Vec<String> = graph.stages.iter().map(|s| s.name.clone()).collect();
+    expected.push("launcher".into());
+    for name in &expected {
+        let s = summary
+            .iter()
+            .find(|s| s["process"] == name.as_str())
+            .unwrap_or_else(|| panic!("no samples of {name}: {report}"));
+        let samples = s["samples"].as_u64().unwrap_or(0);
+        assert!(
+            (10..=17).contains(&samples),
+            "{name}: {samples} samples in 15 s"
+        );
+        for key in ["start_rss_kib", "end_rss_kib", "max_rss_kib"] {
+            let kib = s[key].as_u64().unwrap_or(0);
+            assert!(
+                (1024..4 * 1024 * 1024).contains(&kib),
+                "{name}: {key} {kib} KiB"
+            );
+        }
+        assert!(s["max_rss_kib"].as_u64() >= s["end_rss_kib"].as_u64());
+        assert!(
+            s["slope_kib_per_min"].as_f64().is_some_and(f64::is_finite),
+            "{s}"
+        );
+    }
+    let samples = report["samples"].as_array().expect("samples");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    for sample in samples {
+        if let Some(cpu) = sample["cpu_percent"].as_f64() {
+            assert!(
+                (0.0..=100.0 * cores + 20.0).contains(&cpu),
+                "implausible CPU {sample}"
+            );
+        }
+        let t_s = sample["t_s"].as_f64().expect("t_s");
+        assert!((0.0..20.0).contains(&t_s), "{sample}");
+    }
+    assert!(
+        samples
+            .iter()
+            .any(|s| s["cpu_percent"].as_f64().is_some_and(|c| c > 0.0)),
+        "some stage used CPU"
+    );
+
+    let csv = std::fs::read_to_string(out.join("soak.csv")).expect("soak.csv");
+    assert_eq!(
+        csv.lines().count(),
+        samples.len() + 1,
+        "one CSV row per sample"
+    );
+    let png = std::fs::read(out.join("soak.png")).expect("soak.png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // IHDR: width and height, big-endian, right after the signature and chunk header.
+    let width = u32::from_be_bytes([png[16], png[17], png[18], png[19]]);
+    let height = u32::from_be_bytes([png[20], png[21], png[22], png[23]]);
+    assert_eq!((width, height), (960, 540));
+}
