@@ -142,20 +142,31 @@ fn graph_status(domain: &str) -> Option<String> {
     match cgfm_launch::control::request(domain, &Request::Status, Duration::from_secs(2)) {
         Ok(Response::Status { stages, .. }) => {
             let mut text = String::from(
-                "| stage | state | pid | restarts | uptime s | heartbeat ms | ticks | in | out |\n|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+                "| stage | state | pid | restarts | uptime s | heartbeat ms | rate Hz | in | out | last latency ms | rejected | gauges |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
             );
             for s in stages {
+                let gauges: Vec<String> = s
+                    .metrics
+                    .gauges
+                    .iter()
+                    .map(|(name, value)| format!("{name} {value}"))
+                    .collect();
                 text.push_str(&format!(
-                    "| {} | {} | {} | {} | {:.1} | {} | {} | {} | {} |\n",
+                    "| {} | {} | {} | {} | {:.1} | {} | {:.1} | {} | {} | {} | {} | {} |\n",
                     s.name,
                     s.state,
                     s.pid.map_or("-".into(), |p| p.to_string()),
                     s.restarts,
                     s.uptime_s.unwrap_or(0.0),
                     s.ms_since_heartbeat.map_or("-".into(), |m| m.to_string()),
-                    s.metrics.ticks,
+                    s.metrics.rate_hz,
                     s.metrics.messages_in,
-                    s.metrics.messages_out
+                    s.metrics.messages_out,
+                    s.metrics
+                        .last_latency_ms
+                        .map_or("-".into(), |l| format!("{l:.2}")),
+                    s.metrics.rejected_inputs,
+                    gauges.join(", ")
                 ));
             }
             Some(text)
