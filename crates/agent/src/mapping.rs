@@ -31,6 +31,10 @@ pub struct MapUpdate {
     pub deltas: Vec<GraphDelta>,
     /// This frame's detections (with features) and the node each one went to.
     pub assignments: Vec<(NodeId, Detection)>,
+    /// Depth pixels not used: NaN or infinite (counted, never written into the grid).
+    pub non_finite_depth_px: u64,
+    /// Detections dropped for a non-finite position or extent.
+    pub rejected_detections: usize,
 }
 
 /// Occupancy grid and scene graph of one robot.
@@ -141,6 +145,7 @@ impl MapBuilder {
             },
         )?;
         update.grew |= report.growth.grew;
+        update.non_finite_depth_px = report.skipped_nan + report.skipped_infinite;
         match self.mask.as_mut() {
             Some(mask) if !update.grew => {
                 mask.update_region(grid, report.changed);
@@ -169,6 +174,7 @@ impl MapBuilder {
             })
             .cloned()
             .collect();
+        update.rejected_detections = obs.detections.len() - detections.len();
         let texts: Vec<String> = detections
             .iter()
             .map(|d| detection_text(&d.category, &d.attributes))

@@ -71,6 +71,8 @@ pub struct MappingStage {
     verdicts_through: Option<u64>,
     frames_since_checkpoint: u32,
     rejected_frames: u64,
+    non_finite_depth_px: u64,
+    rejected_detections: u64,
 }
 
 impl MappingStage {
@@ -106,11 +108,18 @@ impl MappingStage {
             verdicts_through,
             frames_since_checkpoint: 0,
             rejected_frames: 0,
+            non_finite_depth_px: 0,
+            rejected_detections: 0,
         })
     }
 
     pub fn graph(&self) -> &SceneGraph {
         self.builder.graph()
+    }
+
+    /// Stage-specific counters (the heartbeat's gauges).
+    pub fn counters(&self) -> Vec<(&'static str, f64)> {
+        self.gauges()
     }
 
     /// Sequence number of the last batch published.
@@ -236,6 +245,8 @@ impl MappingStage {
             .builder
             .observe(&frame.observation(&odometry, &detections), &verdicts)
             .map_err(StagesError::from)?;
+        self.non_finite_depth_px += update.non_finite_depth_px;
+        self.rejected_detections += update.rejected_detections as u64;
         let batch = GraphDeltaBatch {
             seq: self.seq() + 1,
             frame_seq: seq,
@@ -315,6 +326,8 @@ impl Stage for MappingStage {
             ("graph_nodes", self.builder.graph().node_count() as f64),
             ("delta_seq", self.seq() as f64),
             ("rejected_frames", self.rejected_frames as f64),
+            ("non_finite_depth_px", self.non_finite_depth_px as f64),
+            ("rejected_detections", self.rejected_detections as f64),
         ]
     }
 

@@ -1,0 +1,205 @@
+//! Bad input into the mapping stage (issue #9 item 4): a frame with an impossible size, a
+//! frame whose checksum lies, undecodable messages and detections at NaN positions each
+//! get a typed `BadInput` error or are counted, and the good frames around them are
+//! integrated as if nothing happened. NaN and infinite depth are counted, never written.
+
+use cgfm_agent::mapping::MapBuilder;
+use cgfm_agent::runner::RunConfig;
+use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_stages::{MappingStage, MappingStageConfig, SimStage, SimStageConfig, demo_episode};
+use cgfm_wire::graph::{DELTA, GraphDeltaBatch};
+use cgfm_wire::map::{MAX_CELLS, OccupancyGrid, OccupancyHeader};
+use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
+use cgfm_wire::sensor::{MAX_PIXELS, ODOMETRY, Odometry, RgbdFrame, RgbdHeader};
+use cgfm_wire::{Channel, decode, encode};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Keeps the last frame and every message published.
+struct Recorder {
+    frame: Box<RgbdFrame>,
+    grid: Box<OccupancyGrid>,
+    grids: usize,
+    messages: Vec<(Channel, Vec<u8>)>,
+}
+
+impl Recorder {
+    fn new() -> Self {
+        Self {
+            frame: Box::new(RgbdFrame {
+                header: RgbdHeader::default(),
+                rgb: [0; 3 * MAX_PIXELS],
+                depth_m: [0.0; MAX_PIXELS],
+            }),
+            grid: Box::new(OccupancyGrid {
+                header: OccupancyHeader::default(),
+                cells: [0; MAX_CELLS],
+            }),
+            grids: 0,
+            messages: Vec::new(),
+        }
+    }
+
+    fn take(&mut self, channel: Channel) -> Vec<Vec<u8>> {
+        let (taken, kept) = std::mem::take(&mut self.messages)
+            .into_iter()
+            .partition(|(c, _)| *c == channel);
+        self.messages = kept;
+        taken.into_iter().map(|(_, b)| b).collect()
+    }
+}
+
+impl Outbox for Recorder {
+    fn frame(&mut self, write: &mut dyn FnMut(&mut RgbdFrame)) -> Result<(), StageError> {
+        write(&mut self.frame);
+        Ok(())
+    }
+    fn grid(&mut self, write: &mut dyn FnMut(&mut OccupancyGrid)) -> Result<(), StageError> {
+        write(&mut self.grid);
+        self.grids += 1;
+        Ok(())
+    }
+    fn bytes(&mut self, channel: Channel, bytes: &[u8]) -> Result<(), StageError> {
+        self.messages.push((channel, bytes.to_vec()));
+        Ok(())
+    }
+}
+
+fn message<'a>(channel: Channel, bytes: &'a [u8]) -> Input<'a> {
+    Input::Message { channel, bytes }
+}
+
+fn is_bad_input(result: &Result<(), StageError>) -> bool {
+    matches!(result, Err(StageError::BadInput { .. }))
+}
+
+#[test]
+fn bad_frames_and_messages_are_refused_and_counted_good_ones_integrate() {
+    // Frames are 2 MiB values: build them on a thread with room for them.
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(run)
+        .expect("spawn")
+        .join()
+        .expect("test passed");
+}
+
+fn run() {
+    let embedder = Arc::new(
+        TextEmbedder::new(
+            &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
+            EmbedderOptions {
+                max_batch: 1,
+                ..EmbedderOptions::default()
+            },
+        )
+        .expect("embedder"),
+    );
+    let demo = demo_episode(1, (1, 1), 50).expect("episode");
+    let mut sim = SimStage::new(
+        demo.scene,
+        demo.episode,
+        demo.run.sim,
+        SimStageConfig::default(),
+    )
+    .expect("sim");
+    let mut mapping = MappingStage::new(
+        MapBuilder::new(RunConfig::default().agent, embedder),
+        MappingStageConfig::default(),
+    )
+    .expect("mapping");
+    let mut sim_out = Recorder::new();
+    let mut map_out = Recorder::new();
+    sim.tick(Duration::ZERO, &mut sim_out).expect("first frame");
+    let good = sim_out.frame.header;
+
+    // 1. An impossible size: refused with a typed error, nothing integrated.
+    sim_out.frame.header.width = 100_000;
+    let first = mapping.handle(Input::Frame(&sim_out.frame), &mut map_out);
+    assert!(is_bad_input(&first), "impossible size: {first:?}");
+    assert_eq!(map_out.grids, 0);
+
+    // 2. A checksum that lies (a flipped depth byte after sealing): refused.
+    sim_out.frame.header = good;
+    sim_out.frame.depth_m[10] += 1.0;
+    let result = mapping.handle(Input::Frame(&sim_out.frame), &mut map_out);
+    assert!(is_bad_input(&result), "checksum: {result:?}");
+    sim_out.frame.depth_m[10] -= 1.0;
+
+    // 3. Undecodable messages on every input channel: typed errors.
+    for channel in [
+        DETECTIONS,
+        ODOMETRY,
+        cgfm_wire::reason::VERDICT,
+        cgfm_wire::task::GOAL,
+    ] {
+        let result = mapping.handle(message(channel, &[0xde, 0xad, 0xbe, 0xef]), &mut map_out);
+        assert!(is_bad_input(&result), "{}: {result:?}", channel.name);
+    }
+
+    // 4. The good frame, with NaN and infinite depth in it and one detection at a NaN
+    // position: integrated; the bad pixels and the detection are counted.
+    let n = (good.width * good.height) as usize;
+    for i in (0..n).step_by(7) {
+        sim_out.frame.depth_m[i] = if i % 2 == 0 { f32::NAN } else { f32::INFINITY };
+    }
+    sim_out.frame.seal();
+    let mut detections = DetectionBatch {
+        frame_seq: good.seq,
+        stamp_ns: good.stamp_ns,
+        detections: Vec::new(),
+    };
+    for bytes in sim_out.take(DETECTIONS) {
+        detections = decode(&bytes).expect("detections");
+    }
+    let total = detections.detections.len();
+    assert!(total > 0, "the first view sees objects");
+    detections.detections[0].centroid_world.x = f64::NAN;
+    let bytes = encode(&detections).expect("encode");
+    mapping
+        .handle(message(DETECTIONS, &bytes), &mut map_out)
+        .expect("detections");
+    let odometry: Vec<Odometry> = sim_out
+        .take(ODOMETRY)
+        .iter()
+        .map(|b| decode(b).expect("odometry"))
+        .collect();
+    mapping
+        .handle(
+            message(ODOMETRY, &encode(&odometry[0]).expect("encode")),
+            &mut map_out,
+        )
+        .expect("odometry");
+    mapping
+        .handle(Input::Frame(&sim_out.frame), &mut map_out)
+        .expect("the good frame integrates");
+    assert_eq!(map_out.grids, 1, "one grid published");
+    let batches: Vec<GraphDeltaBatch> = map_out
+        .take(DELTA)
+        .iter()
+        .map(|b| decode(b).expect("batch"))
+        .collect();
+    assert_eq!(batches.len(), 1);
+    assert_eq!(batches[0].seq, 1);
+    assert_eq!(batches[0].assignments.len(), total - 1);
+    assert!(mapping.graph().node_count() > 0);
+    let counters = mapping.counters();
+    let counter = |name: &str| {
+        counters
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| *v)
+            .unwrap_or(-1.0)
+    };
+    assert_eq!(counter("rejected_frames"), 2.0);
+    assert_eq!(counter("rejected_detections"), 1.0);
+    // Mapping reads every second pixel each way (DepthMapConfig::pixel_stride 2).
+    assert!(
+        counter("non_finite_depth_px") >= 0.9 * (n / 28) as f64,
+        "non-finite depth counted: {counters:?}"
+    );
+    // No cell of the grid holds an invalid byte.
+    let grid = map_out.grid.to_core().expect("the published grid is valid");
+    assert!(grid.len() > 0);
+}
