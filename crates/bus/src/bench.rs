@@ -60,7 +60,12 @@ pub fn check_bench_payload(payload: &[u8]) -> Option<(u64, u64, bool)> {
     let seq = u64::from_le_bytes(payload.get(..8)?.try_into().ok()?);
     let stamp_ns = u64::from_le_bytes(payload.get(8..16)?.try_into().ok()?);
     let expected = seq as u8;
-    let intact = payload[BENCH_HEADER_BYTES..].iter().all(|b| *b == expected);
+    // An OR of differences over every byte (no early exit), which the compiler vectorises:
+    // the check costs memory bandwidth, not a branch per byte.
+    let intact = payload[BENCH_HEADER_BYTES..]
+        .iter()
+        .fold(0u8, |diff, b| diff | (b ^ expected))
+        == 0;
     Some((seq, stamp_ns, intact))
 }
 
