@@ -11,6 +11,7 @@ mod metrics;
 mod options;
 mod runtime;
 
+pub use cgfm_bus::monotonic_now_ns;
 pub use metrics::RATE_WINDOW;
 pub use options::StageOptions;
 pub use runtime::{Input, Outbox, Stage, run, run_main};

@@ -333,6 +333,7 @@ impl Stage for AgentStage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::picture::write_bytes_atomic;
 
     #[test]
     fn checkpoint_read_is_none_when_missing_and_an_error_on_garbage() {

@@ -12,7 +12,7 @@ use cgfm_agent::field_tracker::FieldTracker;
 use cgfm_agent::goal::goal_feature;
 use cgfm_core::field::{FieldConfig, GoalQuery};
 use cgfm_core::graph::GoalId;
-use cgfm_core::grid::OccupancyGrid;
+use cgfm_core::grid::{CellRect, OccupancyGrid};
 use cgfm_embed::TextEmbedder;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::field::{FIELD, FieldFrame};
@@ -23,6 +23,7 @@ use cgfm_wire::{Channel, decode};
 
 use crate::StagesError;
 use crate::frames::{FrameQueue, agent_goal};
+use crate::latency::LatencyWindow;
 use crate::replica::{GraphReplica, Received};
 
 /// The field stage.
@@ -37,6 +38,12 @@ pub struct FieldStage {
     batches: FrameQueue<GraphDeltaBatch>,
     last: Option<FieldFrame>,
     published: u64,
+    /// Batches superseded by a newer one before their field was computed.
+    skipped_batches: u64,
+    latency: LatencyWindow,
+    /// Cells changed (and growth) by batches applied since the last field.
+    pending_changed: CellRect,
+    pending_grew: bool,
 }
 
 impl FieldStage {
@@ -51,12 +58,19 @@ impl FieldStage {
             batches: FrameQueue::new(64),
             last: None,
             published: 0,
+            skipped_batches: 0,
+            latency: LatencyWindow::default(),
+            pending_changed: CellRect::EMPTY,
+            pending_grew: false,
         }
     }
 
     /// Processes every frame whose batch and grid are both here, oldest first.
     fn try_publish(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
         while let Some(seq) = self.next_ready() {
+            // Older batches waiting behind the newest are superseded (free-running): their
+            // deltas and changed cells are in the replica and the pending change already.
+            self.skipped_batches += self.batches.len().saturating_sub(1) as u64;
             let (Some(batch), Some(grid)) = (self.batches.take(seq), self.grids.take(seq)) else {
                 return Ok(());
             };
@@ -64,6 +78,31 @@ impl FieldStage {
             self.batches.drop_through(seq);
             self.grids.drop_through(seq);
         }
+        Ok(())
+    }
+
+    /// Applies a batch to the replica at once (every batch, in order); the field follows
+    /// for the newest frame.
+    fn on_batch(&mut self, batch: GraphDeltaBatch, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let repeated = self
+            .last
+            .as_ref()
+            .is_some_and(|l| l.frame_seq == batch.frame_seq);
+        if !repeated {
+            match self.replica.receive(&batch, out, "field")? {
+                Received::Applied | Received::AlreadyHad => {}
+                Received::OutOfSync => {
+                    tracing::warn!(seq = batch.seq, "graph replica behind: field may lag");
+                }
+            }
+            if batch.reset {
+                self.tracker.reset();
+                self.active = None;
+            }
+            self.pending_changed = self.pending_changed.union(batch.changed);
+            self.pending_grew |= batch.grid_grew;
+        }
+        self.batches.insert(batch.frame_seq, batch);
         Ok(())
     }
 
@@ -92,14 +131,6 @@ impl FieldStage {
             }
             return Ok(());
         }
-        match self.replica.receive(batch, out, "field")? {
-            Received::Applied | Received::AlreadyHad => {}
-            Received::OutOfSync => return Ok(()),
-        }
-        if batch.reset {
-            self.tracker.reset();
-            self.active = None;
-        }
         let Some(goal) = self.goal.clone() else {
             return Ok(());
         };
@@ -115,8 +146,11 @@ impl FieldStage {
             }));
             self.active = Some(key);
         }
-        self.tracker
-            .observe(self.replica.graph(), batch.changed, batch.grid_grew);
+        self.tracker.observe(
+            self.replica.graph(),
+            std::mem::replace(&mut self.pending_changed, CellRect::EMPTY),
+            std::mem::take(&mut self.pending_grew),
+        );
         let has_goal = self.tracker.query().is_some();
         let field = self.tracker.sync(grid);
         let values = if has_goal && field.dimensions() == Some((grid.width(), grid.height())) {
@@ -126,6 +160,7 @@ impl FieldStage {
         };
         let frame = FieldFrame {
             frame_seq: batch.frame_seq,
+            stamp_ns: batch.stamp_ns,
             subtask_index: batch.subtask_index,
             delta_seq: self.replica.seq(),
             has_goal,
@@ -138,6 +173,7 @@ impl FieldStage {
             peak: field.peak().map(|(c, v)| (c.col, c.row, v)),
         };
         out.message(&frame)?;
+        self.latency.record(frame.stamp_ns);
         self.published += 1;
         self.last = Some(frame);
         Ok(())
@@ -162,7 +198,11 @@ impl Stage for FieldStage {
             ("replica_nodes", self.replica.graph().node_count() as f64),
             ("delta_seq", self.replica.seq() as f64),
             ("resyncs", self.replica.resyncs as f64),
+            ("skipped_batches", self.skipped_batches as f64),
         ]
+        .into_iter()
+        .chain(self.latency.gauges())
+        .collect()
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
@@ -181,7 +221,7 @@ impl Stage for FieldStage {
             Input::Message { channel, bytes } if channel == DELTA => {
                 let batch = decode::<GraphDeltaBatch>(bytes)
                     .map_err(|e| StageError::bad_input(DELTA.name, e))?;
-                self.batches.insert(batch.frame_seq, batch);
+                self.on_batch(batch, out)?;
             }
             _ => {}
         }

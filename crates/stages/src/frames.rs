@@ -109,6 +109,14 @@ impl<T> FrameQueue<T> {
         }
     }
 
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
     pub fn get(&self, frame_seq: u64) -> Option<&T> {
         self.items.get(&frame_seq)
     }

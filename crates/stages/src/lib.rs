@@ -19,6 +19,7 @@ mod checkpoint;
 mod episode;
 mod field_stage;
 pub mod frames;
+pub mod latency;
 mod mapping_stage;
 mod picture;
 mod planner_stage;

@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::StagesError;
 use crate::checkpoint::{read_checkpoint, write_checkpoint};
 use crate::frames::{FrameQueue, HeldFrame};
+use crate::latency::LatencyWindow;
 
 /// How the mapping stage runs.
 #[derive(Clone, Debug, Default)]
@@ -73,6 +74,9 @@ pub struct MappingStage {
     rejected_frames: u64,
     non_finite_depth_px: u64,
     rejected_detections: u64,
+    /// Frames superseded before they could be integrated (free-running).
+    skipped_frames: u64,
+    latency: LatencyWindow,
 }
 
 impl MappingStage {
@@ -110,6 +114,8 @@ impl MappingStage {
             rejected_frames: 0,
             non_finite_depth_px: 0,
             rejected_detections: 0,
+            skipped_frames: 0,
+            latency: LatencyWindow::default(),
         })
     }
 
@@ -250,6 +256,7 @@ impl MappingStage {
         let batch = GraphDeltaBatch {
             seq: self.seq() + 1,
             frame_seq: seq,
+            stamp_ns: frame.stamp_ns,
             subtask_index: odometry.subtask_index,
             reset,
             deltas: update.deltas,
@@ -261,6 +268,10 @@ impl MappingStage {
             node_count: self.builder.graph().node_count() as u64,
         };
         self.publish(&batch, out)?;
+        self.latency.record(batch.stamp_ns);
+        if let Some(last) = self.last_frame() {
+            self.skipped_frames += seq.saturating_sub(last + 1);
+        }
         self.last_batch = Some(batch);
         self.frames.drop_through(seq);
         self.detections.drop_through(seq);
@@ -328,7 +339,11 @@ impl Stage for MappingStage {
             ("rejected_frames", self.rejected_frames as f64),
             ("non_finite_depth_px", self.non_finite_depth_px as f64),
             ("rejected_detections", self.rejected_detections as f64),
+            ("skipped_frames", self.skipped_frames as f64),
         ]
+        .into_iter()
+        .chain(self.latency.gauges())
+        .collect()
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

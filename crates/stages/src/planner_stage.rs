@@ -22,6 +22,7 @@ use cgfm_wire::sensor::{ODOMETRY, Odometry};
 use cgfm_wire::{Channel, decode};
 
 use crate::frames::{FrameQueue, pose_of};
+use crate::latency::LatencyWindow;
 
 /// How the planner stage runs.
 #[derive(Clone, Debug, Default)]
@@ -44,6 +45,8 @@ pub struct PlannerStage {
     answered: Option<(NavDestination, Option<NavStatus>, Option<NavAction>)>,
     geometry: Option<(f64, f64, u32, u32)>,
     action_seq: u64,
+    /// Frame → action.
+    latency: LatencyWindow,
 }
 
 impl PlannerStage {
@@ -58,6 +61,7 @@ impl PlannerStage {
             answered: None,
             geometry: None,
             action_seq: 0,
+            latency: LatencyWindow::default(),
         }
     }
 
@@ -155,6 +159,7 @@ impl PlannerStage {
         }
         if let Some(action) = &action {
             out.message(action)?;
+            self.latency.record(order.stamp_ns);
         }
         self.answered = Some((order.clone(), status, action));
         Ok(true)
@@ -177,6 +182,10 @@ impl Stage for PlannerStage {
 
     fn outputs(&self) -> Vec<Channel> {
         vec![ACTION, STATUS]
+    }
+
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        self.latency.gauges()
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

@@ -33,6 +33,7 @@ use cgfm_wire::{Channel, decode};
 
 use crate::StagesError;
 use crate::frames::{FrameQueue, agent_goal, pose_of};
+use crate::latency::LatencyWindow;
 use crate::picture::write_png;
 use crate::replica::{GraphReplica, Received};
 
@@ -61,6 +62,7 @@ struct PictureState {
 /// The frame being decided: everything the navigator saw when it started it.
 struct Deciding {
     frame_seq: u64,
+    stamp_ns: u64,
     subtask_index: u32,
     attempt: u32,
     grid: OccupancyGrid,
@@ -73,6 +75,7 @@ struct Deciding {
 }
 
 struct FrameAssignments {
+    stamp_ns: u64,
     subtask_index: u32,
     assignments: Vec<(NodeId, Detection)>,
     image_size_px: (u32, u32),
@@ -98,6 +101,10 @@ pub struct ReasoningStage {
     /// When the last frame was done (verdicts are sent again while no new one comes).
     done_at: Duration,
     picture: PictureState,
+    /// Frame → first order of the frame.
+    latency: LatencyWindow,
+    /// Frames superseded before they were decided (free-running).
+    skipped_frames: u64,
     /// Builds a fresh navigator for a new episode.
     make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
 }
@@ -124,6 +131,8 @@ impl ReasoningStage {
             now: Duration::ZERO,
             done_at: Duration::ZERO,
             picture: PictureState::default(),
+            latency: LatencyWindow::default(),
+            skipped_frames: 0,
             make_navigator,
         })
     }
@@ -180,8 +189,12 @@ impl ReasoningStage {
         let FrameAssignments {
             assignments,
             image_size_px,
+            stamp_ns,
             ..
         } = frame;
+        if let Some((last, _, _)) = &self.done {
+            self.skipped_frames += seq.saturating_sub(last + 1);
+        }
         self.grids.drop_through(seq);
         self.odometry.drop_through(seq);
         self.fields.drop_through(seq);
@@ -228,6 +241,7 @@ impl ReasoningStage {
             .map_err(|e| StageError::from(StagesError::Agent(e)))?;
         self.deciding = Some(Deciding {
             frame_seq: seq,
+            stamp_ns,
             subtask_index,
             attempt: 0,
             grid,
@@ -263,15 +277,20 @@ impl ReasoningStage {
             d.attempt += 1;
         }
         d.waiting = None;
+        let first_order = followed.is_none();
         let outcome = match followed {
             None => self.navigator.step(&world, &mut d.field),
             Some(followed) => self.navigator.resume(&world, &mut d.field, followed),
         }
         .map_err(|e| StageError::from(StagesError::Agent(e)))?;
+        if first_order {
+            self.latency.record(d.stamp_ns);
+        }
         match outcome {
             StepOutcome::Act(action) => {
                 let order = NavDestination {
                     frame_seq: d.frame_seq,
+                    stamp_ns: d.stamp_ns,
                     attempt: d.attempt,
                     subtask_index: d.subtask_index,
                     order: NavOrder::Act(wire_action(action)),
@@ -298,6 +317,7 @@ impl ReasoningStage {
             StepOutcome::Follow(route) => {
                 let order = NavDestination {
                     frame_seq: d.frame_seq,
+                    stamp_ns: d.stamp_ns,
                     attempt: d.attempt,
                     subtask_index: d.subtask_index,
                     order: NavOrder::Follow {
@@ -406,7 +426,11 @@ impl Stage for ReasoningStage {
             ("replica_nodes", self.replica.graph().node_count() as f64),
             ("delta_seq", self.replica.seq() as f64),
             ("resyncs", self.replica.resyncs as f64),
+            ("skipped_frames", self.skipped_frames as f64),
         ]
+        .into_iter()
+        .chain(self.latency.gauges())
+        .collect()
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
@@ -438,6 +462,7 @@ impl Stage for ReasoningStage {
                     self.assignments.insert(
                         batch.frame_seq,
                         FrameAssignments {
+                            stamp_ns: batch.stamp_ns,
                             subtask_index: batch.subtask_index,
                             assignments: batch.assignments,
                             image_size_px: (batch.image_width_px, batch.image_height_px),

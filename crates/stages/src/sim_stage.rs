@@ -243,9 +243,10 @@ impl SimStage {
         let Some(obs) = &self.pending else {
             return Ok(());
         };
+        let stamp_ns = cgfm_stage::monotonic_now_ns();
         out.message(&DetectionBatch {
             frame_seq: obs.frame_seq,
-            stamp_ns: obs.frame_seq,
+            stamp_ns,
             detections: obs.detections.clone(),
         })?;
         out.message(&Odometry {
@@ -258,8 +259,9 @@ impl SimStage {
         out.frame(&mut |frame| {
             let h = &mut frame.header;
             h.seq = obs.frame_seq;
-            // Lock-step time: one tick per frame, so the graph's stamps are reproducible.
-            h.stamp_ns = obs.frame_seq;
+            // The clock every stage measures end-to-end latency against; no stage's
+            // decisions read it, so lock-step results stay reproducible.
+            h.stamp_ns = stamp_ns;
             let t = obs.t_world_camera.translation.vector;
             h.t_world_camera_xyz_m = [t.x, t.y, t.z];
             let q = obs.t_world_camera.rotation.quaternion().coords;

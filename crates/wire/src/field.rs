@@ -18,6 +18,8 @@ pub const FIELD: Channel = Channel {
 pub struct FieldFrame {
     /// The frame whose graph and grid the field is up to date with.
     pub frame_seq: u64,
+    /// The frame's stamp (CLOCK_MONOTONIC ns), for end-to-end latency.
+    pub stamp_ns: u64,
     pub subtask_index: u32,
     /// The graph delta batch it includes.
     pub delta_seq: u64,

@@ -28,6 +28,8 @@ pub struct GraphDeltaBatch {
     pub seq: u64,
     /// Sequence number of the frame whose processing produced the deltas.
     pub frame_seq: u64,
+    /// The frame's stamp (CLOCK_MONOTONIC ns), for end-to-end latency.
+    pub stamp_ns: u64,
     pub subtask_index: u32,
     /// Clear the replica before applying `deltas` (a new episode in a new building).
     pub reset: bool,

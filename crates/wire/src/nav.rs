@@ -82,6 +82,8 @@ pub enum NavOrder {
 pub struct NavDestination {
     /// The frame the order is for.
     pub frame_seq: u64,
+    /// The frame's stamp (CLOCK_MONOTONIC ns), for end-to-end latency.
+    pub stamp_ns: u64,
     /// 0 for the frame's first order, +1 after each route that ended within the frame.
     pub attempt: u32,
     pub subtask_index: u32,

@@ -70,6 +70,7 @@ fn field_frame() -> impl Strategy<Value = FieldFrame> {
     (1u32..6, 1u32..6, any::<u64>(), any::<bool>()).prop_flat_map(|(w, h, seq, has_goal)| {
         prop::collection::vec(0f32..1.0, (w * h) as usize).prop_map(move |values| FieldFrame {
             frame_seq: seq,
+            stamp_ns: seq.wrapping_mul(33_000_000),
             subtask_index: 1,
             delta_seq: seq / 2,
             has_goal,
