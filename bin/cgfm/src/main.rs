@@ -4,6 +4,7 @@
 mod bench_bus;
 mod bench_core;
 mod bench_perception;
+mod bench_pipeline;
 mod bench_render;
 mod ctl;
 mod demo;
@@ -63,6 +64,9 @@ enum BenchCommand {
     Perception(bench_perception::Args),
     /// One-way latency of the bus (iceoryx2) and of a Unix socket, per payload size.
     Bus(bench_bus::Args),
+    /// The launched graph free-running on the simulator: end-to-end latency per stage,
+    /// skipped inputs, CPU and RSS, optionally under a CPU hog.
+    Pipeline(bench_pipeline::Args),
     /// A subscriber process of `bench bus` (started by it).
     #[command(hide = true)]
     BusWorker(bench_bus::WorkerArgs),
@@ -91,6 +95,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Render(args)) => bench_render::run(args),
         Command::Bench(BenchCommand::Perception(args)) => bench_perception::run(args),
         Command::Bench(BenchCommand::Bus(args)) => bench_bus::run(args),
+        Command::Bench(BenchCommand::Pipeline(args)) => bench_pipeline::run(args),
         Command::Bench(BenchCommand::BusWorker(args)) => bench_bus::run_worker(args),
     };
     match result {

@@ -81,7 +81,7 @@ pub struct SoakReport {
 }
 
 /// VmRSS in KiB and utime+stime in ticks of a live process.
-fn read_proc(pid: u32) -> Option<(u64, u64)> {
+pub(crate) fn read_proc(pid: u32) -> Option<(u64, u64)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let rss_kib = status
         .lines()
@@ -368,7 +368,7 @@ fn print_summary(report: &SoakReport) {
 
 /// A minimal line plot into a PNG: axes with ticks and numbers, one colour per series,
 /// a legend; text in a 3×5 pixel font scaled up.
-mod plot {
+pub(crate) mod plot {
     use std::path::Path;
 
     use anyhow::Context;

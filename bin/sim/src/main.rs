@@ -38,6 +38,11 @@ struct Args {
     /// rate_hz is the camera rate).
     #[arg(long, env = "CGFM_MODE", value_enum, default_value = "lockstep")]
     mode: RunMode,
+    /// Camera resolution (default: the simulator's, 160×120; at most 640×480).
+    #[arg(long, env = "CGFM_SIM_WIDTH")]
+    width: Option<u32>,
+    #[arg(long, env = "CGFM_SIM_HEIGHT")]
+    height: Option<u32>,
     /// Where to write the episode's result (JSON) when it ends (default:
     /// $CGFM_RUN_DIR/result.json when CGFM_RUN_DIR is set).
     #[arg(long)]
@@ -49,11 +54,19 @@ fn main() -> std::process::ExitCode {
     cgfm_stage::run_main("sim", 20.0, |_| {
         let subtasks = (args.min_subtasks, args.max_subtasks);
         let demo = demo_episode(args.seed, subtasks, args.max_steps).map_err(StageError::from)?;
+        let mut sim_config = demo.run.sim;
+        if let Some(w) = args.width {
+            sim_config.camera.width = w;
+        }
+        if let Some(h) = args.height {
+            sim_config.camera.height = h;
+        }
+        let camera = sim_config.camera;
         let run_dir = std::env::var_os("CGFM_RUN_DIR").map(PathBuf::from);
         let stage = SimStage::new(
             demo.scene,
             demo.episode,
-            demo.run.sim,
+            sim_config,
             SimStageConfig {
                 result_path: args
                     .result
@@ -71,7 +84,9 @@ fn main() -> std::process::ExitCode {
                 return Ok(None);
             }
             let demo = demo_episode_at(seed, done, subtasks, max_steps)?;
-            Ok(Some((demo.scene, demo.episode, demo.run.sim)))
+            let mut sim_config = demo.run.sim;
+            sim_config.camera = camera;
+            Ok(Some((demo.scene, demo.episode, sim_config)))
         })))
     })
 }

@@ -1,0 +1,401 @@
+//! `cgfm bench pipeline`: the whole launched graph on the simulator, free-running (the
+//! camera at `--camera-hz`, every stage at its own pace), for a duration: per stage the
+//! end-to-end latency from the frame's stamp to that stage's output (frame → delta →
+//! field → order → action), inputs skipped, output rate, CPU % and RSS; optionally under
+//! a synthetic CPU load. Writes `pipeline.json` and `pipeline.png` (p50 and p99 of frame
+//! → action over time) into the run folder. See docs/bench.md.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use cgfm_launch::control::{Response, StageStatus};
+use serde::Serialize;
+
+use crate::drill::{EpisodeEnv, GraphRun};
+use crate::soak::{plot::LinePlot, read_proc};
+
+/// Clock ticks per second of /proc/<pid>/stat times (USER_HZ).
+const USER_HZ: f64 = 100.0;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The graph to launch (its `sim` stage's rate is set to --camera-hz).
+    #[arg(long, default_value = "config/sim.toml")]
+    config: PathBuf,
+    #[arg(long, default_value_t = 20.0)]
+    duration_s: f64,
+    /// Frames per second the simulated camera renders.
+    #[arg(long, default_value_t = 15.0)]
+    camera_hz: f64,
+    /// Camera resolution (the simulator's default is 160×120).
+    #[arg(long)]
+    width: Option<u32>,
+    #[arg(long)]
+    height: Option<u32>,
+    /// Busy threads started beside the graph, to show how latency degrades under load.
+    #[arg(long, default_value_t = 0)]
+    hog_threads: usize,
+    #[arg(long, default_value_t = 0.5)]
+    sample_every_s: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Run folder [default: runs/bench-pipeline].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write the JSON report here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// One stage at the end of the run.
+#[derive(Debug, Serialize)]
+pub struct StageRow {
+    pub stage: String,
+    /// What the latency measures, e.g. `frame → graph/delta`.
+    pub output: String,
+    pub outputs: f64,
+    pub p50_ms: Option<f64>,
+    pub p90_ms: Option<f64>,
+    pub p99_ms: Option<f64>,
+    pub max_ms: Option<f64>,
+    /// Inputs superseded before they were used (latest-only frames, fields).
+    pub skipped: f64,
+    pub input_rate_hz: f64,
+    pub mean_cpu_percent: Option<f64>,
+    pub max_rss_kib: u64,
+    pub restarts: u32,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Sample {
+    pub t_s: f64,
+    pub stage: String,
+    pub p50_ms: Option<f64>,
+    pub p99_ms: Option<f64>,
+    pub rss_kib: Option<u64>,
+    pub cpu_percent: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct PipelineReport {
+    pub config: String,
+    pub duration_s: f64,
+    pub camera_hz: f64,
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    pub hog_threads: usize,
+    /// Frames the simulator rendered, and how many mapping integrated.
+    pub frames_rendered: u64,
+    pub frames_mapped: f64,
+    pub stages: Vec<StageRow>,
+    pub samples: Vec<Sample>,
+}
+
+const OUTPUTS: [(&str, &str); 4] = [
+    ("mapping", "frame → graph/delta"),
+    ("field", "frame → field/frontiers"),
+    ("reasoning", "frame → nav/destination"),
+    ("planner", "frame → nav/action"),
+];
+
+fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
+    stage
+        .metrics
+        .gauges
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| *v)
+}
+
+fn channel_messages(stage: &StageStatus, channel: &str) -> u64 {
+    stage
+        .metrics
+        .channels
+        .iter()
+        .filter(|c| c.channel == channel)
+        .map(|c| c.messages)
+        .sum()
+}
+
+/// The graph file with the `sim` stage's rate set to the camera rate.
+fn graph_with_camera_rate(text: &str, camera_hz: f64) -> anyhow::Result<String> {
+    let mut value: toml::Value = toml::from_str(text).context("parsing the graph file")?;
+    let stages = value
+        .get_mut("stage")
+        .and_then(|s| s.as_array_mut())
+        .context("the graph file has no [[stage]]")?;
+    let sim = stages
+        .iter_mut()
+        .find(|s| s.get("name").and_then(|n| n.as_str()) == Some("sim"))
+        .context("the graph has no stage named `sim`")?;
+    let table = sim.as_table_mut().context("stage `sim` is not a table")?;
+    table.insert("rate_hz".to_owned(), toml::Value::Float(camera_hz));
+    toml::to_string(&value).context("writing the graph file")
+}
+
+fn statuses(run: &GraphRun) -> Option<Vec<StageStatus>> {
+    let value = run.status()?;
+    match serde_json::from_value::<Response>(value).ok()? {
+        Response::Status { stages, .. } => Some(stages),
+        _ => None,
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.camera_hz.is_finite() && args.camera_hz > 0.0,
+        "--camera-hz {}: expected a positive rate",
+        args.camera_hz
+    );
+    anyhow::ensure!(
+        args.duration_s.is_finite() && args.duration_s > 0.0,
+        "--duration-s {}: expected a positive duration",
+        args.duration_s
+    );
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/bench-pipeline"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
+    let text = std::fs::read_to_string(&args.config)
+        .with_context(|| format!("reading {}", args.config.display()))?;
+    let graph = out.join("graph.toml");
+    std::fs::write(&graph, graph_with_camera_rate(&text, args.camera_hz)?)
+        .with_context(|| format!("writing {}", graph.display()))?;
+    // Relative commands resolve next to cgfm; the config's own directory is not needed.
+    let mut env = vec![
+        ("CGFM_MODE", "free".to_owned()),
+        ("CGFM_DEMO_EPISODES", "0".to_owned()),
+        ("CGFM_LOG", "warn".to_owned()),
+    ];
+    if let Some(w) = args.width {
+        env.push(("CGFM_SIM_WIDTH", w.to_string()));
+    }
+    if let Some(h) = args.height {
+        env.push(("CGFM_SIM_HEIGHT", h.to_string()));
+    }
+    let domain = format!("bench-pipeline-{}", std::process::id());
+    let mut run = GraphRun::start(
+        &graph,
+        &domain,
+        &out,
+        &EpisodeEnv {
+            seed: args.seed,
+            min_subtasks: 3,
+            max_subtasks: 5,
+            max_steps: 300,
+        },
+        &env,
+    )?;
+    run.wait_all_running(Duration::from_secs(60))?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let hogs: Vec<_> = (0..args.hog_threads)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+
+    eprintln!(
+        "bench pipeline: {} free-running, camera {} Hz{}, {} s{}",
+        args.config.display(),
+        args.camera_hz,
+        match (args.width, args.height) {
+            (Some(w), Some(h)) => format!(" at {w}×{h}"),
+            _ => String::new(),
+        },
+        args.duration_s,
+        if args.hog_threads > 0 {
+            format!(", {} CPU hog threads", args.hog_threads)
+        } else {
+            String::new()
+        }
+    );
+    let started = Instant::now();
+    let every =
+        Duration::try_from_secs_f64(args.sample_every_s.max(0.05)).context("--sample-every-s")?;
+    let mut samples = Vec::new();
+    let mut cpu_last: std::collections::BTreeMap<u32, (u64, f64)> = Default::default();
+    let mut cpu_sums: std::collections::BTreeMap<String, (f64, usize, u64)> = Default::default();
+    let mut last_status = Vec::new();
+    while started.elapsed().as_secs_f64() < args.duration_s {
+        std::thread::sleep(every);
+        run.ensure_alive()?;
+        let t_s = started.elapsed().as_secs_f64();
+        let Some(stages) = statuses(&run) else {
+            continue;
+        };
+        for s in &stages {
+            let proc = s.pid.and_then(read_proc);
+            let cpu = match (s.pid, proc) {
+                (Some(pid), Some((_, ticks))) => {
+                    let cpu = cpu_last.get(&pid).and_then(|(t0, s0)| {
+                        let dt = t_s - s0;
+                        (dt > 0.0).then(|| (ticks - t0) as f64 / USER_HZ / dt * 100.0)
+                    });
+                    cpu_last.insert(pid, (ticks, t_s));
+                    cpu
+                }
+                _ => None,
+            };
+            let entry = cpu_sums.entry(s.name.clone()).or_default();
+            if let Some(c) = cpu {
+                entry.0 += c;
+                entry.1 += 1;
+            }
+            if let Some((rss, _)) = proc {
+                entry.2 = entry.2.max(rss);
+            }
+            samples.push(Sample {
+                t_s,
+                stage: s.name.clone(),
+                p50_ms: gauge(s, "e2e_p50_ms"),
+                p99_ms: gauge(s, "e2e_p99_ms"),
+                rss_kib: proc.map(|(rss, _)| rss),
+                cpu_percent: cpu,
+            });
+        }
+        last_status = stages;
+    }
+    stop.store(true, Ordering::Relaxed);
+    for h in hogs {
+        let _ = h.join();
+    }
+    run.stop(Duration::from_secs(5))?;
+
+    let stage_of = |name: &str| last_status.iter().find(|s| s.name == name);
+    let rows: Vec<StageRow> = OUTPUTS
+        .iter()
+        .filter_map(|(name, output)| {
+            let s = stage_of(name)?;
+            let (cpu_sum, cpu_n, rss) = cpu_sums.get(*name).copied().unwrap_or_default();
+            Some(StageRow {
+                stage: (*name).to_owned(),
+                output: (*output).to_owned(),
+                outputs: gauge(s, "e2e_samples").unwrap_or(0.0),
+                p50_ms: gauge(s, "e2e_p50_ms"),
+                p90_ms: gauge(s, "e2e_p90_ms"),
+                p99_ms: gauge(s, "e2e_p99_ms"),
+                max_ms: gauge(s, "e2e_max_ms"),
+                skipped: gauge(s, "skipped_frames")
+                    .or_else(|| gauge(s, "skipped_batches"))
+                    .unwrap_or(0.0),
+                input_rate_hz: s.metrics.rate_hz,
+                mean_cpu_percent: (cpu_n > 0).then(|| cpu_sum / cpu_n as f64),
+                max_rss_kib: rss,
+                restarts: s.restarts,
+            })
+        })
+        .collect();
+    anyhow::ensure!(
+        !rows.is_empty(),
+        "no stage of {} reported (mapping, field, reasoning, planner expected)",
+        args.config.display()
+    );
+    let report = PipelineReport {
+        config: args.config.display().to_string(),
+        duration_s: args.duration_s,
+        camera_hz: args.camera_hz,
+        width: args.width,
+        height: args.height,
+        hog_threads: args.hog_threads,
+        frames_rendered: stage_of("sim").map_or(0, |s| channel_messages(s, "sensor/rgbd")),
+        frames_mapped: stage_of("mapping")
+            .and_then(|s| gauge(s, "e2e_samples"))
+            .unwrap_or(0.0),
+        stages: rows,
+        samples,
+    };
+    print_table(&report);
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out.join("pipeline.json"), &json)
+        .with_context(|| format!("writing {}", out.join("pipeline.json").display()))?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, &json).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let series_of = |pick: fn(&Sample) -> Option<f64>| -> Vec<(f64, f64)> {
+        report
+            .samples
+            .iter()
+            .filter(|s| s.stage == "planner")
+            .filter_map(|s| pick(s).map(|v| (s.t_s, v)))
+            .collect()
+    };
+    let p50 = series_of(|s| s.p50_ms);
+    let p99 = series_of(|s| s.p99_ms);
+    LinePlot {
+        title: "frame to action latency ms (planner, last 4096 actions)",
+        series: vec![("p50", &p50), ("p99", &p99)],
+    }
+    .write_png(&out.join("pipeline.png"))?;
+    eprintln!(
+        "report: {} and {}",
+        out.join("pipeline.json").display(),
+        out.join("pipeline.png").display()
+    );
+    Ok(())
+}
+
+fn print_table(report: &PipelineReport) {
+    let ms = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.1}"));
+    println!(
+        "frames rendered {} (camera {} Hz), frames mapped {:.0}, {} s{}",
+        report.frames_rendered,
+        report.camera_hz,
+        report.frames_mapped,
+        report.duration_s,
+        if report.hog_threads > 0 {
+            format!(", {} hog threads", report.hog_threads)
+        } else {
+            String::new()
+        }
+    );
+    println!(
+        "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | skipped | in Hz | CPU % | RSS MiB |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for r in &report.stages {
+        println!(
+            "| {} | {} | {:.0} | {} | {} | {} | {} | {:.0} | {:.1} | {} | {:.1} |",
+            r.stage,
+            r.output,
+            r.outputs,
+            ms(r.p50_ms),
+            ms(r.p90_ms),
+            ms(r.p99_ms),
+            ms(r.max_ms),
+            r.skipped,
+            r.input_rate_hz,
+            r.mean_cpu_percent
+                .map_or("-".to_owned(), |c| format!("{c:.0}")),
+            r.max_rss_kib as f64 / 1024.0
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_rate_is_set_on_the_sim_stage_only() {
+        let text = "domain = \"d\"\n[[stage]]\nname = \"sim\"\ncommand = \"cgfm-sim\"\nrate_hz = 20\n[[stage]]\nname = \"planner\"\ncommand = \"cgfm-planner\"\nrate_hz = 20\n";
+        let out = graph_with_camera_rate(text, 7.5).expect("rewritten");
+        let value: toml::Value = toml::from_str(&out).expect("valid toml");
+        let stages = value["stage"].as_array().expect("stages");
+        assert_eq!(stages[0]["rate_hz"].as_float(), Some(7.5));
+        assert_eq!(stages[1]["rate_hz"].as_integer(), Some(20));
+        assert!(graph_with_camera_rate("domain = \"d\"\n", 1.0).is_err());
+    }
+}
