@@ -15,14 +15,14 @@ use cgfm_core::graph::GoalId;
 use cgfm_core::grid::{CellRect, OccupancyGrid};
 use cgfm_embed::TextEmbedder;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::Channel;
 use cgfm_wire::field::{FIELD, FieldFrame};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::task::{GOAL, Goal};
-use cgfm_wire::{Channel, decode};
 
 use crate::StagesError;
-use crate::frames::{FrameQueue, agent_goal};
+use crate::frames::{FrameQueue, agent_goal, decode_grid, decode_input};
 use crate::latency::LatencyWindow;
 use crate::replica::{GraphReplica, Received};
 
@@ -208,19 +208,15 @@ impl Stage for FieldStage {
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Grid(grid) => {
-                let core = grid
-                    .to_core()
-                    .map_err(|e| StageError::bad_input(OCCUPANCY.name, e))?;
+                let core = decode_grid(grid)?;
                 self.grids.insert(grid.header.seq, core);
             }
             Input::Message { channel, bytes } if channel == GOAL => {
-                let goal =
-                    decode::<Goal>(bytes).map_err(|e| StageError::bad_input(GOAL.name, e))?;
+                let goal = decode_input::<Goal>(GOAL, bytes)?;
                 self.goal = Some(goal);
             }
             Input::Message { channel, bytes } if channel == DELTA => {
-                let batch = decode::<GraphDeltaBatch>(bytes)
-                    .map_err(|e| StageError::bad_input(DELTA.name, e))?;
+                let batch = decode_input::<GraphDeltaBatch>(DELTA, bytes)?;
                 self.on_batch(batch, out)?;
             }
             _ => {}

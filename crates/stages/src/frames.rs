@@ -174,3 +174,44 @@ pub fn agent_goal(spec: &cgfm_wire::task::GoalSpec) -> cgfm_agent::GoalSpec {
         }
     }
 }
+
+/// Decodes an enveloped message of `channel`; undecodable bytes are the sender's fault: a
+/// [`StageError::BadInput`] the runtime counts, and the stage keeps running.
+pub fn decode_input<M: cgfm_wire::Message>(
+    channel: cgfm_wire::Channel,
+    bytes: &[u8],
+) -> Result<M, cgfm_stage::StageError> {
+    cgfm_wire::decode::<M>(bytes).map_err(|e| cgfm_stage::StageError::bad_input(channel.name, e))
+}
+
+/// Core's grid from a `map/occupancy` sample; a lying header or cell is bad input.
+pub fn decode_grid(
+    grid: &cgfm_wire::map::OccupancyGrid,
+) -> Result<OccupancyGrid, cgfm_stage::StageError> {
+    grid.to_core()
+        .map_err(|e| cgfm_stage::StageError::bad_input(cgfm_wire::map::OCCUPANCY.name, e))
+}
+
+/// The wire's action for the agent's.
+pub fn wire_action(action: cgfm_agent::AgentAction) -> cgfm_wire::nav::Action {
+    use cgfm_agent::AgentAction as A;
+    use cgfm_wire::nav::Action as W;
+    match action {
+        A::MoveForward => W::MoveForward,
+        A::TurnLeft => W::TurnLeft,
+        A::TurnRight => W::TurnRight,
+        A::Stop => W::Stop,
+    }
+}
+
+/// The agent's action for the wire's.
+pub fn agent_action(action: cgfm_wire::nav::Action) -> cgfm_agent::AgentAction {
+    use cgfm_agent::AgentAction as A;
+    use cgfm_wire::nav::Action as W;
+    match action {
+        W::MoveForward => A::MoveForward,
+        W::TurnLeft => A::TurnLeft,
+        W::TurnRight => A::TurnRight,
+        W::Stop => A::Stop,
+    }
+}

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::StagesError;
 use crate::checkpoint::{read_checkpoint, write_checkpoint};
-use crate::frames::{FrameQueue, HeldFrame};
+use crate::frames::{FrameQueue, HeldFrame, decode_input};
 use crate::latency::LatencyWindow;
 
 /// How the mapping stage runs.
@@ -283,10 +283,6 @@ impl MappingStage {
         }
         Ok(())
     }
-
-    fn bad_input(channel: Channel, reason: String) -> StageError {
-        StageError::bad_input(channel.name, reason)
-    }
 }
 
 impl Drop for MappingStage {
@@ -352,30 +348,26 @@ impl Stage for MappingStage {
                 Ok(held) => self.frames.insert(held.seq, held),
                 Err(reason) => {
                     self.rejected_frames += 1;
-                    return Err(Self::bad_input(RGBD, reason));
+                    return Err(StageError::bad_input(RGBD.name, reason));
                 }
             },
             Input::Grid(_) => {}
             Input::Message { channel, bytes } if channel == GOAL => {
-                let goal =
-                    decode::<Goal>(bytes).map_err(|e| Self::bad_input(GOAL, e.to_string()))?;
+                let goal = decode_input::<Goal>(GOAL, bytes)?;
                 if self.episode_id.as_deref() != Some(goal.episode_id.as_str()) {
                     self.next_episode = Some(goal.episode_id);
                 }
             }
             Input::Message { channel, bytes } if channel == DETECTIONS => {
-                let batch = decode::<DetectionBatch>(bytes)
-                    .map_err(|e| Self::bad_input(DETECTIONS, e.to_string()))?;
+                let batch = decode_input::<DetectionBatch>(DETECTIONS, bytes)?;
                 self.detections.insert(batch.frame_seq, batch.detections);
             }
             Input::Message { channel, bytes } if channel == ODOMETRY => {
-                let odometry = decode::<Odometry>(bytes)
-                    .map_err(|e| Self::bad_input(ODOMETRY, e.to_string()))?;
+                let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;
                 self.odometry.insert(odometry.frame_seq, odometry);
             }
             Input::Message { channel, bytes } if channel == VERDICT => {
-                let verdict = decode::<Verdict>(bytes)
-                    .map_err(|e| Self::bad_input(VERDICT, e.to_string()))?;
+                let verdict = decode_input::<Verdict>(VERDICT, bytes)?;
                 // A batch sent again after a restart may already be recorded.
                 if self.verdicts_through.is_none_or(|t| verdict.frame_seq > t) {
                     self.verdicts.insert(verdict.frame_seq, verdict.records);

@@ -9,19 +9,18 @@
 
 use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::traversable;
-use cgfm_agent::nav::{AgentAction, RouteEnd};
+use cgfm_agent::nav::RouteEnd;
 use cgfm_agent::planner::{RoutePlanner, RouteRequest};
 use cgfm_core::grid::{OccupancyGrid, TraversableMask};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::Channel;
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::nav::{
-    ACTION, Action, DESTINATION, NavAction, NavDestination, NavOrder, NavProgress, NavStatus,
-    STATUS,
+    ACTION, DESTINATION, NavAction, NavDestination, NavOrder, NavProgress, NavStatus, STATUS,
 };
 use cgfm_wire::sensor::{ODOMETRY, Odometry};
-use cgfm_wire::{Channel, decode};
 
-use crate::frames::{FrameQueue, pose_of};
+use crate::frames::{FrameQueue, decode_grid, decode_input, pose_of, wire_action};
 use crate::latency::LatencyWindow;
 
 /// How the planner stage runs.
@@ -166,15 +165,6 @@ impl PlannerStage {
     }
 }
 
-fn wire_action(action: AgentAction) -> Action {
-    match action {
-        AgentAction::MoveForward => Action::MoveForward,
-        AgentAction::TurnLeft => Action::TurnLeft,
-        AgentAction::TurnRight => Action::TurnRight,
-        AgentAction::Stop => Action::Stop,
-    }
-}
-
 impl Stage for PlannerStage {
     fn inputs(&self) -> Vec<Channel> {
         vec![DESTINATION, ODOMETRY, OCCUPANCY]
@@ -191,20 +181,16 @@ impl Stage for PlannerStage {
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Grid(grid) => {
-                let core = grid
-                    .to_core()
-                    .map_err(|e| StageError::bad_input(OCCUPANCY.name, e))?;
+                let core = decode_grid(grid)?;
                 self.on_grid(core, grid.header.seq);
             }
             Input::Frame(_) => {}
             Input::Message { channel, bytes } if channel == ODOMETRY => {
-                let odometry = decode::<Odometry>(bytes)
-                    .map_err(|e| StageError::bad_input(ODOMETRY.name, e))?;
+                let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;
                 self.odometry.insert(odometry.frame_seq, odometry);
             }
             Input::Message { channel, bytes } if channel == DESTINATION => {
-                let order = decode::<NavDestination>(bytes)
-                    .map_err(|e| StageError::bad_input(DESTINATION.name, e))?;
+                let order = decode_input::<NavDestination>(DESTINATION, bytes)?;
                 self.pending.retain(|p| p.frame_seq >= order.frame_seq);
                 self.pending.push(order);
             }

@@ -20,19 +20,19 @@ use cgfm_core::field::SemanticField;
 use cgfm_core::graph::{GoalId, NodeId};
 use cgfm_core::grid::{OccupancyGrid, TraversableMask};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::Channel;
 use cgfm_wire::field::{FIELD, FieldFrame};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
-use cgfm_wire::nav::{
-    Action, DESTINATION, NavDestination, NavOrder, NavProgress, NavStatus, STATUS,
-};
+use cgfm_wire::nav::{DESTINATION, NavDestination, NavOrder, NavProgress, NavStatus, STATUS};
 use cgfm_wire::reason::{VERDICT, Verdict};
 use cgfm_wire::sensor::{ODOMETRY, Odometry};
 use cgfm_wire::task::{GOAL, Goal};
-use cgfm_wire::{Channel, decode};
 
 use crate::StagesError;
-use crate::frames::{FrameQueue, agent_goal, pose_of};
+use crate::frames::{
+    FrameQueue, agent_action, agent_goal, decode_grid, decode_input, pose_of, wire_action,
+};
 use crate::latency::LatencyWindow;
 use crate::picture::write_png;
 use crate::replica::{GraphReplica, Received};
@@ -390,24 +390,6 @@ impl Drop for ReasoningStage {
     }
 }
 
-fn wire_action(action: AgentAction) -> Action {
-    match action {
-        AgentAction::MoveForward => Action::MoveForward,
-        AgentAction::TurnLeft => Action::TurnLeft,
-        AgentAction::TurnRight => Action::TurnRight,
-        AgentAction::Stop => Action::Stop,
-    }
-}
-
-fn agent_action(action: Action) -> AgentAction {
-    match action {
-        Action::MoveForward => AgentAction::MoveForward,
-        Action::TurnLeft => AgentAction::TurnLeft,
-        Action::TurnRight => AgentAction::TurnRight,
-        Action::Stop => AgentAction::Stop,
-    }
-}
-
 impl Stage for ReasoningStage {
     fn inputs(&self) -> Vec<Channel> {
         vec![GOAL, DELTA, ODOMETRY, STATUS, FIELD, OCCUPANCY]
@@ -436,20 +418,15 @@ impl Stage for ReasoningStage {
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
         match input {
             Input::Grid(grid) => {
-                let core = grid
-                    .to_core()
-                    .map_err(|e| StageError::bad_input(OCCUPANCY.name, e))?;
+                let core = decode_grid(grid)?;
                 self.grids.insert(grid.header.seq, core);
             }
             Input::Frame(_) => {}
             Input::Message { channel, bytes } => {
                 if channel == GOAL {
-                    self.goal = Some(
-                        decode::<Goal>(bytes).map_err(|e| StageError::bad_input(GOAL.name, e))?,
-                    );
+                    self.goal = Some(decode_input::<Goal>(GOAL, bytes)?);
                 } else if channel == DELTA {
-                    let batch = decode::<GraphDeltaBatch>(bytes)
-                        .map_err(|e| StageError::bad_input(DELTA.name, e))?;
+                    let batch = decode_input::<GraphDeltaBatch>(DELTA, bytes)?;
                     match self.replica.receive(&batch, out, "reasoning")? {
                         Received::Applied | Received::AlreadyHad => {}
                         Received::OutOfSync => {
@@ -469,16 +446,13 @@ impl Stage for ReasoningStage {
                         },
                     );
                 } else if channel == ODOMETRY {
-                    let odometry = decode::<Odometry>(bytes)
-                        .map_err(|e| StageError::bad_input(ODOMETRY.name, e))?;
+                    let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;
                     self.odometry.insert(odometry.frame_seq, odometry);
                 } else if channel == FIELD {
-                    let field = decode::<FieldFrame>(bytes)
-                        .map_err(|e| StageError::bad_input(FIELD.name, e))?;
+                    let field = decode_input::<FieldFrame>(FIELD, bytes)?;
                     self.fields.insert(field.frame_seq, field);
                 } else if channel == STATUS {
-                    let status = decode::<NavStatus>(bytes)
-                        .map_err(|e| StageError::bad_input(STATUS.name, e))?;
+                    let status = decode_input::<NavStatus>(STATUS, bytes)?;
                     self.on_status(status, out)?;
                 }
             }

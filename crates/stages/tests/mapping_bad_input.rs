@@ -201,5 +201,5 @@ fn run() {
     );
     // No cell of the grid holds an invalid byte.
     let grid = map_out.grid.to_core().expect("the published grid is valid");
-    assert!(grid.len() > 0);
+    assert!(!grid.is_empty());
 }

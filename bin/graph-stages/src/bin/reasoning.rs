@@ -54,9 +54,9 @@ fn main() -> std::process::ExitCode {
             model: args.vlm_model.clone(),
         };
         let agent_config = config.agent.clone();
-        let rule = config.rule.clone();
+        let rule = config.rule;
         let make_navigator = move || -> Result<Navigator, StagesError> {
-            let built = build_reasoner(kind, &options, rule.clone())
+            let built = build_reasoner(kind, &options, rule)
                 .map_err(|e| StagesError::Episode(format!("reasoner: {e}")))?;
             Ok(Navigator::new(
                 agent_config.clone(),
