@@ -74,7 +74,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let result_path = out.join("result.json");
     let _ = std::fs::remove_file(&result_path);
     // A fresh episode: the agent must not restore an earlier run's graph.
-    let _ = std::fs::remove_file(out.join("agent-checkpoint.bin"));
     let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
     let domain = format!("demo-{}", std::process::id());
     let exe = std::env::current_exe().context("finding the cgfm executable")?;

@@ -142,7 +142,7 @@ impl GraphRun {
             .with_context(|| format!("creating {}", run_dir.display()))?;
         let run_dir = std::path::absolute(run_dir).context("run folder")?;
         // A fresh episode: no earlier result, no earlier memory.
-        for stale in ["result.json", "episodes.jsonl", "agent-checkpoint.bin"] {
+        for stale in ["result.json", "episodes.jsonl", "mapping-checkpoint.bin"] {
             let _ = std::fs::remove_file(run_dir.join(stale));
         }
         let log_path = run_dir.join("launcher.log");
@@ -288,11 +288,11 @@ fn gauge_nodes(status: &Value) -> Option<u64> {
         .max()
 }
 
-/// Graphs whose stages report no gauge: the agent's checkpoint file and when it was written.
+/// When mapping reports no gauge (it is down): its checkpoint file and when it was written.
 fn checkpoint_nodes(run_dir: &Path) -> Option<(u64, SystemTime)> {
-    let path = run_dir.join("agent-checkpoint.bin");
+    let path = run_dir.join("mapping-checkpoint.bin");
     let written = std::fs::metadata(&path).and_then(|m| m.modified()).ok()?;
-    let checkpoint = cgfm_stages::AgentCheckpoint::read(&path).ok()??;
+    let checkpoint = cgfm_stages::MappingCheckpoint::read(&path).ok()??;
     Some((checkpoint.graph.node_count() as u64, written))
 }
 

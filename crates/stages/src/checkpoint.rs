@@ -39,3 +39,35 @@ pub fn write_checkpoint<T: Serialize>(path: &Path, value: &T) -> Result<(), Stag
     })?;
     write_bytes_atomic(path, &bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgfm_core::graph::SceneGraph;
+    use cgfm_core::grid::OccupancyGrid;
+
+    #[test]
+    fn missing_is_none_garbage_is_an_error_and_a_checkpoint_round_trips() {
+        let dir = std::env::temp_dir().join(format!("cgfm-stages-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("mapping-checkpoint.bin");
+        let read = |p: &Path| read_checkpoint::<crate::MappingCheckpoint>(p);
+        assert!(read(&path).expect("missing is fine").is_none());
+        std::fs::write(&path, [0xff, 0x00, 0x13]).expect("write");
+        let error = read(&path).expect_err("garbage");
+        assert!(
+            error.to_string().contains("mapping-checkpoint.bin"),
+            "{error}"
+        );
+        let checkpoint = crate::MappingCheckpoint {
+            episode_id: Some("ep".to_owned()),
+            last_batch: None,
+            verdicts_through: Some(41),
+            graph: SceneGraph::new(),
+            grid: Some(OccupancyGrid::new(-1.0, -1.0, 0.05, 40, 40).expect("grid")),
+        };
+        write_checkpoint(&path, &checkpoint).expect("write");
+        assert_eq!(read(&path).expect("read"), Some(checkpoint));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

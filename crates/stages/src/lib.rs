@@ -4,17 +4,20 @@
 //!
 //! - [`SimStage`] — the simulator standing in for the robot: renders `sensor/rgbd`
 //!   with its `sensor/odometry` and the simulated detector's `perception/detections`,
-//!   publishes `task/goal`, applies `nav/action` and scores each subtask. Lock-step: the
-//!   next frame is rendered only after the action for the current one arrived.
-//! - [`AgentStage`] — the CGFM-Nav loop (mapping, graph, field, reasoning, planner) fed
-//!   from those channels; it publishes `nav/action`.
+//!   publishes `task/goal`, applies `nav/action` and scores each subtask; lock-step or
+//!   free-running, one episode or many.
+//! - [`MappingStage`] — occupancy grid and scene graph (`map/occupancy`, `graph/delta`,
+//!   the `graph/snapshot` service), checkpointed.
+//! - [`FieldStage`] — the semantic-frontier field of the current goal (`field/frontiers`).
+//! - [`ReasoningStage`] — decisions and verification (`nav/destination`,
+//!   `reason/verdict`).
+//! - [`PlannerStage`] — routes and actions (`nav/action`, `nav/status`).
 //!
-//! Both call exactly the functions the in-process runner (`cgfm_agent::runner`) calls,
-//! in the same order, so for one seed the graph and `cgfm eval` give identical
-//! per-subtask results. This crate must not reimplement any algorithm (they live in
+//! They run `cgfm-agent`'s stage logics (`MapBuilder`, `FieldTracker`, `Navigator`,
+//! `RoutePlanner`) in the order the in-process `Agent` calls them, so in lock-step, for
+//! one seed, the graph and `cgfm eval` give identical per-subtask results. This crate must not reimplement any algorithm (they live in
 //! `cgfm-core` and `cgfm-agent`) nor open bus ports (that is `cgfm-stage`'s job).
 
-mod agent_stage;
 mod checkpoint;
 mod episode;
 mod field_stage;
@@ -27,7 +30,6 @@ mod reasoning_stage;
 pub mod replica;
 mod sim_stage;
 
-pub use agent_stage::{AgentCheckpoint, AgentStage, AgentStageConfig};
 pub use checkpoint::{read_checkpoint, write_checkpoint};
 pub use episode::{DemoEpisode, demo_episode, demo_episode_at};
 pub use field_stage::FieldStage;
