@@ -1,0 +1,111 @@
+//! Free-running mode (issue #8): the simulator renders a frame every tick (its rate_hz is
+//! the camera rate) and applies the newest action; mapping, field, reasoning and planner
+//! work on the newest data without waiting for one another. A short episode runs to the
+//! end with every subtask scored, every stage reports end-to-end latencies, and no stage
+//! restarted.
+
+use std::path::Path;
+use std::time::Duration;
+
+use cgfm_launch::control::StageStatus;
+use cgfm_stages::EpisodeResult;
+use cgfm_system_tests::{Launcher, Scratch, binary, unique_domain, wait_until};
+
+const MAX_STEPS: u32 = 40;
+
+fn stage_toml(name: &str, command: &Path, args: &str, rate_hz: u32) -> String {
+    format!(
+        r#"
+[[stage]]
+name = "{name}"
+command = "{command}"
+args = [{args}]
+rate_hz = {rate_hz}
+restart = "never"
+health_timeout_ms = 20000
+startup_timeout_ms = 30000
+"#,
+        command = command.display()
+    )
+}
+
+fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
+    stage
+        .metrics
+        .gauges
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| *v)
+}
+
+#[test]
+fn free_running_graph_completes_an_episode_and_reports_latencies() {
+    let domain = unique_domain("free-running");
+    let scratch = Scratch::new(&domain);
+    let result_path = scratch.path("result.json");
+    let mut graph = stage_toml(
+        "sim",
+        &binary("cgfm-sim"),
+        &format!(
+            r#""--mode", "free", "--seed", "2", "--min-subtasks", "2", "--max-subtasks", "2", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
+            result_path.display()
+        ),
+        20,
+    );
+    graph.push_str(&stage_toml(
+        "mapping",
+        &binary("cgfm-mapping"),
+        &format!(
+            r#""--mode", "free", "--checkpoint", "{}""#,
+            scratch.path("mapping-checkpoint.bin").display()
+        ),
+        20,
+    ));
+    graph.push_str(&stage_toml("field", &binary("cgfm-field"), "", 20));
+    graph.push_str(&stage_toml(
+        "reasoning",
+        &binary("cgfm-reasoning"),
+        r#""--mode", "free""#,
+        20,
+    ));
+    graph.push_str(&stage_toml(
+        "planner",
+        &binary("cgfm-planner"),
+        r#""--mode", "free""#,
+        20,
+    ));
+    let graph = scratch.write("graph.toml", &graph);
+    let launcher = Launcher::start(&graph, &domain, &[]);
+    let stages = launcher.wait_for(Duration::from_secs(60), "every stage's outputs", |stages| {
+        ["mapping", "field", "reasoning", "planner"]
+            .iter()
+            .all(|name| {
+                stages
+                    .iter()
+                    .any(|s| s.name == *name && gauge(s, "e2e_samples").is_some_and(|n| n >= 5.0))
+            })
+    });
+    for name in ["mapping", "field", "reasoning", "planner"] {
+        let s = stages.iter().find(|s| s.name == name).expect("stage");
+        let p50 = gauge(s, "e2e_p50_ms").unwrap_or(f64::NAN);
+        eprintln!(
+            "{name}: e2e p50 {p50:.1} ms, {:?} outputs",
+            gauge(s, "e2e_samples")
+        );
+        assert!(p50.is_finite() && p50 >= 0.0, "{name} reports a latency");
+    }
+    let result: EpisodeResult =
+        wait_until(Duration::from_secs(120), "the episode's result", || {
+            std::fs::read_to_string(&result_path)
+                .ok()
+                .and_then(|text| serde_json::from_str(&text).ok())
+        });
+    assert_eq!(result.outcomes.len(), 2, "every subtask was scored");
+    for o in &result.outcomes {
+        assert!(o.actions >= 1 && o.actions <= MAX_STEPS, "{o:?}");
+        assert!((0.0..=1.0).contains(&o.spl), "{o:?}");
+    }
+    for s in launcher.status() {
+        assert_eq!(s.restarts, 0, "{} restarted", s.name);
+    }
+}
