@@ -156,7 +156,7 @@ pub const INDOOR_OBJECT_WORDS: [&str; 50] = [
 ];
 
 /// The quantile of the goal's similarity over [`INDOOR_OBJECT_WORDS`] used as b(q).
-pub const BASELINE_QUANTILE: f32 = 0.9;
+pub const BASELINE_QUANTILE: f32 = 0.75;
 
 /// Weight of the central object against its context in an image-goal feature.
 pub const IMAGE_CENTRE_WEIGHT: f32 = 0.8;

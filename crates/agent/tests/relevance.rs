@@ -84,9 +84,10 @@ fn relevance_subtracts_the_background_baseline() {
     assert!(mug_relevance > 3.0 * bathtub_relevance.max(0.01));
 }
 
-/// The quantile baseline keeps the field selective: for every goal only the few
-/// categories closest to it stay relevant, while the mean over generic words (the old
-/// b(q)) left a large share of all indoor categories relevant.
+/// The quantile baseline keeps the field selective: for every goal only the categories
+/// closest to it (a quarter of the vocabulary at the 0.75-quantile) stay relevant, while
+/// the mean over generic words (the old b(q)) left 40-60 % of all indoor categories
+/// relevant.
 #[test]
 fn quantile_baseline_leaves_few_categories_relevant() {
     let embedder = support::embedder();
@@ -117,13 +118,17 @@ fn quantile_baseline_leaves_few_categories_relevant() {
         };
         let (quantile_share, generic_share) =
             (relevant_share(goal.baseline), relevant_share(generic));
+        eprintln!(
+            "{goal_text}: b(q) {:.3} leaves {quantile_share:.2} relevant; generic b {generic:.3} leaves {generic_share:.2}",
+            goal.baseline
+        );
         assert!(
             quantile_share <= 1.0 - BASELINE_QUANTILE + 0.02,
             "{goal_text}: {quantile_share} of the vocabulary above b(q) = {}",
             goal.baseline
         );
         assert!(
-            generic_share >= 0.25 && generic > 0.0 && goal.baseline > generic,
+            generic_share >= quantile_share + 0.1 && generic > 0.0 && goal.baseline > generic,
             "{goal_text}: generic b = {generic} leaves {generic_share}, quantile b = {}",
             goal.baseline
         );
