@@ -33,6 +33,9 @@ pub struct AgentConfig {
     pub waypoint_reached_m: f64,
     /// While exploring, decide again after this many actions (new objects may be seen).
     pub redecide_every: u32,
+    /// An approach that has not arrived after this many actions is given up (the node
+    /// counts as unreachable for this goal): a route can circle without ever ending.
+    pub max_approach_actions: u32,
     /// Turns allowed to face a candidate or a frontier on arrival.
     pub max_face_turns: u32,
     /// Heading error within which a candidate counts as faced.
@@ -66,6 +69,7 @@ impl Default for AgentConfig {
             max_viewpoints: 2,
             waypoint_reached_m: 0.3,
             redecide_every: 10,
+            max_approach_actions: 150,
             max_face_turns: 6,
             face_tolerance_rad: 16f64.to_radians(),
             initial_spin_turns: 12,

@@ -464,7 +464,9 @@ impl Navigator {
                                 viewpoint,
                                 turns: 0,
                             }
-                        } else if self.blocked_forward >= 3 {
+                        } else if self.blocked_forward >= 3
+                            || actions >= self.config.max_approach_actions
+                        {
                             self.memory.set_outcome(node.0, VisitOutcome::Unreachable);
                             Mode::Decide
                         } else {
@@ -747,14 +749,21 @@ impl Navigator {
             } else {
                 relevance(node, &query)
             };
-            let similarity = self.similarity_of(
-                world.graph,
-                node.id,
-                &node.category,
-                &node.attributes,
-                modality,
-                &query.feature,
-            )?;
+            // Reasoners choose only among nodes with relevance > 0 (the rule reasoner
+            // needs relevance >= min_relevance first); a language goal's context text is
+            // a fresh embedding per node and cycle, the bulk of an evaluation's time.
+            let similarity = if rel > 0.0 {
+                self.similarity_of(
+                    world.graph,
+                    node.id,
+                    &node.category,
+                    &node.attributes,
+                    modality,
+                    &query.feature,
+                )?
+            } else {
+                0.0
+            };
             let approach = approach_cell(
                 grid,
                 &distance,

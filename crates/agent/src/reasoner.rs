@@ -19,7 +19,8 @@ pub struct Candidate {
     pub description: String,
     /// s_i(q): similarity above the background baseline, 0 when rejected for the goal.
     pub relevance: f32,
-    /// Raw cosine similarity of the node's feature to the goal feature.
+    /// Cosine similarity of the node to the goal as its modality compares them (0 when
+    /// the relevance is 0: such a node is never chosen, so it is not embedded).
     pub similarity: f32,
     /// Finally rejected (No-Confirmed) for the current goal.
     pub rejected: bool,
