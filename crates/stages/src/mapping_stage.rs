@@ -214,10 +214,13 @@ impl MappingStage {
         if self.detections.get(seq).is_none() || self.odometry.get(seq).is_none() {
             return None;
         }
+        // Lock-step: reasoning's verdicts for the last frame integrated (or a later one:
+        // after a restart from an older checkpoint, reasoning may be a frame ahead).
         if self.config.lockstep
             && let Some(l) = last
             && l != seq
-            && self.verdicts.get(l).is_none()
+            && !self.verdicts_through.is_some_and(|t| t >= l)
+            && !self.verdicts.newest_seq().is_some_and(|v| v >= l)
         {
             return None;
         }
@@ -267,20 +270,22 @@ impl MappingStage {
             grid_grew: update.grew,
             node_count: self.builder.graph().node_count() as u64,
         };
-        self.publish(&batch, out)?;
-        self.latency.record(batch.stamp_ns);
         if let Some(last) = self.last_frame() {
             self.skipped_frames += seq.saturating_sub(last + 1);
         }
-        self.last_batch = Some(batch);
+        self.last_batch = Some(batch.clone());
         self.frames.drop_through(seq);
         self.detections.drop_through(seq);
         self.odometry.drop_through(seq);
         self.frames_since_checkpoint += 1;
         let every = self.config.checkpoint_every_frames;
+        // Checkpoint before publishing: whatever a consumer has seen, a restarted mapping
+        // has too (no batch sequence number is ever issued twice for different content).
         if every > 0 && self.frames_since_checkpoint >= every {
             self.checkpoint()?;
         }
+        self.publish(&batch, out)?;
+        self.latency.record(batch.stamp_ns);
         Ok(())
     }
 }
