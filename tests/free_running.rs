@@ -4,39 +4,12 @@
 //! end with every subtask scored, every stage reports end-to-end latencies, and no stage
 //! restarted.
 
-use std::path::Path;
 use std::time::Duration;
 
-use cgfm_launch::control::StageStatus;
 use cgfm_stages::EpisodeResult;
-use cgfm_system_tests::{Launcher, Scratch, binary, unique_domain, wait_until};
+use cgfm_system_tests::{Launcher, Scratch, binary, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 40;
-
-fn stage_toml(name: &str, command: &Path, args: &str, rate_hz: u32) -> String {
-    format!(
-        r#"
-[[stage]]
-name = "{name}"
-command = "{command}"
-args = [{args}]
-rate_hz = {rate_hz}
-restart = "never"
-health_timeout_ms = 20000
-startup_timeout_ms = 30000
-"#,
-        command = command.display()
-    )
-}
-
-fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
-    stage
-        .metrics
-        .gauges
-        .iter()
-        .find(|(n, _)| n == name)
-        .map(|(_, v)| *v)
-}
 
 #[test]
 fn free_running_graph_completes_an_episode_and_reports_latencies() {
@@ -51,6 +24,7 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
             result_path.display()
         ),
         20,
+        "never",
     );
     graph.push_str(&stage_toml(
         "mapping",
@@ -60,19 +34,22 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
             scratch.path("mapping-checkpoint.bin").display()
         ),
         20,
+        "never",
     ));
-    graph.push_str(&stage_toml("field", &binary("cgfm-field"), "", 20));
+    graph.push_str(&stage_toml("field", &binary("cgfm-field"), "", 20, "never"));
     graph.push_str(&stage_toml(
         "reasoning",
         &binary("cgfm-reasoning"),
         r#""--mode", "free""#,
         20,
+        "never",
     ));
     graph.push_str(&stage_toml(
         "planner",
         &binary("cgfm-planner"),
         r#""--mode", "free""#,
         20,
+        "never",
     ));
     let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
@@ -80,17 +57,17 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
         ["mapping", "field", "reasoning", "planner"]
             .iter()
             .all(|name| {
-                stages
-                    .iter()
-                    .any(|s| s.name == *name && gauge(s, "e2e_samples").is_some_and(|n| n >= 5.0))
+                stages.iter().any(|s| {
+                    s.name == *name && s.metrics.gauge("e2e_samples").is_some_and(|n| n >= 5.0)
+                })
             })
     });
     for name in ["mapping", "field", "reasoning", "planner"] {
         let s = stages.iter().find(|s| s.name == name).expect("stage");
-        let p50 = gauge(s, "e2e_p50_ms").unwrap_or(f64::NAN);
+        let p50 = s.metrics.gauge("e2e_p50_ms").unwrap_or(f64::NAN);
         eprintln!(
             "{name}: e2e p50 {p50:.1} ms, {:?} outputs",
-            gauge(s, "e2e_samples")
+            s.metrics.gauge("e2e_samples")
         );
         assert!(p50.is_finite() && p50 >= 0.0, "{name} reports a latency");
     }

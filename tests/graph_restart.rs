@@ -6,40 +6,13 @@
 //! valid results, and the graph's node count (mapping's checkpoint and its `graph_nodes`
 //! gauge) never drops.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use cgfm_launch::control::StageStatus;
 use cgfm_stages::{EpisodeResult, MappingCheckpoint};
-use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, unique_domain, wait_until};
+use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 200;
-
-fn stage_toml(name: &str, command: &Path, args: &str) -> String {
-    format!(
-        r#"
-[[stage]]
-name = "{name}"
-command = "{command}"
-args = [{args}]
-rate_hz = 20
-restart = "on-failure"
-restart_delay_ms = 50
-health_timeout_ms = 20000
-startup_timeout_ms = 30000
-"#,
-        command = command.display()
-    )
-}
-
-fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
-    stage
-        .metrics
-        .gauges
-        .iter()
-        .find(|(n, _)| n == name)
-        .map(|(_, v)| *v)
-}
 
 #[test]
 fn episode_completes_through_restart_replace_and_kill() {
@@ -66,18 +39,22 @@ fn episode_completes_through_restart_replace_and_kill() {
             r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
             result_path.display()
         ),
+        20,
+        "on-failure",
     );
     graph.push_str(&stage_toml(
         "mapping",
         &binary("cgfm-mapping"),
         &format!(r#""--checkpoint", "{}""#, checkpoint_path.display()),
+        20,
+        "on-failure",
     ));
     for (name, bin) in [
         ("field", "cgfm-field"),
         ("reasoning", "cgfm-reasoning"),
         ("planner", "cgfm-planner"),
     ] {
-        graph.push_str(&stage_toml(name, &binary(bin), ""));
+        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
     }
     let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
@@ -92,7 +69,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         if let Some(nodes) = stages
             .iter()
             .find(|s| s.name == "mapping" && s.state == "running")
-            .and_then(|s| gauge(s, "graph_nodes"))
+            .and_then(|s| s.metrics.gauge("graph_nodes"))
         {
             assert!(
                 nodes >= gauge_max,

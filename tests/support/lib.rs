@@ -279,3 +279,22 @@ pub fn dead_nodes(domain: &str) -> Vec<String> {
         .map(|n| n.name)
         .collect()
 }
+
+/// One `[[stage]]` of a graph file for a system test: restarts on failure (50 ms delay),
+/// generous health and start-up timeouts for debug builds on a loaded machine.
+pub fn stage_toml(name: &str, command: &Path, args: &str, rate_hz: u32, restart: &str) -> String {
+    format!(
+        r#"
+[[stage]]
+name = "{name}"
+command = "{command}"
+args = [{args}]
+rate_hz = {rate_hz}
+restart = "{restart}"
+restart_delay_ms = 50
+health_timeout_ms = 20000
+startup_timeout_ms = 30000
+"#,
+        command = command.display()
+    )
+}

@@ -101,15 +101,6 @@ const OUTPUTS: [(&str, &str); 4] = [
     ("planner", "frame → nav/action"),
 ];
 
-fn gauge(stage: &StageStatus, name: &str) -> Option<f64> {
-    stage
-        .metrics
-        .gauges
-        .iter()
-        .find(|(n, _)| n == name)
-        .map(|(_, v)| *v)
-}
-
 fn channel_messages(stage: &StageStatus, channel: &str) -> u64 {
     stage
         .metrics
@@ -260,8 +251,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             samples.push(Sample {
                 t_s,
                 stage: s.name.clone(),
-                p50_ms: gauge(s, "e2e_p50_ms"),
-                p99_ms: gauge(s, "e2e_p99_ms"),
+                p50_ms: s.metrics.gauge("e2e_p50_ms"),
+                p99_ms: s.metrics.gauge("e2e_p99_ms"),
                 rss_kib: proc.map(|(rss, _)| rss),
                 cpu_percent: cpu,
             });
@@ -283,13 +274,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Some(StageRow {
                 stage: (*name).to_owned(),
                 output: (*output).to_owned(),
-                outputs: gauge(s, "e2e_samples").unwrap_or(0.0),
-                p50_ms: gauge(s, "e2e_p50_ms"),
-                p90_ms: gauge(s, "e2e_p90_ms"),
-                p99_ms: gauge(s, "e2e_p99_ms"),
-                max_ms: gauge(s, "e2e_max_ms"),
-                skipped: gauge(s, "skipped_frames")
-                    .or_else(|| gauge(s, "skipped_batches"))
+                outputs: s.metrics.gauge("e2e_samples").unwrap_or(0.0),
+                p50_ms: s.metrics.gauge("e2e_p50_ms"),
+                p90_ms: s.metrics.gauge("e2e_p90_ms"),
+                p99_ms: s.metrics.gauge("e2e_p99_ms"),
+                max_ms: s.metrics.gauge("e2e_max_ms"),
+                skipped: s
+                    .metrics
+                    .gauge("skipped_frames")
+                    .or_else(|| s.metrics.gauge("skipped_batches"))
                     .unwrap_or(0.0),
                 input_rate_hz: s.metrics.rate_hz,
                 mean_cpu_percent: (cpu_n > 0).then(|| cpu_sum / cpu_n as f64),
@@ -312,7 +305,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         hog_threads: args.hog_threads,
         frames_rendered: stage_of("sim").map_or(0, |s| channel_messages(s, "sensor/rgbd")),
         frames_mapped: stage_of("mapping")
-            .and_then(|s| gauge(s, "e2e_samples"))
+            .and_then(|s| s.metrics.gauge("e2e_samples"))
             .unwrap_or(0.0),
         stages: rows,
         samples,

@@ -219,8 +219,8 @@ impl MappingStage {
         if self.config.lockstep
             && let Some(l) = last
             && l != seq
-            && !self.verdicts_through.is_some_and(|t| t >= l)
-            && !self.verdicts.newest_seq().is_some_and(|v| v >= l)
+            && self.verdicts_through.is_none_or(|t| t < l)
+            && self.verdicts.newest_seq().is_none_or(|v| v < l)
         {
             return None;
         }
