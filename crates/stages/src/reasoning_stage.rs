@@ -404,15 +404,10 @@ impl Stage for ReasoningStage {
     }
 
     fn gauges(&self) -> Vec<(&'static str, f64)> {
-        vec![
-            ("replica_nodes", self.replica.graph().node_count() as f64),
-            ("delta_seq", self.replica.seq() as f64),
-            ("resyncs", self.replica.resyncs as f64),
-            ("skipped_frames", self.skipped_frames as f64),
-        ]
-        .into_iter()
-        .chain(self.latency.gauges())
-        .collect()
+        let mut gauges = self.replica.gauges();
+        gauges.push(("skipped_frames", self.skipped_frames as f64));
+        gauges.extend(self.latency.gauges());
+        gauges
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

@@ -59,6 +59,15 @@ impl GraphReplica {
         self.seq
     }
 
+    /// `replica_nodes`, `delta_seq`, `resyncs`: what every replica holder reports.
+    pub fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("replica_nodes", self.graph.node_count() as f64),
+            ("delta_seq", self.seq as f64),
+            ("resyncs", self.resyncs as f64),
+        ]
+    }
+
     /// Forget the sequence (mapping restarted): the next batch resynchronises.
     pub fn invalidate(&mut self) {
         self.in_sync = false;
