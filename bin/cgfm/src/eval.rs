@@ -66,6 +66,33 @@ pub struct Args {
     /// VLM model name as the server knows it (overrides the config's model).
     #[arg(long)]
     vlm_model: Option<String>,
+    /// Change one agent tunable for this run, KEY=VALUE (repeatable; `--tune help` lists
+    /// them). For tuning runs: the defaults are what the project reports.
+    #[arg(long = "tune", value_name = "KEY=VALUE")]
+    tune: Vec<String>,
+}
+
+/// Applies `--tune KEY=VALUE` settings to the agent's configuration.
+fn apply_tunables(config: &mut cgfm_agent::AgentConfig, tune: &[String]) -> anyhow::Result<()> {
+    for setting in tune {
+        if setting == "help" {
+            let lines: Vec<String> = cgfm_agent::AgentConfig::TUNABLES
+                .iter()
+                .map(|(k, what)| format!("  {k}: {what}"))
+                .collect();
+            anyhow::bail!(
+                "--tune KEY=VALUE, where KEY is one of:\n{}",
+                lines.join("\n")
+            );
+        }
+        let (key, value) = setting
+            .split_once('=')
+            .with_context(|| format!("--tune {setting}: expected KEY=VALUE"))?;
+        config
+            .set(key.trim(), value.trim())
+            .map_err(|e| anyhow::anyhow!("--tune {setting}: {e}"))?;
+    }
+    Ok(())
 }
 
 /// Texts each worker's embedder keeps: a whole run's vocabulary of detection, context
@@ -163,7 +190,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         started.elapsed().as_secs_f64()
     );
-    let config = seeding::run_config(args.seed);
+    let mut config = seeding::run_config(args.seed);
+    apply_tunables(&mut config.agent, &args.tune)?;
     // Fail before the run on a bad config or prompt file, not once per episode.
     build_reasoner(reasoner_kind, &vlm_options, config.rule).context("setting up the reasoner")?;
     let vlm_stats: Mutex<Vec<(Policy, StatsHandle)>> = Mutex::new(Vec::new());

@@ -1,5 +1,5 @@
 //! [`AgentConfig`]: every tunable of the CGFM-Nav loop in one place; defaults follow
-//! DESIGN §3 and the tuning recorded in issue #5.
+//! docs/design.md (algorithm defaults) and the tuning recorded in docs/agent.md.
 
 use cgfm_core::field::FieldConfig;
 use cgfm_core::frontier::FrontierConfig;
@@ -8,7 +8,10 @@ use cgfm_core::mapping::DepthMapConfig;
 use cgfm_core::planner::FollowerConfig;
 use cgfm_core::scoring::ScoringConfig;
 
-/// Everything tunable in the loop; defaults follow DESIGN §3.
+use crate::approach::StopCellConfig;
+use crate::facts::FactWeights;
+
+/// Everything tunable in the loop.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AgentConfig {
     pub resolution_m: f64,
@@ -21,8 +24,13 @@ pub struct AgentConfig {
     pub frontier: FrontierConfig,
     pub scoring: ScoringConfig,
     pub follower: FollowerConfig,
-    /// The robot's cell may sit in the inflated margin: snap to a passable cell this close.
+    /// The robot's cell may sit in the inflated margin: snap to a passable cell this close,
+    /// then in steps of the same size up to `max_snap_radius_m`.
     pub snap_radius_m: f64,
+    pub max_snap_radius_m: f64,
+    /// Decisions in a row that find nothing to do (each a turn in place) before the
+    /// subtask ends; `None`: turn until the step budget runs out.
+    pub max_idle_turns: Option<u32>,
     /// Approach cells lie within this distance of the object's footprint.
     pub object_standoff_m: f64,
     /// A further verification viewpoint is at least this far from the earlier ones.
@@ -44,6 +52,22 @@ pub struct AgentConfig {
     pub initial_spin_turns: u32,
     /// Frontiers whose waypoint is this close to an earlier exploration target are skipped.
     pub visited_radius_m: f64,
+    /// Heading error within which a frontier looked at on arrival counts as ahead.
+    pub look_at_tolerance_rad: f64,
+    /// Mode changes allowed in one frame (e.g. arrive → verify → decide → explore);
+    /// past them the frame's action is a turn.
+    pub mode_changes_per_frame: u32,
+    /// Forward moves in a row that did not move the robot before an exploration target
+    /// is given up.
+    pub explore_blocked_moves: u32,
+    /// The same for an approach to a candidate (the node is then unreachable).
+    pub approach_blocked_moves: u32,
+    /// Stop cells by visibility (a reachable cell near the footprint that sees the
+    /// object); `None`: the nearest cell within `object_standoff_m`.
+    pub stop: Option<StopCellConfig>,
+    /// Language and image goals match nodes by structured facts (category, attributes,
+    /// support, neighbours); `None`: by the text embedding of the node in context.
+    pub facts: Option<FactWeights>,
 }
 
 impl Default for AgentConfig {
@@ -64,6 +88,8 @@ impl Default for AgentConfig {
             scoring: ScoringConfig::default(),
             follower: FollowerConfig::default(),
             snap_radius_m: 0.4,
+            max_snap_radius_m: 0.4,
+            max_idle_turns: None,
             object_standoff_m: 0.7,
             viewpoint_separation_m: 0.8,
             max_viewpoints: 2,
@@ -74,6 +100,154 @@ impl Default for AgentConfig {
             face_tolerance_rad: 16f64.to_radians(),
             initial_spin_turns: 12,
             visited_radius_m: 0.6,
+            look_at_tolerance_rad: 0.3,
+            mode_changes_per_frame: 4,
+            explore_blocked_moves: 2,
+            approach_blocked_moves: 3,
+            stop: None,
+            facts: None,
         }
+    }
+}
+
+impl AgentConfig {
+    /// The tunables [`AgentConfig::set`] accepts, with what each takes.
+    pub const TUNABLES: &'static [(&'static str, &'static str)] = &[
+        ("stop", "on|off: stop cells by visibility"),
+        (
+            "facts",
+            "on|off: structured fact matching for language and image goals",
+        ),
+        (
+            "geometric-merge",
+            "on|off: confused labels on the same box become votes",
+        ),
+        (
+            "start-snap-m",
+            "metres: the planner leaves the inflated margin within this",
+        ),
+        (
+            "max-snap-m",
+            "metres: the robot snaps onto the mask within this",
+        ),
+        (
+            "idle-turns",
+            "N|off: idle decisions in a row before the subtask ends",
+        ),
+        (
+            "redecide-every",
+            "actions between re-decisions while exploring",
+        ),
+        (
+            "gate-sd",
+            "the field steers only above this sd of frontier S̄",
+        ),
+        ("gate-ratio", "…and above this max/mean ratio"),
+        (
+            "keep-fraction",
+            "frontiers within this fraction of the best S̄ compete on U",
+        ),
+        (
+            "weak-field",
+            "nearest|gain: the choice when the field is weak",
+        ),
+        ("distance-scale-m", "D of U(f|q)"),
+        (
+            "gain-distance-scale-m",
+            "distance scale of the information-gain fallback",
+        ),
+        ("confidence", "the confidence threshold on U(f|q)"),
+        ("lambda-m", "the field's decay length"),
+        ("cutoff-m", "the field's cutoff radius R"),
+        ("top-k", "K_s"),
+    ];
+
+    /// Sets one tunable by name (see [`AgentConfig::TUNABLES`]), e.g. for tuning runs
+    /// (`cgfm eval --tune gate-sd=0.01`).
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
+        let on_off = |v: &str| match v {
+            "on" | "true" | "1" => Ok(true),
+            "off" | "false" | "0" => Ok(false),
+            _ => Err(format!("{key}: expected on or off, got '{value}'")),
+        };
+        let number = |v: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| format!("{key}: expected a number, got '{value}'"))
+        };
+        let count = |v: &str| {
+            v.parse::<u32>()
+                .map_err(|_| format!("{key}: expected a whole number, got '{value}'"))
+        };
+        match key {
+            "stop" => self.stop = on_off(value)?.then(StopCellConfig::default),
+            "facts" => self.facts = on_off(value)?.then(FactWeights::default),
+            "geometric-merge" => {
+                self.graph.geometric_merge =
+                    on_off(value)?.then(cgfm_core::graph::GeometricMerge::default)
+            }
+            "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
+            "max-snap-m" => self.max_snap_radius_m = number(value)?,
+            "idle-turns" => {
+                self.max_idle_turns = match value {
+                    "off" => None,
+                    v => Some(count(v)?),
+                }
+            }
+            "redecide-every" => self.redecide_every = count(value)?,
+            "gate-sd" => self.scoring.gate_min_sd = number(value)? as f32,
+            "gate-ratio" => self.scoring.gate_min_ratio = number(value)? as f32,
+            "keep-fraction" => self.scoring.keep_fraction = number(value)? as f32,
+            "weak-field" => {
+                self.scoring.weak_field = match value {
+                    "nearest" => cgfm_core::scoring::WeakFieldChoice::Nearest,
+                    "gain" => cgfm_core::scoring::WeakFieldChoice::InformationGain,
+                    _ => return Err(format!("{key}: expected nearest or gain, got '{value}'")),
+                }
+            }
+            "distance-scale-m" => self.scoring.distance_scale_m = number(value)?,
+            "gain-distance-scale-m" => self.scoring.gain_distance_scale_m = number(value)?,
+            "confidence" => self.scoring.confidence_threshold = number(value)? as f32,
+            "lambda-m" => self.field.decay_length_m = number(value)?,
+            "cutoff-m" => self.field.cutoff_radius_m = number(value)?,
+            "top-k" => self.field.top_k = count(value)? as usize,
+            _ => {
+                let known: Vec<&str> = Self::TUNABLES.iter().map(|(k, _)| *k).collect();
+                return Err(format!(
+                    "unknown tunable '{key}' (known: {})",
+                    known.join(", ")
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_listed_tunable_can_be_set_and_bad_values_are_named() {
+        let mut config = AgentConfig::default();
+        for (key, _) in AgentConfig::TUNABLES {
+            let value = match *key {
+                "stop" | "facts" | "geometric-merge" => "on",
+                "weak-field" => "gain",
+                "idle-turns" | "redecide-every" | "top-k" => "3",
+                _ => "0.5",
+            };
+            config.set(key, value).expect(key);
+        }
+        assert!(config.stop.is_some() && config.facts.is_some());
+        assert_eq!(config.field.top_k, 3);
+        let err = config.set("gate-sd", "lots").expect_err("not a number");
+        assert!(err.contains("gate-sd") && err.contains("lots"), "{err}");
+        let err = config.set("no-such-knob", "1").expect_err("unknown");
+        assert!(
+            err.contains("unknown tunable") && err.contains("gate-sd"),
+            "{err}"
+        );
     }
 }

@@ -179,6 +179,20 @@ pub fn image_goal_parts(
     width_px: u32,
     height_px: u32,
 ) -> Option<(String, Vec<String>)> {
+    let (centre, context) = image_goal_centre(detections, width_px, height_px)?;
+    Some((
+        detection_text(&centre.category, &centre.attributes),
+        context,
+    ))
+}
+
+/// The central detection of a goal image and up to three context categories (see
+/// [`image_goal_parts`]).
+pub fn image_goal_centre(
+    detections: &[Detection],
+    width_px: u32,
+    height_px: u32,
+) -> Option<(&Detection, Vec<String>)> {
     let (cx, cy) = (f64::from(width_px) / 2.0, f64::from(height_px) / 2.0);
     let half_diagonal = (cx * cx + cy * cy).sqrt().max(1.0);
     let weight = |d: &Detection| {
@@ -197,7 +211,6 @@ pub fn image_goal_parts(
     ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     let &(_, centre_index) = ranked.first()?;
     let centre = &detections[centre_index];
-    let centre_text = detection_text(&centre.category, &centre.attributes);
     let mut context: Vec<String> = Vec::new();
     for &(_, i) in ranked.iter().skip(1) {
         let category = &detections[i].category;
@@ -208,7 +221,7 @@ pub fn image_goal_parts(
             break;
         }
     }
-    Some((centre_text, context))
+    Some((centre, context))
 }
 
 /// b(q): the [`BASELINE_QUANTILE`] quantile of the cosine similarity of `feature` to

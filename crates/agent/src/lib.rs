@@ -10,7 +10,9 @@
 //! VLM reasoner can replace the built-in rule reasoner.
 
 pub mod agent;
+pub mod approach;
 pub mod config;
+pub mod facts;
 pub mod field_tracker;
 pub mod goal;
 pub mod mapping;

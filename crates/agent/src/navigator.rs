@@ -1,5 +1,5 @@
-//! [`Navigator`]: the reasoning stage's logic (DESIGN §2 `reasoning`, paper §II-C),
-//! transport-free.
+//! [`Navigator`]: the reasoning stage's logic (docs/design.md, `reasoning`; paper
+//! §II-C), transport-free.
 //!
 //! It holds the subtask, the decision memory and the reasoner, and turns each frame's
 //! world (graph, grid, this frame's detections, the field) into a command: an action to
@@ -8,6 +8,10 @@
 //! [`Navigator::resume`]s and may choose again within the same frame. Verdicts go to
 //! mapping at the end of the frame; until mapping has recorded them, the navigator itself
 //! counts a node it just rejected as rejected.
+//!
+//! Each [`Mode`] has one handler (`on_spin`, `on_decide`, `on_look_at`, `on_explore`,
+//! `on_approach`, `on_verify`) that returns a [`Transition`]: a command for this frame
+//! and the mode to continue in, or another mode to run within the same frame.
 
 use std::sync::Arc;
 
@@ -24,7 +28,9 @@ use cgfm_core::scoring::ExploreTarget;
 use cgfm_embed::{EmbedError, TextEmbedder, cosine_similarity};
 
 use crate::agent::{AgentError, SubtaskLog};
+use crate::approach::stop_cell;
 use crate::config::AgentConfig;
+use crate::facts::{GoalFacts, NodeFacts, fact_match, goal_facts};
 use crate::goal::{
     GoalFeature, GoalSpec, Modality, centre_context_feature, detection_text, goal_feature,
 };
@@ -36,9 +42,6 @@ use crate::policy::Policy;
 use crate::reasoner::{
     Candidate, Decision, DecisionContext, Reasoner, VerificationEvidence, ViewEvidence,
 };
-
-/// Mode changes allowed in one frame (e.g. arrive → verify → decide → explore).
-const MODE_CHANGES_PER_FRAME: u32 = 4;
 
 /// What the navigator sees of the world in one frame.
 #[derive(Clone, Copy)]
@@ -74,39 +77,77 @@ pub enum StepOutcome {
     Follow(RouteRequest),
 }
 
+/// Travelling to an exploration target (a frontier or a semantic peak).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExploreLeg {
+    pub route: RouteRequest,
+    pub kind: DestinationKind,
+    /// Actions taken on this leg since the last periodic re-decision.
+    pub actions: u32,
+    /// Look toward this point on arrival (the frontier's centroid).
+    pub look_at_m: Option<(f64, f64)>,
+}
+
+/// Travelling to a viewpoint of a candidate node.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ApproachLeg {
+    pub node: NodeId,
+    pub route: RouteRequest,
+    /// Viewpoints used for this candidate before this one.
+    pub viewpoint: u32,
+    pub actions: u32,
+}
+
+/// Facing a candidate from a viewpoint, then asking the reasoner.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VerifyStep {
+    pub node: NodeId,
+    pub viewpoint: u32,
+    /// Facing turns taken so far.
+    pub turns: u32,
+}
+
 /// Where the navigator is headed and what it does there.
-#[derive(Clone, Debug)]
-enum Mode {
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mode {
     /// Turn in place to look around (episode start).
     Spin {
         turns_left: u32,
     },
+    /// Ask the reasoner for a destination.
     Decide,
-    Explore {
-        route: RouteRequest,
-        kind: DestinationKind,
-        actions: u32,
-        /// Look toward this point on arrival (the frontier's centroid).
-        look_at_m: Option<(f64, f64)>,
-    },
+    Explore(ExploreLeg),
     /// Turn toward a point, then decide.
     LookAt {
         target_m: (f64, f64),
         turns_left: u32,
     },
-    Approach {
-        node: NodeId,
-        route: RouteRequest,
-        viewpoint: u32,
-        actions: u32,
-    },
-    Verify {
-        node: NodeId,
-        viewpoint: u32,
-        turns: u32,
-    },
+    Approach(ApproachLeg),
+    Verify(VerifyStep),
     /// Stop was returned (verified, or nothing left).
     Finished,
+}
+
+impl Mode {
+    /// Modes that follow a route and so may receive the planner's answer.
+    fn follows_route(&self) -> bool {
+        matches!(self, Mode::Explore(_) | Mode::Approach(_))
+    }
+}
+
+/// What a mode's handler decided.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Transition {
+    /// This frame's command; continue in the mode next time.
+    Emit(StepOutcome, Mode),
+    /// Run this mode within the same frame.
+    Next(Mode),
+}
+
+impl Transition {
+    fn act(action: AgentAction, mode: Mode) -> Self {
+        Transition::Emit(StepOutcome::Act(action), mode)
+    }
 }
 
 /// The current subtask.
@@ -114,6 +155,7 @@ struct Subtask {
     goal_id: GoalId,
     goal: GoalSpec,
     feature: Option<GoalFeature>,
+    facts: Option<GoalFacts>,
     mode: Mode,
     /// Viewpoints already used for verifying each node, this subtask.
     used_viewpoints: Vec<(NodeId, (f64, f64))>,
@@ -143,6 +185,8 @@ pub struct Navigator {
     last_pose: Option<Pose2>,
     last_action: Option<AgentAction>,
     blocked_forward: u32,
+    /// Decisions in a row this subtask that found nothing to do (each one a turn).
+    idle_turns: u32,
     episode_started: bool,
     next_route_id: u64,
     frame: FrameState,
@@ -169,6 +213,7 @@ impl Navigator {
             last_pose: None,
             last_action: None,
             blocked_forward: 0,
+            idle_turns: 0,
             episode_started: false,
             next_route_id: 0,
             frame: FrameState::default(),
@@ -190,6 +235,14 @@ impl Navigator {
     }
     pub fn goal_feature(&self) -> Option<&GoalFeature> {
         self.subtask.as_ref().and_then(|s| s.feature.as_ref())
+    }
+    /// The current goal's structured facts (language and image goals).
+    fn goal_facts(&self) -> Option<GoalFacts> {
+        self.subtask.as_ref().and_then(|s| s.facts.clone())
+    }
+    /// The current mode (for tests and introspection).
+    pub fn mode(&self) -> Option<Mode> {
+        self.subtask.as_ref().map(|s| s.mode)
     }
 
     /// The current goal as the field sees it.
@@ -223,10 +276,13 @@ impl Navigator {
             Mode::Decide
         };
         self.log = SubtaskLog::default();
+        self.idle_turns = 0;
+        let facts = goal_facts(&goal);
         self.subtask = Some(Subtask {
             goal_id,
             goal,
             feature,
+            facts,
             mode,
             used_viewpoints: Vec::new(),
             visited_targets: Vec::new(),
@@ -249,7 +305,7 @@ impl Navigator {
         }
         self.frame = FrameState {
             pose: Some(pose),
-            mode_changes_left: MODE_CHANGES_PER_FRAME,
+            mode_changes_left: self.config.mode_changes_per_frame,
             verdicts: Vec::new(),
         };
         Ok(())
@@ -288,6 +344,7 @@ impl Navigator {
         self.frame.pose.ok_or(AgentError::NoFrame)
     }
 
+    /// Runs mode handlers until one emits this frame's command.
     fn run(
         &mut self,
         world: &WorldView<'_>,
@@ -303,217 +360,222 @@ impl Navigator {
                 }
                 self.frame.mode_changes_left -= 1;
             }
-            let Some(subtask) = self.subtask.as_mut() else {
-                return Err(AgentError::NoSubtask);
-            };
-            let mode = std::mem::replace(&mut subtask.mode, Mode::Decide);
-            if followed.is_some() && !matches!(mode, Mode::Explore { .. } | Mode::Approach { .. }) {
-                subtask.mode = mode;
+            // The handler runs with the subtask's mode at Decide: a handler that fails
+            // leaves the navigator deciding afresh next frame.
+            let mode = std::mem::replace(&mut self.subtask_mut()?.mode, Mode::Decide);
+            if followed.is_some() && !mode.follows_route() {
+                self.subtask_mut()?.mode = mode;
                 return Err(AgentError::UnexpectedRouteAnswer);
             }
-            let next = match mode {
-                Mode::Finished => {
-                    subtask.mode = Mode::Finished;
-                    return Ok(StepOutcome::Act(AgentAction::Stop));
-                }
-                Mode::Spin { turns_left } => {
-                    if turns_left == 0 {
-                        Mode::Decide
-                    } else {
-                        subtask.mode = Mode::Spin {
-                            turns_left: turns_left - 1,
-                        };
-                        return Ok(StepOutcome::Act(AgentAction::TurnLeft));
-                    }
-                }
-                Mode::Decide => {
-                    self.decide(world, field, None)?;
-                    let Some(s) = self.subtask.as_ref() else {
-                        return Err(AgentError::NoSubtask);
-                    };
-                    if matches!(s.mode, Mode::Decide) {
-                        // Could not choose anything this frame: look around.
-                        return Ok(StepOutcome::Act(AgentAction::TurnLeft));
-                    }
-                    continue;
-                }
+            let transition = match mode {
+                Mode::Finished => Transition::act(AgentAction::Stop, Mode::Finished),
+                Mode::Spin { turns_left } => on_spin(turns_left),
+                Mode::Decide => self.on_decide(world, field)?,
                 Mode::LookAt {
                     target_m,
                     turns_left,
-                } => {
-                    let target_yaw = (target_m.1 - pose.y_m).atan2(target_m.0 - pose.x_m);
-                    let action = steer(
-                        pose.yaw_rad,
-                        target_yaw,
-                        self.config.face_tolerance_rad.max(0.3),
-                    );
-                    if turns_left == 0 || action == AgentAction::MoveForward {
-                        Mode::Decide
-                    } else {
-                        subtask.mode = Mode::LookAt {
-                            target_m,
-                            turns_left: turns_left - 1,
-                        };
-                        return Ok(StepOutcome::Act(action));
-                    }
-                }
-                Mode::Explore {
-                    route,
-                    kind,
-                    actions,
-                    look_at_m,
-                } => match followed.take() {
-                    Some(Ok(action)) => {
-                        subtask.mode = Mode::Explore {
-                            route,
-                            kind,
-                            actions: actions + 1,
-                            look_at_m,
-                        };
-                        return Ok(StepOutcome::Act(action));
-                    }
-                    Some(Err(end)) => {
-                        subtask.visited_targets.push(route.destination_m);
-                        match (end, look_at_m) {
-                            (RouteEnd::Arrived, Some(target_m)) => Mode::LookAt {
-                                target_m,
-                                turns_left: self.config.max_face_turns,
-                            },
-                            _ => Mode::Decide,
-                        }
-                    }
-                    None => {
-                        if world.grid.is_none() || world.mask.is_none() {
-                            return Err(AgentError::NoMap);
-                        }
-                        let (dx, dy) = (
-                            route.destination_m.0 - pose.x_m,
-                            route.destination_m.1 - pose.y_m,
-                        );
-                        let arrived = dx.hypot(dy) <= self.config.waypoint_reached_m;
-                        let blocked = self.blocked_forward >= 2;
-                        if !arrived && !blocked && actions >= self.config.redecide_every {
-                            // Periodic re-check for a goal object only: keeping the
-                            // frontier otherwise avoids flip-flopping between targets
-                            // whose scores change as the map grows.
-                            let keep = Mode::Explore {
-                                route,
-                                kind,
-                                actions: 0,
-                                look_at_m,
-                            };
-                            self.decide(world, field, Some(keep))?;
-                            continue;
-                        }
-                        if arrived || blocked {
-                            subtask.visited_targets.push(route.destination_m);
-                            if arrived && let Some(target_m) = look_at_m {
-                                Mode::LookAt {
-                                    target_m,
-                                    turns_left: self.config.max_face_turns,
-                                }
-                            } else {
-                                Mode::Decide
-                            }
-                        } else {
-                            subtask.mode = Mode::Explore {
-                                route,
-                                kind,
-                                actions,
-                                look_at_m,
-                            };
-                            return Ok(StepOutcome::Follow(route));
-                        }
-                    }
-                },
-                Mode::Approach {
-                    node,
-                    route,
-                    viewpoint,
-                    actions,
-                } => match followed.take() {
-                    Some(Ok(action)) => {
-                        subtask.mode = Mode::Approach {
-                            node,
-                            route,
-                            viewpoint,
-                            actions: actions + 1,
-                        };
-                        return Ok(StepOutcome::Act(action));
-                    }
-                    Some(Err(RouteEnd::Arrived)) => Mode::Verify {
-                        node,
-                        viewpoint,
-                        turns: 0,
-                    },
-                    Some(Err(RouteEnd::Unreachable(_))) => {
-                        self.memory.set_outcome(node.0, VisitOutcome::Unreachable);
-                        Mode::Decide
-                    }
-                    None => {
-                        if world.grid.is_none() || world.mask.is_none() {
-                            return Err(AgentError::NoMap);
-                        }
-                        let (dx, dy) = (
-                            route.destination_m.0 - pose.x_m,
-                            route.destination_m.1 - pose.y_m,
-                        );
-                        if dx.hypot(dy) <= self.config.waypoint_reached_m {
-                            Mode::Verify {
-                                node,
-                                viewpoint,
-                                turns: 0,
-                            }
-                        } else if self.blocked_forward >= 3
-                            || actions >= self.config.max_approach_actions
-                        {
-                            self.memory.set_outcome(node.0, VisitOutcome::Unreachable);
-                            Mode::Decide
-                        } else {
-                            subtask.mode = Mode::Approach {
-                                node,
-                                route,
-                                viewpoint,
-                                actions,
-                            };
-                            return Ok(StepOutcome::Follow(route));
-                        }
-                    }
-                },
-                Mode::Verify {
-                    node,
-                    viewpoint,
-                    turns,
-                } => {
-                    let Some(target) = world.graph.node(node) else {
-                        self.subtask_mut()?.mode = Mode::Decide;
-                        continue;
-                    };
-                    let target_yaw =
-                        (target.position_m.y - pose.y_m).atan2(target.position_m.x - pose.x_m);
-                    let error = wrap_angle(target_yaw - pose.yaw_rad);
-                    if error.abs() > self.config.face_tolerance_rad
-                        && turns < self.config.max_face_turns
-                    {
-                        self.subtask_mut()?.mode = Mode::Verify {
-                            node,
-                            viewpoint,
-                            turns: turns + 1,
-                        };
-                        return Ok(StepOutcome::Act(if error > 0.0 {
-                            AgentAction::TurnLeft
-                        } else {
-                            AgentAction::TurnRight
-                        }));
-                    }
-                    match self.verify(world, node, viewpoint)? {
-                        Some(action) => return Ok(StepOutcome::Act(action)),
-                        None => continue,
-                    }
-                }
+                } => self.on_look_at(pose, target_m, turns_left),
+                Mode::Explore(leg) => self.on_explore(world, field, pose, leg, followed.take())?,
+                Mode::Approach(leg) => self.on_approach(world, pose, leg, followed.take())?,
+                Mode::Verify(step) => self.on_verify(world, pose, step)?,
             };
-            self.subtask_mut()?.mode = next;
+            match transition {
+                Transition::Emit(outcome, mode) => {
+                    self.subtask_mut()?.mode = mode;
+                    return Ok(outcome);
+                }
+                Transition::Next(mode) => self.subtask_mut()?.mode = mode,
+            }
         }
+    }
+
+    /// Decide: ask the reasoner; with nothing chosen, turn for a new view.
+    fn on_decide(
+        &mut self,
+        world: &WorldView<'_>,
+        field: &mut dyn FieldAccess,
+    ) -> Result<Transition, AgentError> {
+        Ok(match self.decide(world, field, None)? {
+            Some(mode) => {
+                self.idle_turns = 0;
+                Transition::Next(mode)
+            }
+            None => {
+                self.idle_turns += 1;
+                match self.config.max_idle_turns {
+                    Some(limit) if self.idle_turns > limit => {
+                        Transition::Next(self.finish("no reachable destination")?)
+                    }
+                    _ => Transition::act(AgentAction::TurnLeft, Mode::Decide),
+                }
+            }
+        })
+    }
+
+    /// LookAt: turn toward the point until it is ahead or the turns are used up.
+    fn on_look_at(&self, pose: Pose2, target_m: (f64, f64), turns_left: u32) -> Transition {
+        let target_yaw = (target_m.1 - pose.y_m).atan2(target_m.0 - pose.x_m);
+        let action = steer(pose.yaw_rad, target_yaw, self.config.look_at_tolerance_rad);
+        if turns_left == 0 || action == AgentAction::MoveForward {
+            Transition::Next(Mode::Decide)
+        } else {
+            Transition::act(
+                action,
+                Mode::LookAt {
+                    target_m,
+                    turns_left: turns_left - 1,
+                },
+            )
+        }
+    }
+
+    /// Explore: follow the route to the target; on arrival look toward the frontier;
+    /// every `redecide_every` actions ask the reasoner whether a goal object is now known.
+    fn on_explore(
+        &mut self,
+        world: &WorldView<'_>,
+        field: &mut dyn FieldAccess,
+        pose: Pose2,
+        leg: ExploreLeg,
+        followed: Option<Result<AgentAction, RouteEnd>>,
+    ) -> Result<Transition, AgentError> {
+        let look_at = |s: &Self| {
+            leg.look_at_m.map(|target_m| Mode::LookAt {
+                target_m,
+                turns_left: s.config.max_face_turns,
+            })
+        };
+        match followed {
+            Some(Ok(action)) => Ok(Transition::act(
+                action,
+                Mode::Explore(ExploreLeg {
+                    actions: leg.actions + 1,
+                    ..leg
+                }),
+            )),
+            Some(Err(end)) => {
+                self.subtask_mut()?
+                    .visited_targets
+                    .push(leg.route.destination_m);
+                Ok(Transition::Next(match end {
+                    RouteEnd::Arrived => look_at(self).unwrap_or(Mode::Decide),
+                    RouteEnd::Unreachable(_) => Mode::Decide,
+                }))
+            }
+            None => {
+                if world.grid.is_none() || world.mask.is_none() {
+                    return Err(AgentError::NoMap);
+                }
+                let (dx, dy) = (
+                    leg.route.destination_m.0 - pose.x_m,
+                    leg.route.destination_m.1 - pose.y_m,
+                );
+                let arrived = dx.hypot(dy) <= self.config.waypoint_reached_m;
+                let blocked = self.blocked_forward >= self.config.explore_blocked_moves;
+                if !arrived && !blocked && leg.actions >= self.config.redecide_every {
+                    // Periodic re-check for a goal object only: keeping the frontier
+                    // otherwise avoids flip-flopping between targets whose scores change
+                    // as the map grows.
+                    let keep = Mode::Explore(ExploreLeg { actions: 0, ..leg });
+                    let next = self.decide(world, field, Some(keep))?;
+                    return Ok(Transition::Next(next.unwrap_or(Mode::Decide)));
+                }
+                if arrived || blocked {
+                    self.subtask_mut()?
+                        .visited_targets
+                        .push(leg.route.destination_m);
+                    let next = if arrived { look_at(self) } else { None };
+                    return Ok(Transition::Next(next.unwrap_or(Mode::Decide)));
+                }
+                Ok(Transition::Emit(
+                    StepOutcome::Follow(leg.route),
+                    Mode::Explore(leg),
+                ))
+            }
+        }
+    }
+
+    /// Approach: follow the route to the candidate's viewpoint, then verify; an approach
+    /// that is blocked, unreachable or too long rules the node out for this goal.
+    fn on_approach(
+        &mut self,
+        world: &WorldView<'_>,
+        pose: Pose2,
+        leg: ApproachLeg,
+        followed: Option<Result<AgentAction, RouteEnd>>,
+    ) -> Result<Transition, AgentError> {
+        let verify = Mode::Verify(VerifyStep {
+            node: leg.node,
+            viewpoint: leg.viewpoint,
+            turns: 0,
+        });
+        match followed {
+            Some(Ok(action)) => Ok(Transition::act(
+                action,
+                Mode::Approach(ApproachLeg {
+                    actions: leg.actions + 1,
+                    ..leg
+                }),
+            )),
+            Some(Err(RouteEnd::Arrived)) => Ok(Transition::Next(verify)),
+            Some(Err(RouteEnd::Unreachable(_))) => {
+                self.memory
+                    .set_outcome(leg.node.0, VisitOutcome::Unreachable);
+                Ok(Transition::Next(Mode::Decide))
+            }
+            None => {
+                if world.grid.is_none() || world.mask.is_none() {
+                    return Err(AgentError::NoMap);
+                }
+                let (dx, dy) = (
+                    leg.route.destination_m.0 - pose.x_m,
+                    leg.route.destination_m.1 - pose.y_m,
+                );
+                if dx.hypot(dy) <= self.config.waypoint_reached_m {
+                    Ok(Transition::Next(verify))
+                } else if self.blocked_forward >= self.config.approach_blocked_moves
+                    || leg.actions >= self.config.max_approach_actions
+                {
+                    self.memory
+                        .set_outcome(leg.node.0, VisitOutcome::Unreachable);
+                    Ok(Transition::Next(Mode::Decide))
+                } else {
+                    Ok(Transition::Emit(
+                        StepOutcome::Follow(leg.route),
+                        Mode::Approach(leg),
+                    ))
+                }
+            }
+        }
+    }
+
+    /// Verify: face the candidate (up to `max_face_turns`), then ask the reasoner.
+    fn on_verify(
+        &mut self,
+        world: &WorldView<'_>,
+        pose: Pose2,
+        step: VerifyStep,
+    ) -> Result<Transition, AgentError> {
+        let Some(target) = world.graph.node(step.node) else {
+            return Ok(Transition::Next(Mode::Decide));
+        };
+        let target_yaw = (target.position_m.y - pose.y_m).atan2(target.position_m.x - pose.x_m);
+        let error = wrap_angle(target_yaw - pose.yaw_rad);
+        if error.abs() > self.config.face_tolerance_rad && step.turns < self.config.max_face_turns {
+            let turn = if error > 0.0 {
+                AgentAction::TurnLeft
+            } else {
+                AgentAction::TurnRight
+            };
+            return Ok(Transition::act(
+                turn,
+                Mode::Verify(VerifyStep {
+                    turns: step.turns + 1,
+                    ..step
+                }),
+            ));
+        }
+        self.verify(world, step.node, step.viewpoint)
     }
 
     fn subtask_mut(&mut self) -> Result<&mut Subtask, AgentError> {
@@ -544,13 +606,12 @@ impl Navigator {
         world: &WorldView<'_>,
         node: NodeId,
         viewpoint: u32,
-    ) -> Result<Option<AgentAction>, AgentError> {
+    ) -> Result<Transition, AgentError> {
         let pose = self.pose()?;
         let (goal_id, modality, query) = {
             let s = self.subtask.as_ref().ok_or(AgentError::NoSubtask)?;
             let Some(f) = s.feature.as_ref() else {
-                self.subtask_mut()?.mode = Mode::Decide;
-                return Ok(None);
+                return Ok(Transition::Next(Mode::Decide));
             };
             (s.goal_id, s.goal.modality(), f.feature.clone())
         };
@@ -592,37 +653,33 @@ impl Navigator {
                 note: verdict.note.clone(),
             },
         });
-        let s = self.subtask.as_mut().ok_or(AgentError::NoSubtask)?;
-        s.used_viewpoints.push((node, (pose.x_m, pose.y_m)));
+        self.subtask_mut()?
+            .used_viewpoints
+            .push((node, (pose.x_m, pose.y_m)));
         match verdict.outcome {
             VerificationOutcome::Yes => {
                 self.memory.set_outcome(node.0, VisitOutcome::Verified);
-                s.mode = Mode::Finished;
-                s.end_reason = Some(format!("verified node {}: {}", node.0, verdict.note));
-                Ok(Some(AgentAction::Stop))
+                self.subtask_mut()?.end_reason =
+                    Some(format!("verified node {}: {}", node.0, verdict.note));
+                Ok(Transition::act(AgentAction::Stop, Mode::Finished))
             }
             VerificationOutcome::NoUncertain => {
                 self.memory.set_outcome(node.0, VisitOutcome::Deferred);
                 // Another viewpoint on the same candidate, if one is reachable.
-                match self.plan_approach(world, node)? {
-                    Some(destination_m) => {
-                        let route = self.new_route(destination_m);
-                        self.subtask_mut()?.mode = Mode::Approach {
-                            node,
-                            route,
-                            viewpoint: viewpoint + 1,
-                            actions: 0,
-                        };
-                    }
-                    None => self.subtask_mut()?.mode = Mode::Decide,
-                }
-                Ok(None)
+                Ok(Transition::Next(match self.plan_approach(world, node)? {
+                    Some(destination_m) => Mode::Approach(ApproachLeg {
+                        node,
+                        route: self.new_route(destination_m),
+                        viewpoint: viewpoint + 1,
+                        actions: 0,
+                    }),
+                    None => Mode::Decide,
+                }))
             }
             VerificationOutcome::NoConfirmed => {
                 self.memory.set_outcome(node.0, VisitOutcome::Rejected);
                 self.log.rejections += 1;
-                self.subtask_mut()?.mode = Mode::Decide;
-                Ok(None)
+                Ok(Transition::Next(Mode::Decide))
             }
         }
     }
@@ -638,6 +695,29 @@ impl Navigator {
         modality: Modality,
         query: &[f32],
     ) -> Result<f32, EmbedError> {
+        if let (Some(weights), Some(facts)) = (&self.config.facts, self.goal_facts()) {
+            if modality != Modality::Category {
+                let node_facts = NodeFacts::of(graph, node, category, attributes);
+                let mut failure = None;
+                let mut similar = |a: &str, b: &str| {
+                    if a == b {
+                        return 1.0;
+                    }
+                    match (self.embedder.embed(a), self.embedder.embed(b)) {
+                        (Ok(x), Ok(y)) => cosine_similarity(&x, &y),
+                        (Err(e), _) | (_, Err(e)) => {
+                            failure = Some(e);
+                            0.0
+                        }
+                    }
+                };
+                let score = fact_match(&facts, &node_facts, weights, &mut similar);
+                return match failure {
+                    Some(e) => Err(e),
+                    None => Ok(score),
+                };
+            }
+        }
         let feature = match modality {
             Modality::Category => self.embedder.embed(category)?,
             Modality::Language => self
@@ -657,14 +737,18 @@ impl Navigator {
         let (Some(grid), Some(mask)) = (world.grid, world.mask) else {
             return Ok(None);
         };
-        // Snap the robot onto the mask first (inflation can cover its own cell).
-        Ok(geodesic_from_any(
-            grid,
-            mask,
-            pose.x_m,
-            pose.y_m,
-            self.config.snap_radius_m,
-        ))
+        // Snap the robot onto the mask first (inflation can cover its own cell); a robot
+        // wedged deeper in the margin looks farther rather than turning in place forever.
+        let mut radius_m = self.config.snap_radius_m;
+        loop {
+            if let Some(d) = geodesic_from_any(grid, mask, pose.x_m, pose.y_m, radius_m) {
+                return Ok(Some(d));
+            }
+            radius_m += self.config.snap_radius_m;
+            if radius_m > self.config.max_snap_radius_m + 1e-9 || self.config.snap_radius_m <= 0.0 {
+                return Ok(None);
+            }
+        }
     }
 
     /// An approach point for `node`: a reachable cell within the standoff of its
@@ -694,42 +778,52 @@ impl Navigator {
                     .collect()
             })
             .unwrap_or_default();
-        Ok(approach_cell(
-            grid,
-            &distance,
-            target,
-            self.config.object_standoff_m,
-            &used,
-            self.config.viewpoint_separation_m,
-        )
-        .and_then(|cell| passable_point(grid, mask, cell)))
+        let cell = match &self.config.stop {
+            Some(stop) => stop_cell(
+                grid,
+                world.graph,
+                &distance,
+                target,
+                &used,
+                self.config.viewpoint_separation_m,
+                stop,
+            )
+            .map(|(cell, _)| cell),
+            None => approach_cell(
+                grid,
+                &distance,
+                target,
+                self.config.object_standoff_m,
+                &used,
+                self.config.viewpoint_separation_m,
+            ),
+        };
+        Ok(cell.and_then(|cell| passable_point(grid, mask, cell)))
     }
 
-    /// One decision cycle (§II-C2, §II-C3). With `keep`, an Explore decision keeps that
+    /// One decision cycle (§II-C2, §II-C3): the mode to continue in, or `None` when
+    /// nothing could be chosen this frame. With `keep`, an Explore decision keeps that
     /// mode (the current exploration target) instead of choosing a new one.
     fn decide(
         &mut self,
         world: &WorldView<'_>,
         field: &mut dyn FieldAccess,
         keep: Option<Mode>,
-    ) -> Result<(), AgentError> {
+    ) -> Result<Option<Mode>, AgentError> {
         self.cycle += 1;
         self.log.decisions += 1;
         let Some(query) = self.goal_query() else {
             // An image goal in which nothing was recognised: explore only.
             return match keep {
-                Some(mode) => {
-                    self.subtask_mut()?.mode = mode;
-                    Ok(())
-                }
+                Some(mode) => Ok(Some(mode)),
                 None => self.explore(world, field, None),
             };
         };
         let Some(grid) = world.grid else {
-            return Ok(());
+            return Ok(None);
         };
         let Some(distance) = self.robot_distance(world)? else {
-            return Ok(());
+            return Ok(None);
         };
         let (modality, goal_text) = {
             let s = self.subtask.as_ref().ok_or(AgentError::NoSubtask)?;
@@ -794,62 +888,52 @@ impl Navigator {
         match decision {
             Decision::Object { node_id, excerpt } => {
                 let category = world.graph.node(node_id).map(|n| n.category.clone());
-                match self.plan_approach(world, node_id)? {
-                    Some(destination_m) => {
-                        self.memory.push(DecisionRecord {
-                            cycle: self.cycle,
-                            kind: DestinationKind::Object,
-                            node_id: Some(node_id.0),
-                            category,
-                            excerpt,
-                            outcome: VisitOutcome::Pending,
-                        });
-                        let route = self.new_route(destination_m);
-                        self.subtask_mut()?.mode = Mode::Approach {
-                            node: node_id,
-                            route,
-                            viewpoint: 0,
-                            actions: 0,
-                        };
-                        Ok(())
-                    }
-                    None => {
-                        self.memory.push(DecisionRecord {
-                            cycle: self.cycle,
-                            kind: DestinationKind::Object,
-                            node_id: Some(node_id.0),
-                            category,
-                            excerpt,
-                            outcome: VisitOutcome::Unreachable,
-                        });
-                        self.explore(world, field, Some(distance))
-                    }
+                let destination = self.plan_approach(world, node_id)?;
+                self.memory.push(DecisionRecord {
+                    cycle: self.cycle,
+                    kind: DestinationKind::Object,
+                    node_id: Some(node_id.0),
+                    category,
+                    excerpt,
+                    outcome: if destination.is_some() {
+                        VisitOutcome::Pending
+                    } else {
+                        VisitOutcome::Unreachable
+                    },
+                });
+                match destination {
+                    Some(destination_m) => Ok(Some(Mode::Approach(ApproachLeg {
+                        node: node_id,
+                        route: self.new_route(destination_m),
+                        viewpoint: 0,
+                        actions: 0,
+                    }))),
+                    None => self.explore(world, field, Some(distance)),
                 }
             }
             Decision::Explore { .. } => match keep {
-                Some(mode) => {
-                    self.subtask_mut()?.mode = mode;
-                    Ok(())
-                }
+                Some(mode) => Ok(Some(mode)),
                 None => self.explore(world, field, Some(distance)),
             },
         }
     }
 
+    /// An exploration destination by the policy (§II-C3): the mode to continue in, or
+    /// `None` when the chosen target could not be routed to this frame.
     fn explore(
         &mut self,
         world: &WorldView<'_>,
         field: &mut dyn FieldAccess,
         distance: Option<DistanceField>,
-    ) -> Result<(), AgentError> {
+    ) -> Result<Option<Mode>, AgentError> {
         let (Some(grid), Some(mask)) = (world.grid, world.mask) else {
-            return Ok(());
+            return Ok(None);
         };
         let distance = match distance {
             Some(d) => d,
             None => match self.robot_distance(world)? {
                 Some(d) => d,
-                None => return Ok(()),
+                None => return Ok(None),
             },
         };
         let visited = self
@@ -902,7 +986,7 @@ impl Navigator {
                     .iter()
                     .any(|v| (v.0 - centre.0).hypot(v.1 - centre.1) < radius)
                 {
-                    return self.finish("nothing left to explore");
+                    return self.finish("nothing left to explore").map(Some);
                 }
                 (
                     cell,
@@ -911,13 +995,13 @@ impl Navigator {
                     format!("semantic peak {peak_value:.3}"),
                 )
             }
-            ExploreTarget::NothingLeft => return self.finish("nothing left to explore"),
+            ExploreTarget::NothingLeft => return self.finish("nothing left to explore").map(Some),
         };
         let Some(destination_m) = passable_point(grid, mask, cell) else {
-            if let Some(s) = self.subtask.as_mut() {
-                s.visited_targets.push(grid.cell_center_m(cell));
-            }
-            return Ok(());
+            self.subtask_mut()?
+                .visited_targets
+                .push(grid.cell_center_m(cell));
+            return Ok(None);
         };
         self.memory.push(DecisionRecord {
             cycle: self.cycle,
@@ -927,21 +1011,26 @@ impl Navigator {
             excerpt,
             outcome: VisitOutcome::Pending,
         });
-        let route = self.new_route(destination_m);
-        self.subtask_mut()?.mode = Mode::Explore {
-            route,
+        Ok(Some(Mode::Explore(ExploreLeg {
+            route: self.new_route(destination_m),
             kind,
             actions: 0,
             look_at_m: look_at,
-        };
-        Ok(())
+        })))
     }
 
-    fn finish(&mut self, reason: &str) -> Result<(), AgentError> {
-        let s = self.subtask_mut()?;
-        s.mode = Mode::Finished;
-        s.end_reason = Some(reason.to_owned());
-        Ok(())
+    /// Ends the subtask with Stop for `reason`.
+    fn finish(&mut self, reason: &str) -> Result<Mode, AgentError> {
+        self.subtask_mut()?.end_reason = Some(reason.to_owned());
+        Ok(Mode::Finished)
+    }
+}
+
+/// Spin: turn left until the turns are used up, then decide.
+fn on_spin(turns_left: u32) -> Transition {
+    match turns_left.checked_sub(1) {
+        None => Transition::Next(Mode::Decide),
+        Some(turns_left) => Transition::act(AgentAction::TurnLeft, Mode::Spin { turns_left }),
     }
 }
 
@@ -1111,4 +1200,365 @@ fn approach_cell(
         }
     }
     best.map(|(c, _)| c)
+}
+
+#[cfg(test)]
+mod tests {
+    //! One test per mode handler, with a scripted reasoner and a hand-made world: an
+    //! 8 m × 8 m room, free on the left half and unknown on the right (so there is a
+    //! frontier), and one "mug" node at (2, 5).
+    use std::collections::VecDeque;
+    use std::sync::OnceLock;
+
+    use cgfm_core::detection::ObservationView;
+    use cgfm_core::graph::GraphConfig;
+    use cgfm_core::grid::{CellState, UnknownCells};
+    use cgfm_embed::{EmbedderOptions, ModelPaths};
+    use nalgebra::{Isometry3, Point3, Vector3};
+
+    use super::*;
+    use crate::reasoner::Verdict;
+
+    fn embedder() -> Arc<TextEmbedder> {
+        static EMBEDDER: OnceLock<Arc<TextEmbedder>> = OnceLock::new();
+        Arc::clone(EMBEDDER.get_or_init(|| {
+            let paths = ModelPaths::discover().expect("navigator tests need scripts/setup.sh");
+            let options = EmbedderOptions {
+                max_batch: 1,
+                ..EmbedderOptions::default()
+            };
+            Arc::new(TextEmbedder::new(&paths, options).expect("embedder"))
+        }))
+    }
+
+    /// Answers decisions and verifications from queues; Explore / Yes when empty.
+    #[derive(Default)]
+    struct Scripted {
+        decisions: VecDeque<Decision>,
+        verdicts: VecDeque<VerificationOutcome>,
+    }
+
+    impl Reasoner for Scripted {
+        fn name(&self) -> &str {
+            "scripted"
+        }
+        fn decide(&mut self, _: &DecisionContext<'_>) -> Decision {
+            self.decisions.pop_front().unwrap_or(Decision::Explore {
+                excerpt: "script ended".into(),
+            })
+        }
+        fn verify(&mut self, _: &VerificationEvidence) -> Verdict {
+            Verdict {
+                outcome: self
+                    .verdicts
+                    .pop_front()
+                    .unwrap_or(VerificationOutcome::Yes),
+                note: "scripted".into(),
+            }
+        }
+    }
+
+    struct World {
+        graph: SceneGraph,
+        grid: OccupancyGrid,
+        mask: TraversableMask,
+        mug: NodeId,
+    }
+
+    impl World {
+        fn new() -> Self {
+            let mut grid = OccupancyGrid::new(0.0, 0.0, 0.05, 160, 160).expect("grid");
+            grid.fill_world_rect(0.0, 0.0, 4.0, 8.0, CellState::Free);
+            // A table under the mug: the approach must stop beside it.
+            grid.fill_world_rect(1.8, 4.8, 2.2, 5.2, CellState::Obstacle);
+            let mask = grid.traversable(0.18, UnknownCells::Blocked);
+            let mut graph = SceneGraph::new();
+            let feature = embedder().embed("mug").expect("embed");
+            let detection = Detection {
+                category: "mug".into(),
+                attributes: vec!["red".into()],
+                score: 0.9,
+                centroid_world: Point3::new(2.0, 5.0, 0.8),
+                extent_world_m: Vector3::new(0.3, 0.3, 0.3),
+                feature,
+                view: ObservationView {
+                    frame_seq: 1,
+                    t_world_camera: Isometry3::identity(),
+                    bbox_px: [0, 0, 10, 10],
+                    quality: 1.0,
+                    crop: None,
+                },
+            };
+            let report = graph.integrate(&GraphConfig::default(), 1, &[detection]);
+            let mug = report.assigned[0];
+            Self {
+                graph,
+                grid,
+                mask,
+                mug,
+            }
+        }
+
+        fn view(&self) -> WorldView<'_> {
+            WorldView {
+                graph: &self.graph,
+                grid: Some(&self.grid),
+                mask: Some(&self.mask),
+                assignments: &[],
+                image_size_px: (160, 120),
+            }
+        }
+    }
+
+    fn navigator(reasoner: Scripted, spin: u32) -> Navigator {
+        let config = AgentConfig {
+            initial_spin_turns: spin,
+            ..AgentConfig::default()
+        };
+        let mut nav = Navigator::new(config, Policy::Cgfm, embedder(), Box::new(reasoner));
+        nav.begin_subtask(
+            GoalId(0),
+            GoalSpec::Category {
+                category: "mug".into(),
+            },
+        )
+        .expect("subtask");
+        nav
+    }
+
+    fn frame(nav: &mut Navigator, x_m: f64, y_m: f64, yaw_rad: f64) {
+        nav.begin_frame(Pose2 { x_m, y_m, yaw_rad }).expect("frame");
+    }
+
+    fn object(node: NodeId) -> Decision {
+        Decision::Object {
+            node_id: node,
+            excerpt: "scripted".into(),
+        }
+    }
+
+    #[test]
+    fn spin_turns_then_decides() {
+        assert_eq!(on_spin(0), Transition::Next(Mode::Decide));
+        assert_eq!(
+            on_spin(2),
+            Transition::act(AgentAction::TurnLeft, Mode::Spin { turns_left: 1 })
+        );
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 2);
+        let mut field = SemanticField::new(FieldConfig::default());
+        for _ in 0..2 {
+            frame(&mut nav, 1.0, 1.0, 0.0);
+            assert_eq!(
+                nav.step(&world.view(), &mut field).expect("step"),
+                StepOutcome::Act(AgentAction::TurnLeft)
+            );
+            nav.end_frame(AgentAction::TurnLeft);
+        }
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        // Spin over: the (empty) script says Explore, so a frontier route follows.
+        assert!(matches!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Follow(_)
+        ));
+        assert!(matches!(nav.mode(), Some(Mode::Explore(_))));
+    }
+
+    #[test]
+    fn decide_object_approaches_a_reachable_cell_beside_it() {
+        let world = World::new();
+        let mut script = Scripted::default();
+        script.decisions.push_back(object(world.mug));
+        let mut nav = navigator(script, 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let StepOutcome::Follow(route) = nav.step(&world.view(), &mut field).expect("step") else {
+            panic!("expected a route");
+        };
+        let Some(Mode::Approach(leg)) = nav.mode() else {
+            panic!("expected an approach, got {:?}", nav.mode());
+        };
+        assert_eq!(leg.node, world.mug);
+        let (x, y) = route.destination_m;
+        let cell = world.grid.world_to_cell(x, y).expect("in grid");
+        assert!(world.mask.is_passable(cell));
+        let gap = (x - 2.0).hypot(y - 5.0);
+        assert!(
+            gap < 1.2,
+            "destination {x:.2},{y:.2} is {gap:.2} m from the mug"
+        );
+        assert_eq!(nav.memory().records()[0].outcome, VisitOutcome::Pending);
+    }
+
+    #[test]
+    fn decide_with_no_map_turns_in_place() {
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let view = WorldView {
+            grid: None,
+            mask: None,
+            ..world.view()
+        };
+        assert_eq!(
+            nav.step(&view, &mut field).expect("step"),
+            StepOutcome::Act(AgentAction::TurnLeft)
+        );
+        assert_eq!(nav.mode(), Some(Mode::Decide));
+    }
+
+    #[test]
+    fn explore_follows_then_looks_at_the_frontier_on_arrival() {
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let StepOutcome::Follow(route) = nav.step(&world.view(), &mut field).expect("step") else {
+            panic!("expected a route");
+        };
+        // The only frontier is the free/unknown border at x = 4.
+        assert!(route.destination_m.0 > 3.0, "{route:?}");
+        let out = nav
+            .resume(&world.view(), &mut field, Ok(AgentAction::MoveForward))
+            .expect("resume");
+        assert_eq!(out, StepOutcome::Act(AgentAction::MoveForward));
+        let Some(Mode::Explore(leg)) = nav.mode() else {
+            panic!("still exploring");
+        };
+        assert_eq!(leg.actions, 1);
+        nav.end_frame(AgentAction::MoveForward);
+        // Arrived facing away from the frontier (yaw π): LookAt turns toward it.
+        frame(&mut nav, route.destination_m.0, route.destination_m.1, PI);
+        let out = nav.step(&world.view(), &mut field).expect("step");
+        assert!(matches!(
+            out,
+            StepOutcome::Act(AgentAction::TurnLeft | AgentAction::TurnRight)
+        ));
+        assert!(matches!(nav.mode(), Some(Mode::LookAt { .. })));
+    }
+
+    #[test]
+    fn approach_arrival_faces_the_candidate_then_a_yes_stops() {
+        let world = World::new();
+        let mut script = Scripted::default();
+        script.decisions.push_back(object(world.mug));
+        script.verdicts.push_back(VerificationOutcome::Yes);
+        let mut nav = navigator(script, 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let StepOutcome::Follow(_) = nav.step(&world.view(), &mut field).expect("step") else {
+            panic!("expected a route");
+        };
+        // The planner says arrived, with the robot facing away from the mug.
+        let out = nav
+            .resume(&world.view(), &mut field, Err(RouteEnd::Arrived))
+            .expect("resume");
+        assert!(matches!(
+            out,
+            StepOutcome::Act(AgentAction::TurnLeft | AgentAction::TurnRight)
+        ));
+        assert!(matches!(nav.mode(), Some(Mode::Verify(_))));
+        nav.end_frame(AgentAction::TurnLeft);
+        // Facing the mug: the scripted Yes ends the subtask with Stop and a verdict.
+        let yaw = (5.0f64 - 4.0).atan2(2.0 - 2.0);
+        frame(&mut nav, 2.0, 4.0, yaw);
+        assert_eq!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Act(AgentAction::Stop)
+        );
+        assert_eq!(nav.mode(), Some(Mode::Finished));
+        let verdicts = nav.end_frame(AgentAction::Stop);
+        assert_eq!(verdicts.len(), 1);
+        assert_eq!(verdicts[0].feedback.outcome, VerificationOutcome::Yes);
+        assert!(
+            nav.log()
+                .end_reason
+                .as_deref()
+                .is_some_and(|r| r.starts_with("verified node"))
+        );
+    }
+
+    #[test]
+    fn a_rejection_is_counted_and_the_node_is_not_offered_again() {
+        let world = World::new();
+        let mut script = Scripted::default();
+        script.decisions.push_back(object(world.mug));
+        script.verdicts.push_back(VerificationOutcome::NoConfirmed);
+        let mut nav = navigator(script, 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 2.0, 4.0, PI / 2.0);
+        assert!(matches!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Follow(_)
+        ));
+        // Arrived, already facing: verify says No-Confirmed and the next decision
+        // explores; approach, verify, decide and explore are more mode changes than one
+        // frame allows, so this frame ends with a turn and the next follows the route.
+        let out = nav
+            .resume(&world.view(), &mut field, Err(RouteEnd::Arrived))
+            .expect("resume");
+        assert_eq!(out, StepOutcome::Act(AgentAction::TurnLeft));
+        assert!(matches!(nav.mode(), Some(Mode::Explore(_))));
+        assert_eq!(nav.log().rejections, 1);
+        assert!(nav.memory().ruled_out(world.mug.0));
+        let node = world.graph.node(world.mug).expect("node");
+        assert!(nav.rejected_now(node, GoalId(0)));
+    }
+
+    #[test]
+    fn an_approach_that_never_arrives_rules_the_node_out() {
+        let world = World::new();
+        let mut script = Scripted::default();
+        script.decisions.push_back(object(world.mug));
+        let mut nav = navigator(script, 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let StepOutcome::Follow(route) = nav.step(&world.view(), &mut field).expect("step") else {
+            panic!("expected a route");
+        };
+        let limit = nav.config.max_approach_actions;
+        if let Some(s) = nav.subtask.as_mut() {
+            s.mode = Mode::Approach(ApproachLeg {
+                node: world.mug,
+                route,
+                viewpoint: 0,
+                actions: limit,
+            });
+        }
+        nav.end_frame(AgentAction::TurnLeft);
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let _ = nav.step(&world.view(), &mut field).expect("step");
+        assert!(nav.memory().ruled_out(world.mug.0));
+        assert_eq!(nav.memory().records()[0].outcome, VisitOutcome::Unreachable);
+    }
+
+    #[test]
+    fn a_route_answer_outside_a_route_is_an_error() {
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 3);
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        let err = nav
+            .resume(&world.view(), &mut field, Ok(AgentAction::MoveForward))
+            .expect_err("spinning follows no route");
+        assert!(matches!(err, AgentError::UnexpectedRouteAnswer));
+        assert_eq!(nav.mode(), Some(Mode::Spin { turns_left: 3 }));
+    }
+
+    #[test]
+    fn too_many_mode_changes_in_a_frame_turn() {
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 0);
+        nav.config.mode_changes_per_frame = 0;
+        let mut field = SemanticField::new(FieldConfig::default());
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        assert_eq!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Act(AgentAction::TurnLeft)
+        );
+        assert_eq!(nav.mode(), Some(Mode::Decide));
+    }
+
+    const PI: f64 = std::f64::consts::PI;
 }

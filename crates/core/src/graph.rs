@@ -212,6 +212,29 @@ pub struct GraphConfig {
     pub next_to_gap_m: f64,
     /// Vertical tolerance for `On`.
     pub on_tolerance_m: f64,
+    /// Merge a detection into a node whose box it nearly coincides with even when their
+    /// features disagree (a detector's confused label on an object already in the graph
+    /// then becomes a vote, not a new node). `None`: features must always agree.
+    pub geometric_merge: Option<GeometricMerge>,
+}
+
+/// When boxes alone identify the object (the largest label vote names it).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GeometricMerge {
+    /// Overlap (intersection / smaller box) at least this…
+    pub min_overlap: f64,
+    /// …and the larger box at most this many times the smaller one's volume (a mug on a
+    /// table overlaps the table's box but is far smaller).
+    pub max_volume_ratio: f64,
+}
+
+impl Default for GeometricMerge {
+    fn default() -> Self {
+        Self {
+            min_overlap: 0.5,
+            max_volume_ratio: 3.0,
+        }
+    }
 }
 
 impl Default for GraphConfig {
@@ -227,6 +250,7 @@ impl Default for GraphConfig {
             min_box_side_m: 0.05,
             next_to_gap_m: 0.5,
             on_tolerance_m: 0.15,
+            geometric_merge: None,
         }
     }
 }
@@ -539,11 +563,32 @@ fn association_score(config: &GraphConfig, node: &SceneNode, det: &Detection) ->
     }
     let similarity = match cosine_similarity(&node.feature, &det.feature) {
         Some(s) if s >= config.min_feature_similarity => f64::from(s),
-        Some(_) => return None,
         None if node.category == det.category => 1.0,
-        None => return None,
+        // Disagreeing features: only a near-coincident box of a similar size merges, and
+        // it ranks below every node whose features agree.
+        _ => match config.geometric_merge {
+            Some(g)
+                if overlap >= g.min_overlap
+                    && volume_ratio(config, node.extent_m, det.extent_world_m)
+                        <= g.max_volume_ratio =>
+            {
+                0.0
+            }
+            _ => return None,
+        },
     };
     Some(overlap + similarity)
+}
+
+/// Larger box volume over the smaller one (sides at least `min_box_side_m`).
+fn volume_ratio(config: &GraphConfig, a: Vector3<f64>, b: Vector3<f64>) -> f64 {
+    let volume = |e: Vector3<f64>| {
+        e.iter()
+            .map(|v| v.max(config.min_box_side_m))
+            .product::<f64>()
+    };
+    let (va, vb) = (volume(a), volume(b));
+    va.max(vb) / va.min(vb)
 }
 
 fn merge_detection(
@@ -557,7 +602,14 @@ fn merge_detection(
         Point3::from((node.position_m.coords * w + det.centroid_world.coords) / (w + 1.0));
     node.extent_m = (node.extent_m * w + det.extent_world_m) / (w + 1.0);
     let mut det_feature = det.feature.clone();
-    if normalize(&mut det_feature) {
+    // A detection merged by geometry alone (another label) votes but does not pull the
+    // node's feature toward its label; the feature follows the winning label instead.
+    let agrees = match cosine_similarity(&node.feature, &det.feature) {
+        Some(s) => s >= config.min_feature_similarity,
+        None => true,
+    };
+    let previous_category = node.category.clone();
+    if agrees && normalize(&mut det_feature) {
         if node.feature.len() == det_feature.len() {
             let wf = w as f32;
             for (z, x) in node.feature.iter_mut().zip(&det_feature) {
@@ -584,6 +636,13 @@ fn merge_detection(
             })
     {
         node.category = label.clone();
+    }
+    if !agrees && node.category != previous_category && node.category == det.category {
+        // The votes now name the detection's label: take its feature.
+        let mut feature = det.feature.clone();
+        if normalize(&mut feature) {
+            node.feature = feature;
+        }
     }
     node.attributes.extend(det.attributes.iter().cloned());
     node.attributes.sort();
@@ -789,6 +848,53 @@ mod tests {
             g.record_verification(&cfg, NodeId(9), GoalId(1), fb(VerificationOutcome::Yes)),
             Err(GraphError::UnknownNode(NodeId(9)))
         );
+    }
+
+    #[test]
+    fn a_confused_label_on_the_same_box_votes_instead_of_splitting_the_node() {
+        let mug = vec![1.0, 0.0];
+        let sofa = vec![0.0, 1.0];
+        let on = GraphConfig {
+            geometric_merge: Some(GeometricMerge::default()),
+            ..GraphConfig::default()
+        };
+        for (config, nodes) in [(GraphConfig::default(), 2), (on, 1)] {
+            let mut g = SceneGraph::new();
+            for seq in 0..3 {
+                g.integrate(
+                    &config,
+                    seq,
+                    &[det("mug", 1.0, 1.0, 0.9, 0.1, mug.clone(), seq)],
+                );
+            }
+            g.integrate(
+                &config,
+                3,
+                &[det("sofa", 1.01, 1.0, 0.9, 0.1, sofa.clone(), 3)],
+            );
+            assert_eq!(g.node_count(), nodes);
+            let n = g.node(NodeId(0)).unwrap();
+            assert_eq!(n.category, "mug");
+            // The confused label's feature does not pull the node's.
+            assert_eq!(n.feature, mug);
+        }
+        // A mug on a table overlaps the table's box but is far smaller: two nodes.
+        let mut g = SceneGraph::new();
+        let config = GraphConfig {
+            geometric_merge: Some(GeometricMerge::default()),
+            ..GraphConfig::default()
+        };
+        g.integrate(
+            &config,
+            0,
+            &[det("table", 1.0, 1.0, 0.5, 1.0, sofa.clone(), 0)],
+        );
+        g.integrate(
+            &config,
+            1,
+            &[det("mug", 1.0, 1.0, 0.9, 0.1, mug.clone(), 1)],
+        );
+        assert_eq!(g.node_count(), 2);
     }
 
     #[test]

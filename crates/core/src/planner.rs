@@ -318,6 +318,10 @@ pub struct FollowerConfig {
     pub heading_tolerance_rad: f64,
     /// A blocked goal is moved to the nearest traversable cell within this radius.
     pub goal_snap_radius_m: f64,
+    /// A robot standing in the inflated margin (noisy depth near a wall, or a start pose
+    /// closer to furniture than the inflation) first drives to the nearest traversable
+    /// cell within this radius; A* alone cannot leave a margin deeper than one cell.
+    pub start_snap_radius_m: f64,
 }
 
 impl Default for FollowerConfig {
@@ -327,6 +331,7 @@ impl Default for FollowerConfig {
             waypoint_tolerance_m: 0.5 * FORWARD_STEP_M,
             heading_tolerance_rad: 0.5 * TURN_STEP_RAD + 1e-6,
             goal_snap_radius_m: 1.0,
+            start_snap_radius_m: 0.0,
         }
     }
 }
@@ -462,8 +467,10 @@ impl PathFollower {
             return false;
         }
         let next = self.next.min(self.path_cells.len() - 1);
-        // The robot must see its next waypoint, and the rest must stay clear.
-        line_of_sight(mask, robot_cell, self.path_cells[next])
+        // The robot must see its next waypoint, and the rest must stay clear. From inside
+        // the inflated margin the way out crosses margin cells: only the rest is checked.
+        let escaping = self.config.start_snap_radius_m > 0.0 && !mask.is_passable(robot_cell);
+        (escaping || line_of_sight(mask, robot_cell, self.path_cells[next]))
             && self.path_cells[next..]
                 .windows(2)
                 .all(|p| line_of_sight(mask, p[0], p[1]))
@@ -487,8 +494,17 @@ impl PathFollower {
             self.goal_m = grid.cell_center_m(snapped);
             snapped
         };
-        let path = astar(mask, robot_cell, goal_cell)?;
-        let simple = simplify_path(mask, &path.cells);
+        let start = if mask.is_passable(robot_cell) {
+            robot_cell
+        } else {
+            let r = (self.config.start_snap_radius_m / grid.resolution_m()).ceil() as u32;
+            nearest_passable(mask, robot_cell, r).unwrap_or(robot_cell)
+        };
+        let path = astar(mask, start, goal_cell)?;
+        let mut simple = simplify_path(mask, &path.cells);
+        if start != robot_cell {
+            simple.insert(0, robot_cell);
+        }
         self.path_m = simple.iter().map(|&c| grid.cell_center_m(c)).collect();
         self.path_cells = simple;
         // The first point is the robot's own cell.
@@ -566,6 +582,40 @@ mod tests {
         for pair in simple.windows(2) {
             assert!(line_of_sight(&m, pair[0], pair[1]));
         }
+    }
+
+    #[test]
+    fn a_robot_deep_in_the_inflated_margin_drives_out_and_on() {
+        // Robot centre 0.03 m from the wall (x 2.9..3.1): A* from its own cell has no
+        // passable neighbour, so the follower must leave the margin first.
+        let g = room_with_wall();
+        let m = g.traversable(0.18, UnknownCells::Blocked);
+        let start = BasePose {
+            x_m: 2.87,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        let cell = g.world_to_cell(start.x_m, start.y_m).unwrap();
+        assert!(!m.is_passable(cell));
+        let goal = g.world_to_cell(1.0, 3.5).unwrap();
+        assert_eq!(astar(&m, cell, goal), Err(PlanError::NoPath));
+        let config = FollowerConfig {
+            start_snap_radius_m: 0.4,
+            ..FollowerConfig::default()
+        };
+        let mut follower = PathFollower::new(config, 1.0, 3.5);
+        let mut pose = start;
+        let mut stopped = false;
+        for _ in 0..200 {
+            let step = follower.next_action(pose, &g, &m).expect("a way out");
+            if step.action == Action::Stop {
+                stopped = true;
+                break;
+            }
+            pose = apply(pose, step.action);
+        }
+        assert!(stopped, "ended at {pose:?}");
+        assert!((pose.x_m - 1.0).hypot(pose.y_m - 3.5) <= 0.25);
     }
 
     #[test]

@@ -29,6 +29,31 @@ pub struct ScoringConfig {
     pub peak_region_fraction: f32,
     /// How far from the region centroid to look for a reachable cell.
     pub peak_snap_radius_m: f64,
+    /// The field steers exploration only while it tells frontiers apart (ApexNav's
+    /// hybrid switch): the frontiers' S̄ must spread by at least this standard deviation…
+    pub gate_min_sd: f32,
+    /// …and the best S̄ must exceed the mean S̄ by this factor. Otherwise every frontier
+    /// looks alike to the field and the weak-field choice applies. 0 and 1 turn the gate
+    /// off (only `confidence_threshold` decides, as in the paper).
+    pub gate_min_ratio: f32,
+    /// With the gate open, frontiers whose S̄ reaches this fraction of the best S̄ compete
+    /// on U(f | q); the rest are out.
+    pub keep_fraction: f32,
+    /// What to do when the field is weak.
+    pub weak_field: WeakFieldChoice,
+    /// Distance scale of the information-gain fallback size / (1 + d / scale).
+    pub gain_distance_scale_m: f64,
+}
+
+/// The exploration choice when the field does not tell frontiers apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WeakFieldChoice {
+    /// The nearest frontier (the paper's fallback).
+    Nearest,
+    /// The frontier with the most unknown border per distance, size / (1 + d / scale):
+    /// large openings near the robot reveal the most.
+    InformationGain,
 }
 
 impl Default for ScoringConfig {
@@ -39,6 +64,11 @@ impl Default for ScoringConfig {
             confidence_threshold: 0.02,
             peak_region_fraction: 0.5,
             peak_snap_radius_m: 1.5,
+            gate_min_sd: 0.0,
+            gate_min_ratio: 1.0,
+            keep_fraction: 0.0,
+            weak_field: WeakFieldChoice::Nearest,
+            gain_distance_scale_m: 5.0,
         }
     }
 }
@@ -62,6 +92,8 @@ pub enum FrontierChoice {
     BestScore,
     /// All scores weak: the nearest frontier.
     NearestFallback,
+    /// All scores weak: the largest frontier per distance.
+    GainFallback,
 }
 
 /// Where to explore next (§II-C3's hierarchy).
@@ -146,32 +178,87 @@ pub fn choose_explore_target(
         .enumerate()
         .map(|(i, f)| frontier_score(grid, field, traversable, f, i, config))
         .collect();
-    let best = scores.iter().fold(None::<&FrontierScore>, |b, s| match b {
-        Some(b) if b.score >= s.score => Some(b),
-        _ => Some(s),
-    });
+    if scores.is_empty() {
+        return (
+            scores,
+            semantic_peak_target(grid, field, robot_distance, config),
+        );
+    }
+    let best_semantic = scores
+        .iter()
+        .map(|s| s.semantic_mean)
+        .fold(f32::NEG_INFINITY, f32::max);
+    let keep = config.keep_fraction * best_semantic;
+    let best =
+        scores
+            .iter()
+            .filter(|s| s.semantic_mean >= keep)
+            .fold(None::<&FrontierScore>, |b, s| match b {
+                Some(b) if b.score >= s.score => Some(b),
+                _ => Some(s),
+            });
     let target = match best {
-        Some(b) if b.score >= config.confidence_threshold => {
+        Some(b)
+            if b.score >= config.confidence_threshold && field_discriminates(&scores, config) =>
+        {
             frontier_target(frontiers, b.index, b.score, FrontierChoice::BestScore)
         }
-        Some(_) => {
-            let nearest = scores
-                .iter()
-                .fold(None::<&FrontierScore>, |n, s| match n {
-                    Some(n) if n.travel_distance_m <= s.travel_distance_m => Some(n),
-                    _ => Some(s),
-                })
-                .map(|s| (s.index, s.score));
-            match nearest {
-                Some((i, score)) => {
-                    frontier_target(frontiers, i, score, FrontierChoice::NearestFallback)
-                }
-                None => ExploreTarget::NothingLeft,
-            }
-        }
-        None => semantic_peak_target(grid, field, robot_distance, config),
+        _ => weak_field_target(frontiers, &scores, config),
     };
     (scores, target)
+}
+
+/// ApexNav's test: the frontiers' mean field values spread (sd) and the best stands out
+/// from the mean (ratio); otherwise the field says nothing about which one to take.
+pub fn field_discriminates(scores: &[FrontierScore], config: &ScoringConfig) -> bool {
+    if scores.is_empty() {
+        return false;
+    }
+    let n = scores.len() as f64;
+    let values = scores.iter().map(|s| f64::from(s.semantic_mean));
+    let mean = values.clone().sum::<f64>() / n;
+    let max = values.clone().fold(f64::NEG_INFINITY, f64::max);
+    let sd = (values.map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let ratio_ok = if mean > 0.0 {
+        max / mean >= f64::from(config.gate_min_ratio)
+    } else {
+        max > 0.0 || config.gate_min_ratio <= 1.0
+    };
+    sd >= f64::from(config.gate_min_sd) && ratio_ok
+}
+
+/// The weak-field choice over the scored frontiers (non-empty).
+fn weak_field_target(
+    frontiers: &[Frontier],
+    scores: &[FrontierScore],
+    config: &ScoringConfig,
+) -> ExploreTarget {
+    let chosen = match config.weak_field {
+        WeakFieldChoice::Nearest => scores
+            .iter()
+            .fold(None::<&FrontierScore>, |n, s| match n {
+                Some(n) if n.travel_distance_m <= s.travel_distance_m => Some(n),
+                _ => Some(s),
+            })
+            .map(|s| (s.index, s.score, FrontierChoice::NearestFallback)),
+        WeakFieldChoice::InformationGain => {
+            let gain = |s: &FrontierScore| {
+                frontiers[s.index].size_m
+                    / (1.0 + s.travel_distance_m / config.gain_distance_scale_m.max(1e-6))
+            };
+            scores
+                .iter()
+                .fold(None::<&FrontierScore>, |b, s| match b {
+                    Some(b) if gain(b) >= gain(s) => Some(b),
+                    _ => Some(s),
+                })
+                .map(|s| (s.index, s.score, FrontierChoice::GainFallback))
+        }
+    };
+    match chosen {
+        Some((i, score, choice)) => frontier_target(frontiers, i, score, choice),
+        None => ExploreTarget::NothingLeft,
+    }
 }
 
 fn frontier_target(
