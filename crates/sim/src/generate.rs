@@ -1180,6 +1180,48 @@ mod tests {
         }
     }
 
+    /// FNV-1a over a scene's JSON: a compact fingerprint of every number and name.
+    fn fingerprint(scene: &Scene) -> u64 {
+        scene.to_json().bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    }
+
+    /// The default (small) house must stay bit-for-bit what it was before house sizes
+    /// existed: every seeded run and every stored result depends on it. The fingerprints
+    /// were taken from the generator before `HouseSize` was added.
+    #[test]
+    fn small_houses_are_unchanged() {
+        let mut configs: Vec<GeneratorConfig> = (0..8)
+            .map(|seed| GeneratorConfig {
+                seed,
+                ..GeneratorConfig::default()
+            })
+            .collect();
+        configs.push(GeneratorConfig {
+            seed: 1,
+            target_objects: Some(150),
+            ..GeneratorConfig::default()
+        });
+        let got: Vec<u64> = configs
+            .iter()
+            .map(|c| fingerprint(&generate_house(c)))
+            .collect();
+        assert_eq!(got, EXPECTED_SMALL);
+    }
+
+    const EXPECTED_SMALL: [u64; 9] = [
+        0xa635_cad2_59e0_4d14,
+        0xe1e4_a52e_28e9_5471,
+        0x212d_b7a9_1ae4_d5a0,
+        0x9f01_d9ec_bcab_78fd,
+        0x408c_44cb_fa3d_89e1,
+        0xd719_d93c_4a85_97d1,
+        0x7cef_cf26_b779_17c4,
+        0xb3b3_df79_8070_0dad,
+        0xa2d2_4aca_61f5_bd8b,
+    ];
+
     #[test]
     fn dense_house_reaches_150_objects() {
         let scene = generate_house(&GeneratorConfig {
