@@ -24,6 +24,7 @@ pub mod reasoner;
 pub mod report;
 pub mod runner;
 pub mod seeding;
+pub mod stats;
 
 pub use agent::{Agent, AgentConfig, AgentError, AgentObservation, SubtaskLog};
 pub use goal::{GoalFeature, GoalSpec, Modality};
