@@ -194,6 +194,7 @@ fn launched_stage_runs_the_simulated_detector_on_rendered_frames() {
     let scene = generate_house(&GeneratorConfig {
         seed: 5,
         target_objects: Some(60),
+        ..Default::default()
     });
     let scene_path = scratch.write("scene.json", &scene.to_json());
     let stage_config = scratch.write(

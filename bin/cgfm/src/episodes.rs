@@ -101,6 +101,7 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             let scene = generate_house(&GeneratorConfig {
                 seed: seed.wrapping_add(i as u64),
                 target_objects: None,
+                ..Default::default()
             });
             let path = dir.join(format!("{}.json", scene.scene_id));
             write_text(&path, &scene.to_json())?;

@@ -82,6 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let scene = generate_house(&GeneratorConfig {
                 seed,
                 target_objects: objects,
+                ..Default::default()
             });
             write_text(&out, &scene.to_json())?;
             println!(

@@ -98,6 +98,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 3,
             target_objects: Some(40),
+            ..Default::default()
         });
         let camera = CameraConfig {
             width: 96,

@@ -3,15 +3,21 @@
 //! exactly the one `cgfm eval --episodes 1 --seed S` runs.
 
 use cgfm_sim::episode::EpisodeConfig;
-use cgfm_sim::generate::GeneratorConfig;
+use cgfm_sim::generate::{GeneratorConfig, HouseSize};
 
 use crate::runner::RunConfig;
 
-/// The procedural house `index` of a run with `seed`.
+/// The procedural house `index` of a run with `seed` (the default, small size).
 pub fn house(seed: u64, index: usize) -> GeneratorConfig {
+    house_sized(seed, index, HouseSize::Small)
+}
+
+/// [`house`] of a given size: the same house seed, a different generator layout.
+pub fn house_sized(seed: u64, index: usize, size: HouseSize) -> GeneratorConfig {
     GeneratorConfig {
         seed: seed.wrapping_add(index as u64),
         target_objects: None,
+        size,
     }
 }
 
@@ -37,4 +43,16 @@ pub fn run_config(seed: u64) -> RunConfig {
     let mut run = RunConfig::default();
     run.sim.detector.seed = seed;
     run
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn house_is_the_small_size_of_house_sized() {
+        assert_eq!(house(3, 2), house_sized(3, 2, HouseSize::Small));
+        assert_eq!(house(3, 2).seed, 5);
+        assert_eq!(house_sized(3, 2, HouseSize::Large).size, HouseSize::Large);
+    }
 }

@@ -35,6 +35,7 @@ pub fn house_and_episode(seed: u64, subtasks: usize, max_steps: u32) -> (Scene, 
     let scene = generate_house(&GeneratorConfig {
         seed,
         target_objects: Some(50),
+        ..Default::default()
     });
     let config = EpisodeConfig {
         seed,

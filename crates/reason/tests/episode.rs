@@ -40,6 +40,7 @@ fn house_and_episode() -> (Scene, Episode) {
     let scene = generate_house(&GeneratorConfig {
         seed: 5,
         target_objects: Some(50),
+        ..Default::default()
     });
     let config = EpisodeConfig {
         seed: 5,

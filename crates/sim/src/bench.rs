@@ -73,6 +73,7 @@ pub fn run_render_bench(config: &RenderBenchConfig) -> Result<RenderBenchReport,
     let scene = generate_house(&GeneratorConfig {
         seed: config.seed,
         target_objects: Some(config.objects),
+        ..Default::default()
     });
     let camera = CameraConfig {
         width: config.width,

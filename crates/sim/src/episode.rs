@@ -819,6 +819,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 5,
             target_objects: Some(70),
+            ..Default::default()
         });
         let config = EpisodeConfig {
             seed: 9,
@@ -864,6 +865,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 5,
             target_objects: Some(70),
+            ..Default::default()
         });
         let episodes = generate_episodes(&scene, 1, &EpisodeConfig::default()).expect("episodes");
         let mut broken = episodes[0].clone();
@@ -971,6 +973,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 2,
             target_objects: Some(120),
+            ..Default::default()
         });
         for (i, o) in scene.objects.iter().enumerate() {
             let Some(text) = describe(&scene, i) else {

@@ -2,10 +2,17 @@
 //! middle of rooms, and small objects on plausible surfaces (a mug on a counter, a pillow
 //! on a bed). Same seed, same house.
 //!
-//! Layout: two rows of rooms on either side of a hallway. Every room opens onto the
-//! hallway through a 1 m door; neighbouring rooms are sometimes joined by a door too.
-//! Furniture keeps a clearance wide enough for the 0.17 m-radius agent and never stands
-//! in front of a door.
+//! Layout ([`HouseSize::Small`], the default): two rows of rooms on either side of a
+//! hallway. Every room opens onto the hallway through a 1 m door; neighbouring rooms are
+//! sometimes joined by a door too. Furniture keeps a clearance wide enough for the
+//! 0.17 m-radius agent and never stands in front of a door.
+//!
+//! Larger houses stack rows of rooms and hallways: [`HouseSize::Medium`] is two rows of
+//! 8–10 smaller rooms on one hallway (120–200 m² of floor), [`HouseSize::Large`] three
+//! rows of 12–16 rooms on two parallel hallways joined by one or two corridors through
+//! the middle row (200–400 m²). Rooms of the middle row open onto one hallway or both.
+//! Furniture and small objects follow the same rules; the object count scales with the
+//! floor area.
 
 use std::collections::BTreeMap;
 
@@ -26,13 +33,43 @@ const CLEARANCE_M: f64 = 0.55;
 /// Depth of the keep-out zone on each side of a door.
 const DOOR_KEEP_OUT_M: f64 = 1.1;
 
+/// How big a house to generate.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum HouseSize {
+    /// 5–7 rooms on one hallway: the original generator, bit for bit.
+    #[default]
+    Small,
+    /// 8–10 rooms and a hallway (9–11 rooms in all), 120–200 m².
+    Medium,
+    /// 12–16 rooms, two hallways and one or two corridors (15–20 in all), 200–400 m².
+    Large,
+}
+
+impl HouseSize {
+    pub const ALL: [HouseSize; 3] = [HouseSize::Small, HouseSize::Medium, HouseSize::Large];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            HouseSize::Small => "small",
+            HouseSize::Medium => "medium",
+            HouseSize::Large => "large",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
 /// What to generate.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct GeneratorConfig {
     pub seed: u64,
     /// Number of objects to aim for (furniture first, then small objects until reached).
-    /// `None`: a seeded value in 60..=120.
+    /// `None`: a seeded value in 60..=120, scaled by floor area / 150 m² for the larger
+    /// sizes.
     pub target_objects: Option<usize>,
+    pub size: HouseSize,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -697,6 +734,49 @@ fn split_length(total: f64, n: usize, min_each: f64, rng: &mut ChaCha8Rng) -> Ve
 
 /// Generates one house.
 pub fn generate_house(config: &GeneratorConfig) -> Scene {
+    match config.size {
+        HouseSize::Small => generate_small(config),
+        HouseSize::Medium | HouseSize::Large => generate_stacked(config),
+    }
+}
+
+/// Keep-out zones around a room's doors, where no furniture may stand.
+fn door_keep_out(doors: &[Door], room: &Room) -> Vec<([f64; 2], [f64; 2])> {
+    doors
+        .iter()
+        .filter(|d| d.rooms.contains(&room.name))
+        .map(|d| {
+            let r = DOOR_WIDTH_M / 2.0 + 0.2;
+            let k = DOOR_KEEP_OUT_M;
+            (
+                [d.centre_m[0] - r.max(k), d.centre_m[1] - r.max(k)],
+                [d.centre_m[0] + r.max(k), d.centre_m[1] + r.max(k)],
+            )
+        })
+        .collect()
+}
+
+/// Furniture in every room, then small objects up to `target_objects`.
+fn furnish(
+    rng: ChaCha8Rng,
+    rooms: &[Room],
+    doors: &[Door],
+    target_objects: usize,
+) -> Vec<SceneObject> {
+    let mut builder = Builder {
+        rng,
+        objects: Vec::new(),
+        counters: BTreeMap::new(),
+    };
+    for room in rooms {
+        place_furniture(&mut builder, room, &door_keep_out(doors, room));
+    }
+    place_small_objects(&mut builder, target_objects);
+    builder.objects
+}
+
+/// The original layout: two rows of rooms on a hallway.
+fn generate_small(config: &GeneratorConfig) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let target_objects = config
         .target_objects
@@ -825,33 +905,274 @@ pub fn generate_house(config: &GeneratorConfig) -> Scene {
         }
     }
 
-    let mut builder = Builder {
-        rng,
-        objects: Vec::new(),
-        counters: BTreeMap::new(),
-    };
-    for room in &rooms {
-        let keep_out: Vec<([f64; 2], [f64; 2])> = doors
-            .iter()
-            .filter(|d| d.rooms.contains(&room.name))
-            .map(|d| {
-                let r = DOOR_WIDTH_M / 2.0 + 0.2;
-                let k = DOOR_KEEP_OUT_M;
-                (
-                    [d.centre_m[0] - r.max(k), d.centre_m[1] - r.max(k)],
-                    [d.centre_m[0] + r.max(k), d.centre_m[1] + r.max(k)],
-                )
-            })
-            .collect();
-        place_furniture(&mut builder, room, &keep_out);
-    }
-    place_small_objects(&mut builder, target_objects);
-
-    let Builder { objects, .. } = builder;
+    let objects = furnish(rng, &rooms, &doors, target_objects);
     Scene {
         format_version: SCENE_FORMAT_VERSION,
         scene_id: format!("procedural_{:04}", config.seed),
         source: format!("procedural seed {}", config.seed),
+        wall_height_m: WALL_HEIGHT_M,
+        rooms,
+        walls,
+        doors,
+        objects,
+    }
+}
+
+/// One place along a row of a stacked house.
+#[derive(Clone, Copy, PartialEq)]
+enum Slot {
+    Room(&'static str),
+    /// A corridor across the row, joining the hallways below and above it.
+    Corridor,
+}
+
+/// Rows of rooms with hallways between them (medium and large houses).
+fn generate_stacked(config: &GeneratorConfig) -> Scene {
+    // Its own stream per size: a medium house shares nothing with the small one of the
+    // same seed.
+    let salt = match config.size {
+        HouseSize::Large => 0x1A46_E000_0000_0002,
+        _ => 0x3ED1_0300_0000_0001,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ salt);
+    let large = config.size == HouseSize::Large;
+    let (n_rows, n_rooms, area_range) = if large {
+        (3usize, rng.random_range(12..=16usize), (210.0, 390.0))
+    } else {
+        (2usize, rng.random_range(8..=10usize), (125.0, 195.0))
+    };
+
+    // Kinds: the five named ones, then more bedrooms than anything else.
+    let mut kinds: Vec<&'static str> =
+        vec!["kitchen", "living room", "bedroom", "bathroom", "office"];
+    const EXTRA: &[&str] = &["bedroom", "bedroom", "bathroom", "office", "living room"];
+    while kinds.len() < n_rooms {
+        kinds.push(EXTRA.choose(&mut rng).copied().unwrap_or("bedroom"));
+    }
+    kinds.shuffle(&mut rng);
+    // Rooms per row: the outer rows take the remainder first.
+    let mut per_row = vec![n_rooms / n_rows; n_rows];
+    let order: Vec<usize> = if n_rows == 3 {
+        vec![0, 2, 1]
+    } else {
+        (0..n_rows).collect()
+    };
+    for &r in order.iter().take(n_rooms % n_rows) {
+        per_row[r] += 1;
+    }
+    let mut rows: Vec<Vec<Slot>> = Vec::with_capacity(n_rows);
+    let mut next_kind = kinds.iter();
+    for (r, &count) in per_row.iter().enumerate() {
+        let mut row: Vec<Slot> = next_kind
+            .by_ref()
+            .take(count)
+            .copied()
+            .map(Slot::Room)
+            .collect();
+        if r > 0 && r + 1 < n_rows {
+            if rng.random_bool(0.5) {
+                row.insert(0, Slot::Corridor);
+                row.push(Slot::Corridor);
+            } else {
+                let at = rng.random_range(0..=row.len());
+                row.insert(at, Slot::Corridor);
+            }
+        }
+        rows.push(row);
+    }
+    let depths: Vec<f64> = (0..n_rows).map(|_| rng.random_range(3.4..4.4)).collect();
+    let halls: Vec<f64> = (0..n_rows - 1)
+        .map(|_| rng.random_range(1.5..1.9))
+        .collect();
+    let corridor_w = rng.random_range(1.5..1.9);
+    let depth_m: f64 = depths.iter().sum::<f64>() + halls.iter().sum::<f64>();
+    // Every room at least 3 m wide; then as long as the room count suggests, within the
+    // floor-area range.
+    let min_length = rows
+        .iter()
+        .map(|row| {
+            row.iter()
+                .map(|s| match s {
+                    Slot::Room(_) => 3.0,
+                    Slot::Corridor => corridor_w,
+                })
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max);
+    let widest = per_row.iter().copied().max().unwrap_or(1) as f64;
+    let length_m = (widest * rng.random_range(3.2..4.0))
+        .max(min_length)
+        .max(area_range.0 / depth_m)
+        .min(area_range.1 / depth_m)
+        .max(min_length);
+    let area_m2 = length_m * depth_m;
+    let target_objects = config.target_objects.unwrap_or_else(|| {
+        (f64::from(rng.random_range(60..=120u32)) * area_m2 / 150.0).round() as usize
+    });
+    let wall_colour = *["cream", "white", "beige"]
+        .choose(&mut rng)
+        .unwrap_or(&"white");
+
+    let mut rooms: Vec<Room> = Vec::new();
+    let mut name_counts: BTreeMap<&str, usize> = BTreeMap::new();
+    let total_of = |kind: &str| kinds.iter().filter(|k| **k == kind).count();
+    // Per row: the room indices of its slots and its y range; per hallway: its index.
+    let mut row_rooms: Vec<Vec<usize>> = Vec::new();
+    let mut row_span: Vec<(f64, f64)> = Vec::new();
+    let mut hall_rooms: Vec<usize> = Vec::new();
+    let mut y = 0.0;
+    let mut corridors = 0usize;
+    for (r, row) in rows.iter().enumerate() {
+        let (y0, y1) = (y, y + depths[r]);
+        let n_corridors = row.iter().filter(|s| **s == Slot::Corridor).count();
+        let n_here = row.len() - n_corridors;
+        let mut widths = split_length(
+            length_m - corridor_w * n_corridors as f64,
+            n_here,
+            2.8,
+            &mut rng,
+        )
+        .into_iter();
+        let mut x = 0.0;
+        let mut indices = Vec::new();
+        for slot in row {
+            let (name, kind, w) = match *slot {
+                Slot::Room(kind) => {
+                    let n = name_counts.entry(kinds_key(kind)).or_insert(0);
+                    *n += 1;
+                    let name = if total_of(kind) > 1 {
+                        format!("{}_{}", kind.replace(' ', "_"), n)
+                    } else {
+                        kind.replace(' ', "_")
+                    };
+                    (name, kind, widths.next().unwrap_or(3.0))
+                }
+                Slot::Corridor => {
+                    corridors += 1;
+                    (format!("corridor_{corridors}"), "hallway", corridor_w)
+                }
+            };
+            indices.push(rooms.len());
+            rooms.push(Room {
+                name,
+                kind: kind.to_owned(),
+                min_m: [x, y0],
+                max_m: [x + w, y1],
+                floor_colour: floor_colour(kind, &mut rng),
+            });
+            x += w;
+        }
+        // The last slot closes the row exactly (no rounding gap at the outer wall).
+        if let Some(&last) = indices.last() {
+            rooms[last].max_m[0] = length_m;
+        }
+        row_rooms.push(indices);
+        row_span.push((y0, y1));
+        y = y1;
+        if r + 1 < n_rows {
+            hall_rooms.push(rooms.len());
+            rooms.push(Room {
+                name: format!("hallway_{}", r + 1),
+                kind: "hallway".into(),
+                min_m: [0.0, y],
+                max_m: [length_m, y + halls[r]],
+                floor_colour: floor_colour("hallway", &mut rng),
+            });
+            y += halls[r];
+        }
+    }
+
+    let mut walls = Vec::new();
+    let mut doors = Vec::new();
+    let top = y;
+    wall_line([0.0, 0.0], [length_m, 0.0], &[], wall_colour, &mut walls);
+    wall_line([0.0, top], [length_m, top], &[], wall_colour, &mut walls);
+    wall_line([0.0, 0.0], [0.0, top], &[], wall_colour, &mut walls);
+    wall_line(
+        [length_m, 0.0],
+        [length_m, top],
+        &[],
+        wall_colour,
+        &mut walls,
+    );
+    // Door gaps per hallway wall: [hallway][0 = its lower wall, 1 = its upper wall].
+    let mut gaps: Vec<[Vec<f64>; 2]> = vec![[Vec::new(), Vec::new()]; hall_rooms.len()];
+    for (r, indices) in row_rooms.iter().enumerate() {
+        for &ri in indices {
+            let corridor = rooms[ri].name.starts_with("corridor_");
+            // Hallways this room may open onto: the one below (its upper wall is this
+            // row's lower edge) and the one above.
+            let below = r.checked_sub(1);
+            let above = (r < hall_rooms.len()).then_some(r);
+            let open: Vec<(usize, usize)> = match (below, above) {
+                _ if corridor => below
+                    .map(|h| (h, 1))
+                    .into_iter()
+                    .chain(above.map(|h| (h, 0)))
+                    .collect(),
+                (Some(b), Some(a)) => match rng.random_range(0..4) {
+                    0 => vec![(b, 1), (a, 0)],
+                    1 | 2 => vec![(b, 1)],
+                    _ => vec![(a, 0)],
+                },
+                (Some(b), None) => vec![(b, 1)],
+                (None, Some(a)) => vec![(a, 0)],
+                (None, None) => Vec::new(),
+            };
+            for (h, side) in open {
+                let room = &rooms[ri];
+                let x = if corridor {
+                    (room.min_m[0] + room.max_m[0]) / 2.0
+                } else {
+                    let margin = DOOR_WIDTH_M / 2.0 + 0.35;
+                    rng.random_range(room.min_m[0] + margin..room.max_m[0] - margin)
+                };
+                let y = if side == 1 {
+                    room.min_m[1]
+                } else {
+                    room.max_m[1]
+                };
+                gaps[h][side].push(x);
+                doors.push(Door {
+                    centre_m: [x, y],
+                    width_m: DOOR_WIDTH_M,
+                    rooms: [room.name.clone(), rooms[hall_rooms[h]].name.clone()],
+                });
+            }
+        }
+    }
+    for (h, [lower, upper]) in gaps.iter().enumerate() {
+        let hall = &rooms[hall_rooms[h]];
+        let (y0, y1) = (hall.min_m[1], hall.max_m[1]);
+        wall_line([0.0, y0], [length_m, y0], lower, wall_colour, &mut walls);
+        wall_line([0.0, y1], [length_m, y1], upper, wall_colour, &mut walls);
+    }
+    // Partitions between neighbours in a row, sometimes with a door.
+    for (indices, &(y0, y1)) in row_rooms.iter().zip(&row_span) {
+        for pair in indices.windows(2) {
+            let (a, b) = (&rooms[pair[0]], &rooms[pair[1]]);
+            let x = a.max_m[0];
+            let mut partition_gaps = Vec::new();
+            if rng.random_bool(0.3) {
+                let margin = DOOR_WIDTH_M / 2.0 + 0.35;
+                let y = rng.random_range(y0 + margin..y1 - margin);
+                partition_gaps.push(y);
+                doors.push(Door {
+                    centre_m: [x, y],
+                    width_m: DOOR_WIDTH_M,
+                    rooms: [a.name.clone(), b.name.clone()],
+                });
+            }
+            wall_line([x, y0], [x, y1], &partition_gaps, wall_colour, &mut walls);
+        }
+    }
+
+    let objects = furnish(rng, &rooms, &doors, target_objects);
+    let size = config.size.name();
+    Scene {
+        format_version: SCENE_FORMAT_VERSION,
+        scene_id: format!("procedural_{size}_{:04}", config.seed),
+        source: format!("procedural {size} seed {}", config.seed),
         wall_height_m: WALL_HEIGHT_M,
         rooms,
         walls,
@@ -1135,21 +1456,25 @@ mod tests {
         let a = generate_house(&GeneratorConfig {
             seed: 11,
             target_objects: None,
+            ..Default::default()
         });
         let b = generate_house(&GeneratorConfig {
             seed: 11,
             target_objects: None,
+            ..Default::default()
         });
         assert_eq!(a, b);
         let c = generate_house(&GeneratorConfig {
             seed: 12,
             target_objects: None,
+            ..Default::default()
         });
         assert_ne!(a, c);
         for seed in 0..20 {
             let scene = generate_house(&GeneratorConfig {
                 seed,
                 target_objects: None,
+                ..Default::default()
             });
             scene.validate().expect("generated scenes validate");
             assert!(
@@ -1182,9 +1507,12 @@ mod tests {
 
     /// FNV-1a over a scene's JSON: a compact fingerprint of every number and name.
     fn fingerprint(scene: &Scene) -> u64 {
-        scene.to_json().bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-        })
+        scene
+            .to_json()
+            .bytes()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+            })
     }
 
     /// The default (small) house must stay bit-for-bit what it was before house sizes
@@ -1222,11 +1550,148 @@ mod tests {
         0xa2d2_4aca_61f5_bd8b,
     ];
 
+    fn floor_area_m2(scene: &Scene) -> f64 {
+        scene
+            .rooms
+            .iter()
+            .map(|r| (r.max_m[0] - r.min_m[0]) * (r.max_m[1] - r.min_m[1]))
+            .sum()
+    }
+
+    /// Rooms of `scene` with no navigable cell reachable from the first hallway's.
+    fn unreachable_rooms(scene: &Scene) -> Vec<String> {
+        let nav = crate::navgrid::NavGrid::build(scene, &crate::body::BodyConfig::default())
+            .expect("navigable grid");
+        let cells: Vec<_> = nav.navigable_cells().collect();
+        let in_room = |room: &Room| {
+            cells
+                .iter()
+                .copied()
+                .filter(|&c| room.contains(nav.cell_centre(c)))
+                .collect::<Vec<_>>()
+        };
+        let hallway = scene
+            .rooms
+            .iter()
+            .find(|r| r.kind == "hallway")
+            .expect("a hallway");
+        let Some(&start) = in_room(hallway).first() else {
+            return vec![hallway.name.clone()];
+        };
+        let reach = cgfm_core::geodesic_from(nav.mask(), start);
+        scene
+            .rooms
+            .iter()
+            .filter(|room| !in_room(room).iter().any(|&c| reach.is_reachable(c)))
+            .map(|room| room.name.clone())
+            .collect()
+    }
+
+    #[test]
+    fn house_sizes_have_their_room_counts_areas_and_connected_floors() {
+        for (size, rooms, area, corridors) in [
+            (HouseSize::Medium, 8..=11, 120.0..=200.0, 1..=1),
+            (HouseSize::Large, 12..=20, 200.0..=400.0, 3..=4),
+        ] {
+            let mut objects_per_m2 = Vec::new();
+            for seed in 0..10 {
+                let config = GeneratorConfig {
+                    seed,
+                    size,
+                    ..GeneratorConfig::default()
+                };
+                let scene = generate_house(&config);
+                let what = format!("{} seed {seed}", size.name());
+                scene.validate().expect("generated scenes validate");
+                assert_eq!(scene, generate_house(&config), "{what}: deterministic");
+                assert!(
+                    rooms.contains(&scene.rooms.len()),
+                    "{what}: {} rooms",
+                    scene.rooms.len()
+                );
+                let halls = scene.rooms.iter().filter(|r| r.kind == "hallway").count();
+                assert!(corridors.contains(&halls), "{what}: {halls} hallways");
+                // Without hallways and corridors, still in range.
+                assert!(rooms.contains(&(scene.rooms.len() - halls)), "{what}");
+                let a = floor_area_m2(&scene);
+                assert!(area.contains(&a), "{what}: {a:.0} m²");
+                for kind in ["kitchen", "living room", "bedroom", "bathroom", "office"] {
+                    assert!(
+                        scene.rooms.iter().any(|r| r.kind == kind),
+                        "{what}: no {kind}"
+                    );
+                }
+                // Every room has a door, and every room's floor is reachable.
+                for room in &scene.rooms {
+                    assert!(
+                        scene.doors.iter().any(|d| d.rooms.contains(&room.name)),
+                        "{what}: {} has no door",
+                        room.name
+                    );
+                }
+                assert_eq!(unreachable_rooms(&scene), Vec::<String>::new(), "{what}");
+                for o in scene.objects.iter().filter(|o| o.parent.is_some()) {
+                    let parent = scene
+                        .object(o.parent.as_deref().unwrap_or_default())
+                        .expect("parent exists");
+                    assert!((o.shape.z_min_m() - parent.shape.z_max_m()).abs() < 1e-9);
+                }
+                objects_per_m2.push(scene.objects.len() as f64 / a);
+            }
+            // The object count follows the floor: about as dense as a small house's
+            // 60–120 objects on ~150 m².
+            let mean = objects_per_m2.iter().sum::<f64>() / objects_per_m2.len() as f64;
+            assert!(
+                (0.4..=0.9).contains(&mean),
+                "{}: {mean:.2} objects/m²",
+                size.name()
+            );
+        }
+    }
+
+    #[test]
+    fn small_houses_are_connected_too() {
+        for seed in 0..10 {
+            let scene = generate_house(&GeneratorConfig {
+                seed,
+                ..GeneratorConfig::default()
+            });
+            assert_eq!(
+                unreachable_rooms(&scene),
+                Vec::<String>::new(),
+                "seed {seed}"
+            );
+        }
+    }
+
+    #[test]
+    fn episodes_generate_on_every_size() {
+        for size in HouseSize::ALL {
+            let scene = generate_house(&GeneratorConfig {
+                seed: 4,
+                size,
+                ..GeneratorConfig::default()
+            });
+            let config = crate::episode::EpisodeConfig {
+                seed: 4,
+                subtasks: (3, 3),
+                ..crate::episode::EpisodeConfig::default()
+            };
+            let episodes = crate::episode::generate_episodes(&scene, 1, &config)
+                .unwrap_or_else(|e| panic!("{}: {e}", size.name()));
+            assert_eq!(episodes[0].tasks.len(), 3, "{}", size.name());
+        }
+        assert_eq!(HouseSize::from_name("large"), Some(HouseSize::Large));
+        assert_eq!(HouseSize::from_name("huge"), None);
+        assert_eq!(HouseSize::default(), HouseSize::Small);
+    }
+
     #[test]
     fn dense_house_reaches_150_objects() {
         let scene = generate_house(&GeneratorConfig {
             seed: 1,
             target_objects: Some(150),
+            ..Default::default()
         });
         assert!(scene.objects.len() >= 140, "{}", scene.objects.len());
     }

@@ -844,6 +844,7 @@ mod tests {
         let scene = crate::generate::generate_house(&crate::generate::GeneratorConfig {
             seed: 8,
             target_objects: Some(120),
+            ..Default::default()
         });
         let camera = CameraConfig {
             width: 80,
@@ -964,6 +965,7 @@ mod column_identity {
             let scene = crate::generate::generate_house(&crate::generate::GeneratorConfig {
                 seed,
                 target_objects: None,
+                ..Default::default()
             });
             let camera = CameraConfig {
                 width: 160,

@@ -339,6 +339,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 4,
             target_objects: Some(70),
+            ..Default::default()
         });
         let episodes = generate_episodes(
             &scene,
@@ -401,6 +402,7 @@ mod tests {
         let scene = generate_house(&GeneratorConfig {
             seed: 4,
             target_objects: Some(70),
+            ..Default::default()
         });
         let mut episode = generate_episodes(
             &scene,

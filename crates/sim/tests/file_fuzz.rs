@@ -14,6 +14,7 @@ fn valid_files() -> &'static (String, String) {
         let scene = generate_house(&GeneratorConfig {
             seed: 3,
             target_objects: Some(20),
+            ..Default::default()
         });
         let episodes = generate_episodes(
             &scene,
