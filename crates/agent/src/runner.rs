@@ -7,26 +7,26 @@ use std::sync::Arc;
 
 use cgfm_core::camera::t_world_camera;
 use cgfm_core::detection::Detection;
-use cgfm_core::graph::GoalId;
+use cgfm_core::graph::{GoalId, SceneGraph, VerificationOutcome};
 use cgfm_embed::TextEmbedder;
 use cgfm_sim::body::Action as SimAction;
 use cgfm_sim::episode::{Episode, Modality as SimModality, RenderedImageGoal};
 use cgfm_sim::metrics::score_subtask;
 use cgfm_sim::perception::{DetectorInput, SimulatedDetector};
-use cgfm_sim::scene::Scene;
+use cgfm_sim::scene::{OrientedBox, Scene};
 use cgfm_sim::{SimConfig, SimError, Simulator, StepEvent};
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::agent::{Agent, AgentConfig, AgentError, AgentObservation};
 use crate::goal::{GoalSpec, Modality};
-use crate::memory::{DecisionRecord, DestinationKind};
+use crate::memory::{DecisionRecord, DestinationKind, VisitOutcome};
 use crate::nav::AgentAction;
 use cgfm_sim::picture::Canvas;
 
 use crate::picture::{NodeMark, SubtaskScene, draw_subtask};
 use crate::policy::Policy;
 use crate::reasoner::{Reasoner, RuleConfig, RuleReasoner};
-use crate::report::SubtaskOutcome;
+use crate::report::{EpisodeQuality, SubtaskKind, SubtaskOutcome};
 
 /// What an evaluation run needs besides the episodes.
 #[derive(Clone, Debug)]
@@ -171,6 +171,110 @@ pub fn goal_for(
     })
 }
 
+/// A whole episode's results: each subtask's, and how well the final scene graph matches
+/// the scene.
+#[derive(Clone, Debug)]
+pub struct EpisodeRun {
+    pub subtasks: Vec<SubtaskResult>,
+    pub quality: EpisodeQuality,
+}
+
+/// How far a node's centroid may lie from an object's box, on the floor and in height,
+/// and still be taken as lying on that object. Nodes are fused from noisy depth: their
+/// centroid is rarely inside a small object's box, but rarely 0.3 m off either.
+pub const ON_OBJECT_TOLERANCE_M: f64 = 0.3;
+
+/// Whether the point `p` (world frame) lies on the box: within the tolerance of its
+/// footprint on the floor and of its z range in height.
+pub fn lies_on(p: [f64; 3], shape: &OrientedBox) -> bool {
+    shape.footprint_distance_m([p[0], p[1]]) <= ON_OBJECT_TOLERANCE_M
+        && p[2] >= shape.z_min_m() - ON_OBJECT_TOLERANCE_M
+        && p[2] <= shape.z_max_m() + ON_OBJECT_TOLERANCE_M
+}
+
+/// The index of the scene object the point lies on, if any. Of several, the nearest
+/// footprint; ties (a mug and the counter under it both hold the point's floor position)
+/// go to the smaller height gap to the box, then to the nearer box centre.
+pub fn object_under(p: [f64; 3], scene: &Scene) -> Option<usize> {
+    let rank = |shape: &OrientedBox| {
+        let floor = shape.footprint_distance_m([p[0], p[1]]);
+        let height = (shape.z_min_m() - p[2])
+            .max(p[2] - shape.z_max_m())
+            .max(0.0);
+        let c = shape.centre_m;
+        let centre = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+        (floor, height, centre)
+    };
+    scene
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| lies_on(p, &o.shape))
+        .map(|(i, o)| (i, rank(&o.shape)))
+        .min_by(|(_, a), (_, b)| {
+            a.0.total_cmp(&b.0)
+                .then(a.1.total_cmp(&b.1))
+                .then(a.2.total_cmp(&b.2))
+        })
+        .map(|(i, _)| i)
+}
+
+/// Retrieve if any of the node positions lies on one of the goal's instances, else
+/// explore.
+pub fn subtask_kind(
+    nodes: impl IntoIterator<Item = [f64; 3]>,
+    goal_instances: &[&OrientedBox],
+) -> SubtaskKind {
+    let mut nodes = nodes.into_iter();
+    if nodes.any(|p| goal_instances.iter().any(|shape| lies_on(p, shape))) {
+        SubtaskKind::Retrieve
+    } else {
+        SubtaskKind::Explore
+    }
+}
+
+/// Compares nodes (centroid and category) with the scene: each node goes to the object
+/// it lies on ([`object_under`]); see [`EpisodeQuality`].
+pub fn episode_quality<'a>(
+    nodes: impl IntoIterator<Item = ([f64; 3], &'a str)>,
+    scene: &Scene,
+) -> EpisodeQuality {
+    let mut quality = EpisodeQuality::default();
+    let mut seen = vec![false; scene.objects.len()];
+    for (p, category) in nodes {
+        quality.nodes += 1;
+        let Some(i) = object_under(p, scene) else {
+            continue;
+        };
+        quality.assigned += 1;
+        quality.label_matches += usize::from(scene.objects[i].category == category);
+        seen[i] = true;
+    }
+    quality.objects_seen = seen.iter().filter(|s| **s).count();
+    quality
+}
+
+fn node_points(graph: &SceneGraph) -> impl Iterator<Item = [f64; 3]> + '_ {
+    graph
+        .nodes()
+        .map(|n| [n.position_m.x, n.position_m.y, n.position_m.z])
+}
+
+/// The boxes of subtask `subtask`'s goal instances (ground truth).
+fn goal_shapes<'a>(scene: &'a Scene, episode: &Episode, subtask: usize) -> Vec<&'a OrientedBox> {
+    episode
+        .goals
+        .get(subtask)
+        .map(|goals| {
+            goals
+                .iter()
+                .filter_map(|g| scene.object(&g.object_id))
+                .map(|o| &o.shape)
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// Runs one episode with one policy; `pictures` draws each subtask's map at the end.
 pub fn run_episode(
     scene: &Scene,
@@ -194,6 +298,21 @@ pub fn run_episode_with(
     pictures: bool,
     reasoner: Box<dyn Reasoner + Send>,
 ) -> Result<Vec<SubtaskResult>, RunError> {
+    run_episode_full(scene, episode, policy, embedder, config, pictures, reasoner)
+        .map(|run| run.subtasks)
+}
+
+/// [`run_episode_with`] that also returns the final scene graph's quality (what
+/// `cgfm eval` reports).
+pub fn run_episode_full(
+    scene: &Scene,
+    episode: &Episode,
+    policy: Policy,
+    embedder: &Arc<TextEmbedder>,
+    config: &RunConfig,
+    pictures: bool,
+    reasoner: Box<dyn Reasoner + Send>,
+) -> Result<EpisodeRun, RunError> {
     let mut sim = Simulator::new(scene.clone(), config.sim.clone())?;
     sim.start_episode(episode.clone())?;
     let mut agent = Agent::new(config.agent.clone(), policy, Arc::clone(embedder), reasoner);
@@ -212,6 +331,11 @@ pub fn run_episode_with(
         })?;
     let mut goal_summary = goal.summary();
     agent.begin_subtask(GoalId(subtask as u64), goal)?;
+    // Ground truth, for the report only: was the goal already in the agent's graph?
+    let mut kind = subtask_kind(
+        node_points(agent.graph()),
+        &goal_shapes(scene, episode, subtask),
+    );
     let mut trajectory: Vec<[f64; 2]> = vec![[sim.pose().x_m, sim.pose().y_m]];
     loop {
         let obs = sim.observe();
@@ -252,8 +376,15 @@ pub fn run_episode_with(
             path_m: record.path_length_m,
             shortest_m: record.shortest_path_m,
             end_reason,
+            kind: Some(kind),
         };
-        let picture = pictures.then(|| draw(&agent, &trajectory, &episode.viewpoints_m(subtask)));
+        let picture = pictures.then(|| {
+            let boxes: Vec<[[f64; 2]; 4]> = goal_shapes(scene, episode, subtask)
+                .iter()
+                .map(|shape| shape.footprint_corners())
+                .collect();
+            draw(&agent, &trajectory, &episode.viewpoints_m(subtask), &boxes)
+        });
         let mut notes = agent.memory().compressed();
         let explored = exploration_counts(agent.memory().records());
         if explored.iter().any(|&n| n > 0) {
@@ -285,9 +416,25 @@ pub fn run_episode_with(
         })?;
         goal_summary = goal.summary();
         agent.begin_subtask(GoalId(subtask as u64), goal)?;
+        kind = subtask_kind(
+            node_points(agent.graph()),
+            &goal_shapes(scene, episode, subtask),
+        );
         trajectory = vec![[pose.x_m, pose.y_m]];
     }
-    Ok(results)
+    let quality = episode_quality(
+        agent.graph().nodes().map(|n| {
+            (
+                [n.position_m.x, n.position_m.y, n.position_m.z],
+                n.category.as_str(),
+            )
+        }),
+        scene,
+    );
+    Ok(EpisodeRun {
+        subtasks: results,
+        quality,
+    })
 }
 
 /// Exploration decisions of a subtask by how their target was chosen: [best U(f|q),
@@ -306,37 +453,102 @@ pub fn exploration_counts(records: &[DecisionRecord]) -> [usize; 3] {
     counts
 }
 
-/// The subtask picture of an agent: map, field, graph nodes, trajectory, goal points.
-pub fn draw(agent: &Agent, trajectory: &[[f64; 2]], goal_points: &[[f64; 2]]) -> Canvas {
+/// The subtask picture of an agent: map, field, graph nodes, trajectory, and the goal's
+/// viewpoints and instance footprints (ground truth, evaluation only).
+pub fn draw(
+    agent: &Agent,
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+    goal_boxes: &[[[f64; 2]; 4]],
+) -> Canvas {
     let field = agent.policy().uses_field().then(|| agent.field());
-    draw_world(
-        agent.graph(),
+    // The verdict that ends a subtask reaches the graph with the next frame, after the
+    // picture is drawn; this subtask's decision memory already holds it.
+    let outcome_of = |id: u64| {
+        agent
+            .memory()
+            .records()
+            .iter()
+            .rev()
+            .find(|r| r.node_id == Some(id))
+            .map(|r| r.outcome)
+    };
+    let query = agent.goal_query();
+    let nodes: Vec<NodeMark> = node_marks(agent.graph(), query.as_ref())
+        .into_iter()
+        .zip(agent.graph().nodes())
+        .map(|(mut mark, n)| {
+            match outcome_of(n.id.0) {
+                Some(VisitOutcome::Verified) => mark.verified = true,
+                Some(VisitOutcome::Rejected) => mark.rejected = true,
+                _ => {}
+            }
+            mark
+        })
+        .collect();
+    draw_marks(
         agent.grid(),
         field,
-        agent.goal_query().as_ref(),
+        &nodes,
         trajectory,
         goal_points,
+        goal_boxes,
     )
 }
 
-/// [`draw`] from the parts (what a stage of the process graph holds).
+/// [`draw`] from the parts (what a stage of the process graph holds), without goal boxes.
 pub fn draw_world(
-    graph: &cgfm_core::graph::SceneGraph,
+    graph: &SceneGraph,
     grid: Option<&cgfm_core::grid::OccupancyGrid>,
     field: Option<&cgfm_core::field::SemanticField>,
     query: Option<&cgfm_core::field::GoalQuery>,
     trajectory: &[[f64; 2]],
     goal_points: &[[f64; 2]],
 ) -> Canvas {
-    let nodes: Vec<NodeMark> = graph
+    draw_world_with_goals(graph, grid, field, query, trajectory, goal_points, &[])
+}
+
+/// [`draw_world`] with the footprints of the goal's true instances outlined.
+pub fn draw_world_with_goals(
+    graph: &SceneGraph,
+    grid: Option<&cgfm_core::grid::OccupancyGrid>,
+    field: Option<&cgfm_core::field::SemanticField>,
+    query: Option<&cgfm_core::field::GoalQuery>,
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+    goal_boxes: &[[[f64; 2]; 4]],
+) -> Canvas {
+    let nodes = node_marks(graph, query);
+    draw_marks(grid, field, &nodes, trajectory, goal_points, goal_boxes)
+}
+
+/// The graph's nodes as drawn, in the graph's order, with the states its verification
+/// records hold for the query's goal.
+fn node_marks(graph: &SceneGraph, query: Option<&cgfm_core::field::GoalQuery>) -> Vec<NodeMark> {
+    graph
         .nodes()
         .map(|n| NodeMark {
             x_m: n.position_m.x,
             y_m: n.position_m.y,
             relevance: query.map_or(0.0, |q| cgfm_core::field::relevance(n, q)),
             rejected: query.is_some_and(|q| n.is_rejected_for(q.goal)),
+            verified: query.is_some_and(|q| {
+                n.verification
+                    .get(&q.goal)
+                    .is_some_and(|v| v.outcome == VerificationOutcome::Yes)
+            }),
         })
-        .collect();
+        .collect()
+}
+
+fn draw_marks(
+    grid: Option<&cgfm_core::grid::OccupancyGrid>,
+    field: Option<&cgfm_core::field::SemanticField>,
+    nodes: &[NodeMark],
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+    goal_boxes: &[[[f64; 2]; 4]],
+) -> Canvas {
     match grid {
         Some(grid) => {
             let field = field
@@ -346,13 +558,133 @@ pub fn draw_world(
                 &SubtaskScene {
                     grid,
                     field,
-                    nodes: &nodes,
+                    nodes,
                     trajectory,
                     goal_points,
+                    goal_boxes,
                 },
                 2,
             )
         }
         None => Canvas::new(1, 1, [150, 150, 150]),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use cgfm_sim::scene::{Attributes, Room, SCENE_FORMAT_VERSION, SceneObject};
+
+    use super::*;
+
+    fn object(id: &str, category: &str, shape: OrientedBox) -> SceneObject {
+        SceneObject {
+            id: id.into(),
+            category: category.into(),
+            attributes: Attributes {
+                colour: "white".into(),
+                material: None,
+                size: None,
+            },
+            room: "kitchen".into(),
+            parent: None,
+            shape,
+        }
+    }
+
+    /// A 2.2 m counter (z 0–0.9) with a mug on it (z 0.9–1.01), and a chair (z 0–0.9)
+    /// 2 m away.
+    fn kitchen() -> Scene {
+        let counter = OrientedBox::resting(2.0, 1.0, 0.0, [2.2, 0.6, 0.9], 0.0);
+        let mug = OrientedBox::resting(2.5, 1.0, 0.9, [0.1, 0.1, 0.11], 0.0);
+        let chair = OrientedBox::resting(2.0, 3.0, 0.0, [0.45, 0.45, 0.9], 0.0);
+        Scene {
+            format_version: SCENE_FORMAT_VERSION,
+            scene_id: "test".into(),
+            source: "test".into(),
+            wall_height_m: 2.6,
+            rooms: vec![Room {
+                name: "kitchen".into(),
+                kind: "kitchen".into(),
+                min_m: [0.0, 0.0],
+                max_m: [5.0, 5.0],
+                floor_colour: "grey".into(),
+            }],
+            walls: Vec::new(),
+            doors: Vec::new(),
+            objects: vec![
+                object("counter_1", "counter", counter),
+                object("mug_1", "mug", mug),
+                object("chair_1", "chair", chair),
+            ],
+        }
+    }
+
+    #[test]
+    fn a_point_lies_on_a_box_within_the_tolerance() {
+        let scene = kitchen();
+        let mug = &scene.objects[1].shape;
+        assert!(lies_on([2.5, 1.0, 0.95], mug));
+        // 0.25 m beside the footprint, 0.25 m above the top: still on it.
+        assert!(lies_on([2.5, 1.30, 1.26], mug));
+        // 0.35 m beside it, or 0.35 m above it: not.
+        assert!(!lies_on([2.5, 1.40, 0.95], mug));
+        assert!(!lies_on([2.5, 1.0, 1.37], mug));
+        // A rotated box: the footprint turns with it.
+        let turned =
+            OrientedBox::resting(0.0, 0.0, 0.0, [2.0, 0.2, 1.0], std::f64::consts::FRAC_PI_2);
+        assert!(lies_on([0.0, 0.9, 0.5], &turned));
+        assert!(!lies_on([0.9, 0.0, 0.5], &turned));
+    }
+
+    #[test]
+    fn nodes_go_to_the_object_they_lie_on_nearest_first() {
+        let scene = kitchen();
+        // On the mug's footprint, at its height: the mug, not the counter under it.
+        assert_eq!(object_under([2.5, 1.0, 0.96], &scene), Some(1));
+        // The counter's middle, at half its height: too low for the mug.
+        assert_eq!(object_under([2.0, 1.0, 0.45], &scene), Some(0));
+        // Just in front of the counter, clear of the mug's footprint by more than the
+        // counter's: the counter.
+        assert_eq!(object_under([1.5, 1.4, 0.9], &scene), Some(0));
+        assert_eq!(object_under([4.5, 4.5, 0.5], &scene), None);
+    }
+
+    #[test]
+    fn kind_is_retrieve_only_with_a_node_on_a_goal_instance() {
+        let scene = kitchen();
+        let mug = [&scene.objects[1].shape];
+        assert_eq!(subtask_kind([], &mug), SubtaskKind::Explore);
+        assert_eq!(
+            subtask_kind([[2.0, 3.0, 0.5], [2.0, 1.0, 0.45]], &mug),
+            SubtaskKind::Explore
+        );
+        assert_eq!(
+            subtask_kind([[2.0, 3.0, 0.5], [2.52, 1.05, 1.0]], &mug),
+            SubtaskKind::Retrieve
+        );
+        assert_eq!(subtask_kind([[2.5, 1.0, 1.0]], &[]), SubtaskKind::Explore);
+    }
+
+    #[test]
+    fn graph_quality_counts_duplicates_strays_and_labels() {
+        let scene = kitchen();
+        let nodes = [
+            ([2.5, 1.0, 0.96], "mug"),
+            ([2.52, 1.02, 0.97], "cup"),
+            ([2.0, 1.0, 0.45], "counter"),
+            ([4.5, 4.5, 0.5], "sofa"),
+        ];
+        let q = episode_quality(nodes, &scene);
+        assert_eq!(
+            q,
+            EpisodeQuality {
+                nodes: 4,
+                assigned: 3,
+                objects_seen: 2,
+                label_matches: 2,
+            }
+        );
+        assert_eq!(q.nodes_per_object(), Some(1.5));
+        assert_eq!(q.unassigned_share(), Some(0.25));
     }
 }

@@ -334,6 +334,9 @@ impl SimStage {
                 } else {
                     "step budget exhausted".to_owned()
                 },
+                // Explore / retrieve needs the agent's graph, which lives in another
+                // process.
+                kind: None,
             });
             tracing::info!(
                 subtask = record.subtask_index,
