@@ -1,7 +1,9 @@
 //! `cgfm eval`: runs GOAT-style lifelong episodes in-process on the embedded simulator
 //! with one or all policies and prints SR / SPL like the paper's Table I (issue #5).
 //! Deterministic per seed: episodes, detector noise and the agent depend only on it (the
-//! worker threads change the order of work, never its results).
+//! worker threads change the order of work, never its results). With several seeds
+//! (`--seeds 1-5`) each seed's run is exactly the one `--seed S` makes; the summary adds
+//! mean ± sd over seeds and the paired differences cgfm − each other policy.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -9,34 +11,90 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
-use cgfm_agent::report::{PolicySummary, SubtaskOutcome, markdown_table};
-use cgfm_agent::runner::{SubtaskResult, run_episode_with};
+use cgfm_agent::report::{
+    EpisodeQuality, PairedComparison, PolicySpread, PolicySummary, SeededOutcome,
+    graph_quality_lines, markdown_paired_table, markdown_spread_table, markdown_table,
+};
+use cgfm_agent::runner::{EpisodeRun, RunConfig, SubtaskResult, run_episode_full};
+use cgfm_agent::stats::{BOOTSTRAP_RESAMPLES, CONFIDENCE};
 use cgfm_agent::{Policy, seeding};
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_reason::{ReasonerKind, StatsHandle, VlmOptions, VlmStats, build_reasoner};
 use cgfm_sim::episode::{Episode, generate_episodes};
-use cgfm_sim::generate::generate_house;
+use cgfm_sim::generate::{HouseSize, generate_house};
 use cgfm_sim::scene::Scene;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::scene::{write_png, write_text};
 
+/// Benchmark seeds as given to `--seeds`: "1,2,3", "1-5", "1-3,7" (in that order, no
+/// repeats).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SeedList(pub Vec<u64>);
+
+/// More seeds than any evaluation would run: a typo such as "1-10000000" fails fast.
+const MAX_SEEDS: u64 = 10_000;
+
+fn parse_seeds(text: &str) -> Result<SeedList, String> {
+    let mut seeds: Vec<u64> = Vec::new();
+    for part in text.split(',').map(str::trim) {
+        let number = |s: &str| {
+            s.trim().parse::<u64>().map_err(|_| {
+                format!("'{s}' in '{text}' is not a seed (expected e.g. 1,2,3 or 1-5)")
+            })
+        };
+        let (first, last) = match part.split_once('-') {
+            Some((a, b)) => (number(a)?, number(b)?),
+            None => {
+                let n = number(part)?;
+                (n, n)
+            }
+        };
+        if first > last {
+            return Err(format!("range '{part}' runs backwards"));
+        }
+        if last - first >= MAX_SEEDS || seeds.len() as u64 + (last - first) >= MAX_SEEDS {
+            return Err(format!("more than {MAX_SEEDS} seeds in '{text}'"));
+        }
+        for seed in first..=last {
+            if seeds.contains(&seed) {
+                return Err(format!("seed {seed} is given twice in '{text}'"));
+            }
+            seeds.push(seed);
+        }
+    }
+    Ok(SeedList(seeds))
+}
+
+fn parse_house_size(text: &str) -> Result<HouseSize, String> {
+    HouseSize::from_name(text).ok_or_else(|| format!("'{text}': expected small, medium or large"))
+}
+
 #[derive(clap::Args)]
 pub struct Args {
-    /// Number of episodes (spread round-robin over the scenes).
+    /// Number of episodes per seed (spread round-robin over the scenes).
     #[arg(long, default_value_t = 36)]
     episodes: usize,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// The benchmark seed [default: 1].
+    #[arg(long, conflicts_with = "seeds")]
+    seed: Option<u64>,
+    /// Several seeds, e.g. 1,2,3 or 1-5 or 1-3,7: each seed's run as --seed makes it,
+    /// then mean ± sd over seeds and paired differences between the policies.
+    #[arg(long, value_parser = parse_seeds)]
+    seeds: Option<SeedList>,
     /// cgfm, nearest-frontier, graph-only, or all (the three on the same episodes).
     #[arg(long, default_value = "cgfm")]
     policy: String,
     /// "procedural", or a directory of scene JSON files.
     #[arg(long, default_value = "procedural")]
     scenes: String,
-    /// Procedural only: how many houses (default: min(episodes, 12)).
+    /// Procedural only: how many houses per seed (default: min(episodes, 12)).
     #[arg(long)]
     houses: Option<usize>,
+    /// Procedural only: small (5–7 rooms on a hallway), medium (8–11 rooms, 120–200 m²)
+    /// or large (12–20 rooms, several corridors, 200–400 m²).
+    #[arg(long, default_value = "small", value_parser = parse_house_size)]
+    house_size: HouseSize,
     #[arg(long, default_value_t = 5)]
     min_subtasks: usize,
     #[arg(long, default_value_t = 8)]
@@ -44,7 +102,9 @@ pub struct Args {
     /// Step budget per subtask (GOAT-Bench: 500).
     #[arg(long, default_value_t = 500)]
     max_steps: u32,
-    /// Write the summary as JSON: one object, or a list of them with --policy all.
+    /// Write the summary as JSON: with one seed one object, or a list of them with
+    /// --policy all; with several seeds an object with seeds, per_seed, policies and
+    /// paired.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Write per-subtask PNGs and a Markdown report here.
@@ -68,21 +128,43 @@ pub struct Args {
     vlm_model: Option<String>,
 }
 
+impl Args {
+    fn seeds(&self) -> Vec<u64> {
+        match &self.seeds {
+            Some(list) => list.0.clone(),
+            None => vec![self.seed.unwrap_or(1)],
+        }
+    }
+
+    /// The seeds as the user would type them back.
+    fn seeds_text(&self) -> String {
+        self.seeds()
+            .iter()
+            .map(u64::to_string)
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+}
+
 /// Texts each worker's embedder keeps: a whole run's vocabulary of detection, context
 /// and goal texts fits, so the cache is never emptied mid-run.
 const EMBEDDING_CACHE_TEXTS: usize = 1 << 16;
 
-fn load_scenes(args: &Args) -> anyhow::Result<Vec<Scene>> {
+fn load_scenes(args: &Args, seed: u64) -> anyhow::Result<Vec<Scene>> {
     if args.scenes == "procedural" {
         let n = args.houses.unwrap_or(args.episodes.min(12)).max(1);
         return Ok((0..n)
-            .map(|i| generate_house(&seeding::house(args.seed, i)))
+            .map(|i| generate_house(&seeding::house_sized(seed, i, args.house_size)))
             .collect());
     }
     crate::scene::read_scene_dir(Path::new(&args.scenes))
 }
 
-fn make_episodes(args: &Args, scenes: &[Scene]) -> anyhow::Result<Vec<(usize, Episode)>> {
+fn make_episodes(
+    args: &Args,
+    seed: u64,
+    scenes: &[Scene],
+) -> anyhow::Result<Vec<(usize, Episode)>> {
     let mut out = Vec::with_capacity(args.episodes);
     for (k, scene) in scenes.iter().enumerate() {
         let n = args.episodes / scenes.len() + usize::from(k < args.episodes % scenes.len());
@@ -90,7 +172,7 @@ fn make_episodes(args: &Args, scenes: &[Scene]) -> anyhow::Result<Vec<(usize, Ep
             continue;
         }
         let config = seeding::episodes(
-            args.seed,
+            seed,
             k,
             (args.min_subtasks, args.max_subtasks),
             args.max_steps,
@@ -102,12 +184,138 @@ fn make_episodes(args: &Args, scenes: &[Scene]) -> anyhow::Result<Vec<(usize, Ep
     Ok(out)
 }
 
+/// One seed's houses, episodes and run settings, exactly as a `--seed S` run makes them.
+struct SeedSetup {
+    seed: u64,
+    scenes: Vec<Scene>,
+    episodes: Vec<(usize, Episode)>,
+    config: RunConfig,
+}
+
+/// One seed's results: per policy (in the order of `policies`) its subtasks and the
+/// graph quality of each episode, in episode order.
+struct SeedResults {
+    seed: u64,
+    episodes: usize,
+    per_policy: Vec<(Policy, Vec<SubtaskResult>, Vec<EpisodeQuality>)>,
+}
+
+impl SeedResults {
+    fn summaries(&self) -> Vec<PolicySummary> {
+        self.per_policy
+            .iter()
+            .map(|(p, results, quality)| {
+                let outcomes: Vec<_> = results.iter().map(|r| r.outcome.clone()).collect();
+                PolicySummary::new(p.name(), self.episodes, &outcomes).with_quality(quality)
+            })
+            .collect()
+    }
+}
+
+/// cgfm − each other policy, on the subtasks of `runs` (paired by seed, episode,
+/// subtask); empty without cgfm or without another policy.
+fn paired_comparisons(policies: &[Policy], runs: &[&SeedResults]) -> Vec<PairedComparison> {
+    let outcomes = |policy: Policy| -> Vec<SeededOutcome> {
+        runs.iter()
+            .flat_map(|run| {
+                run.per_policy
+                    .iter()
+                    .filter(move |(p, _, _)| *p == policy)
+                    .flat_map(move |(_, results, _)| {
+                        results.iter().map(move |r| SeededOutcome {
+                            seed: run.seed,
+                            outcome: r.outcome.clone(),
+                        })
+                    })
+            })
+            .collect()
+    };
+    if !policies.contains(&Policy::Cgfm) {
+        return Vec::new();
+    }
+    let reference = outcomes(Policy::Cgfm);
+    policies
+        .iter()
+        .filter(|&&p| p != Policy::Cgfm)
+        .map(|&p| PairedComparison::of(Policy::Cgfm.name(), &reference, p.name(), &outcomes(p)))
+        .collect()
+}
+
+fn paired_heading(comparisons: &[PairedComparison]) -> String {
+    let pairs = comparisons.first().map_or(0, |c| c.overall.sr.n);
+    format!(
+        "Paired differences (percentage points; subtasks paired by seed, episode and \
+         subtask; {:.0} % percentile bootstrap interval, {BOOTSTRAP_RESAMPLES} resamples of \
+         the {pairs} pairs):\n\n",
+        100.0 * CONFIDENCE
+    )
+}
+
+/// A seed's per-policy JSON: today's single-seed list, each policy object with its VLM
+/// summary (VLM runs) and, for the policies other than cgfm, its paired comparison.
+fn seed_json(
+    summaries: &[PolicySummary],
+    vlm: &[(Policy, VlmStats)],
+    paired: &[PairedComparison],
+) -> anyhow::Result<Vec<serde_json::Value>> {
+    let mut values: Vec<serde_json::Value> = summaries
+        .iter()
+        .map(serde_json::to_value)
+        .collect::<Result<_, _>>()?;
+    for value in &mut values {
+        let Some(object) = value.as_object_mut() else {
+            continue;
+        };
+        let name = object
+            .get("policy")
+            .and_then(|p| p.as_str())
+            .unwrap_or_default()
+            .to_owned();
+        if let Some((_, stats)) = vlm.iter().find(|(p, _)| p.name() == name) {
+            object.insert("vlm".into(), serde_json::to_value(stats.summary())?);
+        }
+        if let Some(comparison) = paired.iter().find(|c| c.baseline == name) {
+            object.insert("paired".into(), serde_json::to_value(comparison)?);
+        }
+    }
+    Ok(values)
+}
+
+/// Per policy: the VLM statistics of the given seeds' episodes, merged.
+fn merged_vlm(
+    policies: &[Policy],
+    handles: &[(usize, Policy, StatsHandle)],
+    seeds: &[usize],
+) -> Vec<(Policy, VlmStats)> {
+    policies
+        .iter()
+        .map(|&policy| {
+            let mut merged = VlmStats::default();
+            for (_, _, h) in handles
+                .iter()
+                .filter(|(s, p, _)| *p == policy && seeds.contains(s))
+            {
+                merged.merge(&h.snapshot());
+            }
+            (policy, merged)
+        })
+        .collect()
+}
+
+fn vlm_lines(vlm: &[(Policy, VlmStats)]) -> String {
+    vlm.iter()
+        .map(|(policy, stats)| format!("\n{} — {}", policy.name(), stats.summary().markdown()))
+        .collect()
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     anyhow::ensure!(
         args.min_subtasks >= 1 && args.min_subtasks <= args.max_subtasks,
         "need 1 <= --min-subtasks <= --max-subtasks"
     );
+    let seeds = args.seeds();
+    anyhow::ensure!(!seeds.is_empty(), "--seeds: no seed given");
     let policies: Vec<Policy> = if args.policy == "all" {
         Policy::ALL.to_vec()
     } else {
@@ -147,80 +355,114 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .context("loading the text embedder")
         })
         .collect::<anyhow::Result<_>>()?;
-    let scenes = load_scenes(&args)?;
-    let episodes = make_episodes(&args, &scenes)?;
-    let subtasks: usize = episodes.iter().map(|(_, e)| e.tasks.len()).sum();
+    let setups: Vec<SeedSetup> = seeds
+        .iter()
+        .map(|&seed| {
+            let scenes = load_scenes(&args, seed)?;
+            let episodes = make_episodes(&args, seed, &scenes)?;
+            Ok(SeedSetup {
+                seed,
+                scenes,
+                episodes,
+                config: seeding::run_config(seed),
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let subtasks: usize = setups
+        .iter()
+        .flat_map(|s| &s.episodes)
+        .map(|(_, e)| e.tasks.len())
+        .sum();
+    let episode_count: usize = setups.iter().map(|s| s.episodes.len()).sum();
     eprintln!(
-        "eval: {} episodes ({} subtasks) on {} scenes, policies {}, seed {}; setup {:.1} s",
-        episodes.len(),
+        "eval: {} episodes ({} subtasks) on {} scenes, policies {}, {} {}; setup {:.1} s",
+        episode_count,
         subtasks,
-        scenes.len(),
+        setups.iter().map(|s| s.scenes.len()).sum::<usize>(),
         policies
             .iter()
             .map(|p| p.name())
             .collect::<Vec<_>>()
             .join(", "),
-        args.seed,
+        if seeds.len() == 1 { "seed" } else { "seeds" },
+        args.seeds_text(),
         started.elapsed().as_secs_f64()
     );
-    let config = seeding::run_config(args.seed);
     // Fail before the run on a bad config or prompt file, not once per episode.
-    build_reasoner(reasoner_kind, &vlm_options, config.rule).context("setting up the reasoner")?;
-    let vlm_stats: Mutex<Vec<(Policy, StatsHandle)>> = Mutex::new(Vec::new());
+    build_reasoner(reasoner_kind, &vlm_options, setups[0].config.rule)
+        .context("setting up the reasoner")?;
+    // (seed index, policy, handle) of every VLM reasoner built.
+    let vlm_stats: Mutex<Vec<(usize, Policy, StatsHandle)>> = Mutex::new(Vec::new());
     let pictures = args.out.is_some();
 
-    let jobs: Vec<(Policy, usize)> = policies
+    // One job per (seed, episode); a worker runs every policy on it.
+    let jobs: Vec<(usize, usize)> = setups
         .iter()
-        .flat_map(|&p| (0..episodes.len()).map(move |e| (p, e)))
+        .enumerate()
+        .flat_map(|(s, setup)| (0..setup.episodes.len()).map(move |e| (s, e)))
         .collect();
-    let progress = ProgressBar::new(jobs.len() as u64);
+    let progress = ProgressBar::new((jobs.len() * policies.len()) as u64);
     progress.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} episodes {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let results: Mutex<Vec<Option<anyhow::Result<Vec<SubtaskResult>>>>> =
-        Mutex::new((0..jobs.len()).map(|_| None).collect());
-    // Longest episodes first, so that the workers finish together.
-    let mut schedule: Vec<usize> = (0..episodes.len()).collect();
-    schedule.sort_by_key(|&e| std::cmp::Reverse(episodes[e].1.tasks.len()));
+    type Slot = Option<anyhow::Result<EpisodeRun>>;
+    // results[job][policy]
+    let results: Mutex<Vec<Vec<Slot>>> = Mutex::new(
+        (0..jobs.len())
+            .map(|_| (0..policies.len()).map(|_| None).collect())
+            .collect(),
+    );
+    // Longest episodes first, so that the workers finish together (a stable sort: ties
+    // keep seed and episode order).
+    let mut schedule: Vec<usize> = (0..jobs.len()).collect();
+    schedule.sort_by_key(|&j| {
+        let (s, e) = jobs[j];
+        std::cmp::Reverse(setups[s].episodes[e].1.tasks.len())
+    });
     let next = AtomicUsize::new(0);
     std::thread::scope(|scope| {
         for embedder in &embedders {
-            let (jobs, episodes, scenes, config, schedule) =
-                (&jobs, &episodes, &scenes, &config, &schedule);
+            let (jobs, setups, schedule, policies) = (&jobs, &setups, &schedule, &policies);
             let (results, next, progress, vlm_stats, vlm_options) =
                 (&results, &next, &progress, &vlm_stats, &vlm_options);
             // A worker takes a whole episode and runs every policy on it in turn: its
             // embedder's cache then serves the texts the policies share (same house).
             scope.spawn(move || {
-                while let Some(&e) = schedule.get(next.fetch_add(1, Ordering::Relaxed)) {
-                    for (i, &(policy, _)) in jobs.iter().enumerate().filter(|(_, (_, je))| *je == e)
-                    {
-                        let (scene_index, episode) = &episodes[e];
-                        let result = build_reasoner(reasoner_kind, vlm_options, config.rule)
+                while let Some(&j) = schedule.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let (s, e) = jobs[j];
+                    let setup = &setups[s];
+                    let (scene_index, episode) = &setup.episodes[e];
+                    for (k, &policy) in policies.iter().enumerate() {
+                        let result = build_reasoner(reasoner_kind, vlm_options, setup.config.rule)
                             .context("setting up the reasoner")
                             .and_then(|built| {
                                 if let (Some(stats), Ok(mut all)) =
                                     (built.vlm_stats, vlm_stats.lock())
                                 {
-                                    all.push((policy, stats));
+                                    all.push((s, policy, stats));
                                 }
-                                run_episode_with(
-                                    &scenes[*scene_index],
+                                run_episode_full(
+                                    &setup.scenes[*scene_index],
                                     episode,
                                     policy,
                                     embedder,
-                                    config,
+                                    &setup.config,
                                     pictures,
                                     built.reasoner,
                                 )
                                 .map_err(anyhow::Error::from)
                             })
                             .with_context(|| {
-                                format!("{} on episode {}", policy.name(), episode.episode_id)
+                                format!(
+                                    "{} on episode {} (seed {})",
+                                    policy.name(),
+                                    episode.episode_id,
+                                    setup.seed
+                                )
                             });
                         if let Ok(mut slots) = results.lock() {
-                            slots[i] = Some(result);
+                            slots[j][k] = Some(result);
                         }
                         progress.set_message(policy.name());
                         progress.inc(1);
@@ -238,128 +480,235 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let slots = results
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
-    let mut per_policy: Vec<(Policy, Vec<SubtaskResult>)> =
-        policies.iter().map(|&p| (p, Vec::new())).collect();
-    for (slot, &(policy, _)) in slots.into_iter().zip(&jobs) {
-        let result = slot.context("an episode was not run")??;
-        if let Some((_, list)) = per_policy.iter_mut().find(|(p, _)| *p == policy) {
-            list.extend(result);
-        }
-    }
-    let summaries: Vec<PolicySummary> = per_policy
+    let mut runs: Vec<SeedResults> = setups
         .iter()
-        .map(|(p, results)| {
-            let outcomes: Vec<SubtaskOutcome> = results.iter().map(|r| r.outcome.clone()).collect();
-            PolicySummary::new(p.name(), episodes.len(), &outcomes)
+        .map(|setup| SeedResults {
+            seed: setup.seed,
+            episodes: setup.episodes.len(),
+            per_policy: policies
+                .iter()
+                .map(|&p| (p, Vec::new(), Vec::new()))
+                .collect(),
         })
         .collect();
-    let mut table = markdown_table(&summaries);
-    // Per policy: the VLM's calls, latency, tokens and fallbacks over all its episodes.
-    let mut vlm_per_policy: Vec<(Policy, VlmStats)> = Vec::new();
-    if reasoner_kind == ReasonerKind::Vlm {
-        let handles = vlm_stats
-            .into_inner()
-            .map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
-        for &policy in &policies {
-            let mut merged = VlmStats::default();
-            for (_, h) in handles.iter().filter(|(p, _)| *p == policy) {
-                merged.merge(&h.snapshot());
-            }
-            table.push_str(&format!(
-                "\n{} — {}",
-                policy.name(),
-                merged.summary().markdown()
-            ));
-            vlm_per_policy.push((policy, merged));
+    // Jobs are in (seed, episode) order: each list fills in episode order.
+    for (row, &(s, _)) in slots.into_iter().zip(&jobs) {
+        for (slot, (_, results, quality)) in row.into_iter().zip(&mut runs[s].per_policy) {
+            let run = slot.context("an episode was not run")??;
+            results.extend(run.subtasks);
+            quality.push(run.quality);
         }
     }
+    let vlm_handles = vlm_stats
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
+    let vlm_for = |seed_indices: &[usize]| {
+        if reasoner_kind == ReasonerKind::Vlm {
+            merged_vlm(&policies, &vlm_handles, seed_indices)
+        } else {
+            Vec::new()
+        }
+    };
+
+    let per_seed_summaries: Vec<Vec<PolicySummary>> =
+        runs.iter().map(SeedResults::summaries).collect();
+    let per_seed_paired: Vec<Vec<PairedComparison>> = runs
+        .iter()
+        .map(|run| paired_comparisons(&policies, &[run]))
+        .collect();
+    let all_seeds: Vec<usize> = (0..runs.len()).collect();
+    let table = if runs.len() == 1 {
+        let mut table = markdown_table(&per_seed_summaries[0]);
+        table.push('\n');
+        table.push_str(&graph_quality_lines(&per_seed_summaries[0]));
+        if !per_seed_paired[0].is_empty() {
+            table.push('\n');
+            table.push_str(&paired_heading(&per_seed_paired[0]));
+            table.push_str(&markdown_paired_table(&per_seed_paired[0]));
+        }
+        table.push_str(&vlm_lines(&vlm_for(&all_seeds)));
+        table
+    } else {
+        let mut table = String::new();
+        for (run, summaries) in runs.iter().zip(&per_seed_summaries) {
+            table.push_str(&format!("### seed {}\n\n", run.seed));
+            table.push_str(&markdown_table(summaries));
+            table.push('\n');
+        }
+        table.push_str(&format!(
+            "### over {} seeds ({}): mean ± sd over seeds\n\n",
+            runs.len(),
+            args.seeds_text()
+        ));
+        let spreads = spreads(&policies, &runs, &per_seed_summaries);
+        table.push_str(&markdown_spread_table(&spreads));
+        table.push('\n');
+        for s in &spreads {
+            if let Some(q) = &s.graph_quality {
+                table.push_str(&format!("graph quality — {}: {}\n", s.policy, q.line()));
+            }
+        }
+        let paired = paired_comparisons(&policies, &runs.iter().collect::<Vec<_>>());
+        if !paired.is_empty() {
+            table.push('\n');
+            table.push_str(&paired_heading(&paired));
+            table.push_str(&markdown_paired_table(&paired));
+        }
+        table.push_str(&vlm_lines(&vlm_for(&all_seeds)));
+        table
+    };
     println!("{table}");
     println!(
-        "{} episodes, {} subtasks per policy, seed {}, {:.1} s",
-        episodes.len(),
+        "{} episodes, {} subtasks per policy, {} {}, {:.1} s",
+        episode_count,
         subtasks,
-        args.seed,
+        if seeds.len() == 1 { "seed" } else { "seeds" },
+        args.seeds_text(),
         started.elapsed().as_secs_f64()
     );
     if let Some(path) = &args.json {
-        // With the VLM reasoner each policy object gains a "vlm" summary.
-        let mut values: Vec<serde_json::Value> = summaries
-            .iter()
-            .map(serde_json::to_value)
-            .collect::<Result<_, _>>()?;
-        for (value, (_, stats)) in values.iter_mut().zip(&vlm_per_policy) {
-            if let Some(object) = value.as_object_mut() {
-                object.insert("vlm".into(), serde_json::to_value(stats.summary())?);
+        let text = if runs.len() == 1 {
+            let values = seed_json(&per_seed_summaries[0], &vlm_for(&[0]), &per_seed_paired[0])?;
+            if values.len() == 1 && args.policy != "all" {
+                serde_json::to_string_pretty(&values[0])?
+            } else {
+                serde_json::to_string_pretty(&values)?
             }
-        }
-        let text = if values.len() == 1 && args.policy != "all" {
-            serde_json::to_string_pretty(&values[0])?
         } else {
-            serde_json::to_string_pretty(&values)?
+            let per_seed = (0..runs.len())
+                .map(|i| seed_json(&per_seed_summaries[i], &vlm_for(&[i]), &per_seed_paired[i]))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let vlm = vlm_for(&all_seeds);
+            let mut policies_json = Vec::new();
+            for spread in spreads(&policies, &runs, &per_seed_summaries) {
+                let mut value = serde_json::to_value(&spread)?;
+                if let (Some(object), Some((_, stats))) = (
+                    value.as_object_mut(),
+                    vlm.iter().find(|(p, _)| p.name() == spread.policy),
+                ) {
+                    object.insert("vlm".into(), serde_json::to_value(stats.summary())?);
+                }
+                policies_json.push(value);
+            }
+            let paired = paired_comparisons(&policies, &runs.iter().collect::<Vec<_>>());
+            serde_json::to_string_pretty(&serde_json::json!({
+                "seeds": seeds,
+                "per_seed": per_seed,
+                "policies": policies_json,
+                "paired": paired,
+            }))?
         };
         write_text(path, &text)?;
     }
     if let Some(dir) = &args.out {
-        write_report(dir, &args, &table, &per_policy)?;
+        write_report(dir, &args, &table, &runs)?;
         eprintln!("eval: report and pictures in {}", dir.display());
     }
     Ok(())
 }
 
-fn write_report(
-    dir: &Path,
-    args: &Args,
-    table: &str,
-    per_policy: &[(Policy, Vec<SubtaskResult>)],
-) -> anyhow::Result<()> {
+/// Per policy: mean ± sd over the seeds, graph quality over all their episodes.
+fn spreads(
+    policies: &[Policy],
+    runs: &[SeedResults],
+    per_seed_summaries: &[Vec<PolicySummary>],
+) -> Vec<PolicySpread> {
+    policies
+        .iter()
+        .enumerate()
+        .map(|(k, _)| {
+            let rows: Vec<&PolicySummary> = per_seed_summaries.iter().map(|s| &s[k]).collect();
+            let quality: Vec<EpisodeQuality> = runs
+                .iter()
+                .flat_map(|r| r.per_policy[k].2.iter().copied())
+                .collect();
+            PolicySpread::over(&rows).with_quality(&quality)
+        })
+        .collect()
+}
+
+fn write_report(dir: &Path, args: &Args, table: &str, runs: &[SeedResults]) -> anyhow::Result<()> {
+    let several = runs.len() > 1;
+    let seed_flag = if several {
+        format!("--seeds {}", args.seeds_text())
+    } else {
+        format!("--seed {}", args.seeds_text())
+    };
     let mut md = format!(
-        "# cgfm eval\n\n`cgfm eval --episodes {} --seed {} --policy {} --scenes {}`\n\n{table}\n",
-        args.episodes, args.seed, args.policy, args.scenes
+        "# cgfm eval\n\n`cgfm eval --episodes {} {seed_flag} --policy {} --scenes {} --house-size {}`\n\n{table}\n",
+        args.episodes,
+        args.policy,
+        args.scenes,
+        args.house_size.name()
     );
     md.push_str(
-        "Pictures: grey unknown, white free, black obstacles, orange the field S(x|q) \
-         (cgfm only), green dots relevant nodes, black dots rejected nodes, blue the \
-         trajectory (green start, red end), magenta the goal's viewpoints.\n",
+        "Pictures (legend under each map): grey unknown, white free, black obstacles, \
+         orange the field S(x|q) (cgfm only); graph nodes as dots ringed in white: green \
+         relevant to the goal, gold verified as the goal, black rejected for it, lavender \
+         the others; blue the trajectory from the cyan start to the red end; ground \
+         truth, never shown to the agent: the goal's true instances outlined in purple, \
+         their viewpoints in magenta.\n\n\
+         Kinds: a subtask is *retrieve* if, when it started, a node of the agent's graph \
+         lay on one of the goal's instances (within 0.3 m of its footprint and of its \
+         height range), else *explore*. Graph quality compares the final graph with the \
+         scene: nodes per object seen (assigned nodes / objects with a node), label \
+         agreement (assigned nodes labelled with their object's category), unassigned \
+         share (nodes on no object).\n",
     );
-    for (policy, results) in per_policy {
+    let policies: Vec<Policy> = runs
+        .first()
+        .map(|r| r.per_policy.iter().map(|(p, _, _)| *p).collect())
+        .unwrap_or_default();
+    for (k, policy) in policies.iter().enumerate() {
         md.push_str(&format!("\n## {}\n\n", policy.name()));
-        md.push_str("| episode | subtask | modality | goal | result | SPL | actions | path m | shortest m | end | picture |\n|---|---:|---|---|---|---:|---:|---:|---:|---|---|\n");
-        for r in results {
-            let o = &r.outcome;
-            let name = format!(
-                "{}/{}_{:02}_{}_{}.png",
-                policy.name(),
-                o.episode_id,
-                o.subtask_index,
-                o.modality.name(),
-                if o.success { "ok" } else { "fail" }
-            );
-            if let Some(canvas) = &r.picture {
-                write_png(&dir.join(&name), canvas)?;
+        md.push_str("| seed | episode | subtask | modality | kind | goal | result | SPL | actions | path m | shortest m | end | picture |\n|---:|---|---:|---|---|---|---|---:|---:|---:|---:|---|---|\n");
+        for run in runs {
+            for r in &run.per_policy[k].1 {
+                let o = &r.outcome;
+                let folder = if several {
+                    format!("seed{}/{}", run.seed, policy.name())
+                } else {
+                    policy.name().to_owned()
+                };
+                let name = format!(
+                    "{folder}/{}_{:02}_{}_{}.png",
+                    o.episode_id,
+                    o.subtask_index,
+                    o.modality.name(),
+                    if o.success { "ok" } else { "fail" }
+                );
+                if let Some(canvas) = &r.picture {
+                    write_png(&dir.join(&name), canvas)?;
+                }
+                md.push_str(&format!(
+                    "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {} | {:.1} | {:.1} | {} | [png]({}) |\n",
+                    run.seed,
+                    o.episode_id,
+                    o.subtask_index,
+                    o.modality.name(),
+                    o.kind.map_or("-", |k| k.name()),
+                    o.goal.replace('|', "/"),
+                    if o.success { "success" } else { "failure" },
+                    o.spl,
+                    o.actions,
+                    o.path_m,
+                    o.shortest_m,
+                    o.end_reason.replace('|', "/"),
+                    name
+                ));
             }
-            md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {:.2} | {} | {:.1} | {:.1} | {} | [png]({}) |\n",
-                o.episode_id,
-                o.subtask_index,
-                o.modality.name(),
-                o.goal.replace('|', "/"),
-                if o.success { "success" } else { "failure" },
-                o.spl,
-                o.actions,
-                o.path_m,
-                o.shortest_m,
-                o.end_reason.replace('|', "/"),
-                name
-            ));
         }
         md.push_str("\nDecision memory at the end of each subtask:\n\n");
-        for r in results {
-            md.push_str(&format!(
-                "- {} #{}: {}\n",
-                r.outcome.episode_id,
-                r.outcome.subtask_index,
-                r.notes.join("; ")
-            ));
+        for run in runs {
+            for r in &run.per_policy[k].1 {
+                md.push_str(&format!(
+                    "- seed {} {} #{}: {}\n",
+                    run.seed,
+                    r.outcome.episode_id,
+                    r.outcome.subtask_index,
+                    r.notes.join("; ")
+                ));
+            }
         }
     }
     write_text(&dir.join("report.md"), &md)
@@ -377,16 +726,12 @@ mod tests {
         eval: Args,
     }
 
-    fn eval_json(threads: usize, dir: &Path) -> String {
-        let json = dir.join(format!("threads{threads}.json"));
-        let cli = Cli::parse_from([
-            "eval",
-            "--episodes",
-            "2",
-            "--houses",
-            "1",
-            "--seed",
-            "3",
+    fn eval_json_with(seed_args: &[&str], threads: usize, dir: &Path, name: &str) -> String {
+        let json = dir.join(format!("{name}.json"));
+        let threads = threads.to_string();
+        let mut argv = vec!["eval", "--episodes", "2", "--houses", "1"];
+        argv.extend_from_slice(seed_args);
+        argv.extend_from_slice(&[
             "--policy",
             "all",
             "--min-subtasks",
@@ -396,20 +741,30 @@ mod tests {
             "--max-steps",
             "60",
             "--threads",
-            &threads.to_string(),
+            &threads,
             "--json",
             json.to_str().expect("utf-8 path"),
         ]);
+        let cli = Cli::parse_from(argv);
         run(cli.eval).expect("eval runs");
         std::fs::read_to_string(&json).expect("json written")
+    }
+
+    fn eval_json(threads: usize, dir: &Path) -> String {
+        eval_json_with(&["--seed", "3"], threads, dir, &format!("threads{threads}"))
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("cgfm-eval-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        dir
     }
 
     /// Episodes run on worker threads, each with its own embedder, in any order: the
     /// summary must not depend on how many workers there were.
     #[test]
     fn one_and_two_workers_give_identical_json() {
-        let dir = std::env::temp_dir().join(format!("cgfm-eval-threads-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("temp dir");
+        let dir = scratch("threads");
         let one = eval_json(1, &dir);
         let two = eval_json(2, &dir);
         let _ = std::fs::remove_dir_all(&dir);
@@ -423,5 +778,96 @@ mod tests {
                 .all(|p| p["subtasks"].as_u64() == Some(4) && p["episodes"].as_u64() == Some(2)),
             "{one}"
         );
+        // Every subtask is either explore or retrieve, and the graph was graded.
+        for p in policies {
+            let (e, r) = (p["explore"]["n"].as_u64(), p["retrieve"]["n"].as_u64());
+            assert_eq!(e.zip(r).map(|(e, r)| e + r), Some(4), "{p}");
+            assert!(
+                p["graph_quality"]["nodes_per_object"].as_f64().is_some(),
+                "{p}"
+            );
+        }
+    }
+
+    /// Two seeds: each seed's part is exactly the single-seed run, and the pooled
+    /// statistics agree with the per-seed numbers.
+    #[test]
+    fn two_seeds_repeat_each_single_seed_run_and_pair_the_policies() {
+        let dir = scratch("seeds");
+        let single = eval_json_with(&["--seed", "4"], 1, &dir, "seed4");
+        let both = eval_json_with(&["--seeds", "3-4"], 2, &dir, "seeds34");
+        let _ = std::fs::remove_dir_all(&dir);
+        let single: serde_json::Value = serde_json::from_str(&single).expect("json");
+        let both: serde_json::Value = serde_json::from_str(&both).expect("json");
+        assert_eq!(both["seeds"], serde_json::json!([3, 4]));
+        assert_eq!(both["per_seed"].as_array().map(Vec::len), Some(2));
+        assert_eq!(both["per_seed"][1], single, "seed 4 alone and within 3-4");
+        let policies = both["policies"].as_array().expect("policies");
+        assert_eq!(policies.len(), 3);
+        let sr = |p: &serde_json::Value| p["overall"]["sr"]["mean"].as_f64().unwrap_or(f64::NAN);
+        for (k, p) in policies.iter().enumerate() {
+            assert_eq!(p["seeds"].as_u64(), Some(2), "{p}");
+            assert_eq!(p["subtasks"].as_u64(), Some(8), "{p}");
+            // The mean over seeds of the per-seed SRs.
+            let per_seed: Vec<f64> = (0..2)
+                .map(|s| {
+                    both["per_seed"][s][k]["overall"]["sr"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN)
+                })
+                .collect();
+            assert!(
+                (sr(p) - (per_seed[0] + per_seed[1]) / 2.0).abs() < 1e-9,
+                "{p}"
+            );
+            let sd = p["overall"]["sr"]["sd"].as_f64().unwrap_or(f64::NAN);
+            assert!((sd - (per_seed[0] - per_seed[1]).abs() / 2f64.sqrt()).abs() < 1e-9);
+        }
+        let paired = both["paired"].as_array().expect("paired");
+        assert_eq!(paired.len(), 2);
+        for (comparison, baseline) in paired.iter().zip(&policies[1..]) {
+            assert_eq!(comparison["reference"], "cgfm");
+            assert_eq!(comparison["baseline"], baseline["policy"]);
+            let d = &comparison["overall"]["sr"];
+            assert_eq!(d["n"].as_u64(), Some(8), "{comparison}");
+            // Same subtask count in every seed: the paired mean is the difference of the
+            // mean SRs.
+            let diff = d["diff"].as_f64().unwrap_or(f64::NAN);
+            assert!(
+                (diff - (sr(&policies[0]) - sr(baseline))).abs() < 1e-9,
+                "{comparison}"
+            );
+            let (lo, hi) = (
+                d["lo"].as_f64().unwrap_or(f64::NAN),
+                d["hi"].as_f64().unwrap_or(f64::NAN),
+            );
+            assert!(lo <= diff && diff <= hi, "{comparison}");
+        }
+    }
+
+    #[test]
+    fn seed_lists_ranges_and_conflicts() {
+        assert_eq!(parse_seeds("1,2,3"), Ok(SeedList(vec![1, 2, 3])));
+        assert_eq!(parse_seeds("1-5"), Ok(SeedList(vec![1, 2, 3, 4, 5])));
+        assert_eq!(parse_seeds("1-3,7"), Ok(SeedList(vec![1, 2, 3, 7])));
+        assert_eq!(parse_seeds(" 9 , 4-4 "), Ok(SeedList(vec![9, 4])));
+        for bad in ["", "1,", "a", "3-1", "1-2,2", "1-x", "-1", "0-99999999"] {
+            assert!(parse_seeds(bad).is_err(), "{bad}");
+        }
+        let parse = |argv: &[&str]| Cli::try_parse_from(argv).map(|c| c.eval.seeds());
+        assert_eq!(parse(&["eval"]).ok(), Some(vec![1]));
+        assert_eq!(parse(&["eval", "--seed", "7"]).ok(), Some(vec![7]));
+        assert_eq!(
+            parse(&["eval", "--seeds", "1-3,7"]).ok(),
+            Some(vec![1, 2, 3, 7])
+        );
+        assert!(parse(&["eval", "--seed", "1", "--seeds", "2,3"]).is_err());
+        let size = |argv: &[&str]| Cli::try_parse_from(argv).map(|c| c.eval.house_size);
+        assert_eq!(size(&["eval"]).ok(), Some(HouseSize::Small));
+        assert_eq!(
+            size(&["eval", "--house-size", "large"]).ok(),
+            Some(HouseSize::Large)
+        );
+        assert!(size(&["eval", "--house-size", "huge"]).is_err());
     }
 }
