@@ -37,6 +37,10 @@ pub struct AgentConfig {
     pub viewpoint_separation_m: f64,
     /// Viewpoints per candidate before an unconfirmed one is rejected.
     pub max_viewpoints: u32,
+    /// Verification also weighs this view's detections whose centre lies within the
+    /// candidate's box grown by this margin, not only those merged into the node;
+    /// `None`: only the node's own.
+    pub verify_margin_m: Option<f64>,
     /// An exploration target counts as reached this close.
     pub waypoint_reached_m: f64,
     /// While exploring, decide again after this many actions (new objects may be seen).
@@ -93,6 +97,7 @@ impl Default for AgentConfig {
             object_standoff_m: 0.7,
             viewpoint_separation_m: 0.8,
             max_viewpoints: 2,
+            verify_margin_m: None,
             waypoint_reached_m: 0.3,
             redecide_every: 10,
             max_approach_actions: 150,
@@ -121,6 +126,19 @@ impl AgentConfig {
         (
             "geometric-merge",
             "on|off: confused labels on the same box become votes",
+        ),
+        (
+            "association-margin-m",
+            "metres: boxes grow by this in the association test",
+        ),
+        ("min-overlap", "association overlap gate"),
+        (
+            "verify-margin-m",
+            "metres|off: detections on the candidate's box count in verification",
+        ),
+        (
+            "union-extent",
+            "on|off: a merged detection grows the node's box to cover both",
         ),
         (
             "start-snap-m",
@@ -187,6 +205,15 @@ impl AgentConfig {
                 self.graph.geometric_merge =
                     on_off(value)?.then(cgfm_core::graph::GeometricMerge::default)
             }
+            "association-margin-m" => self.graph.association_margin_m = number(value)?,
+            "min-overlap" => self.graph.min_overlap = number(value)?,
+            "verify-margin-m" => {
+                self.verify_margin_m = match value {
+                    "off" => None,
+                    v => Some(number(v)?),
+                }
+            }
+            "union-extent" => self.graph.union_extent = on_off(value)?,
             "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
             "max-snap-m" => self.max_snap_radius_m = number(value)?,
             "idle-turns" => {
@@ -233,7 +260,7 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" => "on",
+                "stop" | "facts" | "geometric-merge" | "union-extent" => "on",
                 "weak-field" => "gain",
                 "idle-turns" | "redecide-every" | "top-k" => "3",
                 _ => "0.5",

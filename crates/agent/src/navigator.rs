@@ -615,9 +615,26 @@ impl Navigator {
             };
             (s.goal_id, s.goal.modality(), f.feature.clone())
         };
+        let candidate = world.graph.node(node);
+        let margin = self.config.verify_margin_m;
+        // A detection counts for the candidate when mapping merged it into the node, or
+        // (with a margin) when it lies on the node's box: a duplicate node of the same
+        // object may have taken it, and a confused label on the candidate's spot is
+        // evidence against it.
+        let on_candidate = |id: NodeId, d: &Detection| {
+            id == node
+                || margin.is_some_and(|m| {
+                    candidate.is_some_and(|c| {
+                        (0..3).all(|k| {
+                            (d.centroid_world[k] - c.position_m[k]).abs()
+                                <= c.extent_m[k].max(0.0) / 2.0 + m
+                        })
+                    })
+                })
+        };
         let mut best: Option<f32> = None;
         for (id, d) in world.assignments {
-            if *id != node {
+            if !on_candidate(*id, d) {
                 continue;
             }
             let s = self.similarity_of(

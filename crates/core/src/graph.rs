@@ -216,6 +216,15 @@ pub struct GraphConfig {
     /// features disagree (a detector's confused label on an object already in the graph
     /// then becomes a vote, not a new node). `None`: features must always agree.
     pub geometric_merge: Option<GeometricMerge>,
+    /// Boxes grow by this much on every side in the association overlap test: a small
+    /// object's 10–90 % box is a few centimetres, and the centroid of the surface seen
+    /// moves by as much between two views, so unpadded boxes of one mug often miss each
+    /// other and the mug becomes several nodes.
+    pub association_margin_m: f64,
+    /// A merged detection grows the node's box to cover both (each view of a large
+    /// object sees a part of it; the mean of partial boxes shrinks toward none of them).
+    /// `false`: the box is the running mean of the detections' boxes.
+    pub union_extent: bool,
 }
 
 /// When boxes alone identify the object (the largest label vote names it).
@@ -251,6 +260,8 @@ impl Default for GraphConfig {
             next_to_gap_m: 0.5,
             on_tolerance_m: 0.15,
             geometric_merge: None,
+            association_margin_m: 0.0,
+            union_extent: false,
         }
     }
 }
@@ -551,12 +562,13 @@ fn box_overlap(
 
 /// Association score of a detection with a node, `None` if a gate fails.
 fn association_score(config: &GraphConfig, node: &SceneNode, det: &Detection) -> Option<f64> {
+    let pad = Vector3::repeat(2.0 * config.association_margin_m.max(0.0));
     let overlap = box_overlap(
         config,
         node.position_m,
-        node.extent_m,
+        node.extent_m + pad,
         det.centroid_world,
-        det.extent_world_m,
+        det.extent_world_m + pad,
     );
     if overlap < config.min_overlap {
         return None;
@@ -598,9 +610,20 @@ fn merge_detection(
     frame_seq: u64,
 ) -> SceneNode {
     let w = f64::from(node.observation_count.min(config.merge_weight_cap).max(1));
-    node.position_m =
-        Point3::from((node.position_m.coords * w + det.centroid_world.coords) / (w + 1.0));
-    node.extent_m = (node.extent_m * w + det.extent_world_m) / (w + 1.0);
+    if config.union_extent {
+        let lo = (node.position_m - node.extent_m * 0.5)
+            .coords
+            .inf(&(det.centroid_world - det.extent_world_m * 0.5).coords);
+        let hi = (node.position_m + node.extent_m * 0.5)
+            .coords
+            .sup(&(det.centroid_world + det.extent_world_m * 0.5).coords);
+        node.position_m = Point3::from((lo + hi) * 0.5);
+        node.extent_m = hi - lo;
+    } else {
+        node.position_m =
+            Point3::from((node.position_m.coords * w + det.centroid_world.coords) / (w + 1.0));
+        node.extent_m = (node.extent_m * w + det.extent_world_m) / (w + 1.0);
+    }
     let mut det_feature = det.feature.clone();
     // A detection merged by geometry alone (another label) votes but does not pull the
     // node's feature toward its label; the feature follows the winning label instead.
