@@ -133,11 +133,15 @@ pub struct Args {
 }
 
 /// Applies `--tune KEY=VALUE` settings to the agent's configuration.
-fn apply_tunables(config: &mut cgfm_agent::AgentConfig, tune: &[String]) -> anyhow::Result<()> {
+fn apply_tunables(
+    config: &mut cgfm_agent::runner::RunConfig,
+    tune: &[String],
+) -> anyhow::Result<()> {
     for setting in tune {
         if setting == "help" {
             let lines: Vec<String> = cgfm_agent::AgentConfig::TUNABLES
                 .iter()
+                .chain(cgfm_agent::RuleConfig::TUNABLES)
                 .map(|(k, what)| format!("  {k}: {what}"))
                 .collect();
             anyhow::bail!(
@@ -148,9 +152,13 @@ fn apply_tunables(config: &mut cgfm_agent::AgentConfig, tune: &[String]) -> anyh
         let (key, value) = setting
             .split_once('=')
             .with_context(|| format!("--tune {setting}: expected KEY=VALUE"))?;
-        config
-            .set(key.trim(), value.trim())
-            .map_err(|e| anyhow::anyhow!("--tune {setting}: {e}"))?;
+        let (key, value) = (key.trim(), value.trim());
+        if key.starts_with("rule-") {
+            config.rule.set(key, value)
+        } else {
+            config.agent.set(key, value)
+        }
+        .map_err(|e| anyhow::anyhow!("--tune {setting}: {e}"))?;
     }
     Ok(())
 }
@@ -388,7 +396,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let scenes = load_scenes(&args, seed)?;
             let episodes = make_episodes(&args, seed, &scenes)?;
             let mut config = seeding::run_config(seed);
-            apply_tunables(&mut config.agent, &args.tune)?;
+            apply_tunables(&mut config, &args.tune)?;
             Ok(SeedSetup {
                 seed,
                 scenes,

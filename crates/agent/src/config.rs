@@ -133,6 +133,10 @@ impl AgentConfig {
         ),
         ("min-overlap", "association overlap gate"),
         (
+            "facts-image",
+            "on|off: image goals matched by facts too (with facts on)",
+        ),
+        (
             "verify-margin-m",
             "metres|off: detections on the candidate's box count in verification",
         ),
@@ -207,6 +211,12 @@ impl AgentConfig {
             }
             "association-margin-m" => self.graph.association_margin_m = number(value)?,
             "min-overlap" => self.graph.min_overlap = number(value)?,
+            "facts-image" => {
+                let on = on_off(value)?;
+                if let Some(f) = self.facts.as_mut() {
+                    f.for_image_goals = on;
+                }
+            }
             "verify-margin-m" => {
                 self.verify_margin_m = match value {
                     "off" => None,
@@ -260,7 +270,7 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" | "union-extent" => "on",
+                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" => "on",
                 "weak-field" => "gain",
                 "idle-turns" | "redecide-every" | "top-k" => "3",
                 _ => "0.5",

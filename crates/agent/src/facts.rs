@@ -270,6 +270,8 @@ pub struct FactWeights {
     pub near_unknown: f32,
     /// Two category phrases name the same thing at this similarity or above.
     pub same_category_similarity: f32,
+    /// Image goals are matched by facts too (else by the text embedding in context).
+    pub for_image_goals: bool,
 }
 
 impl Default for FactWeights {
@@ -282,6 +284,7 @@ impl Default for FactWeights {
             near_conflict: 0.9,
             near_unknown: 0.98,
             same_category_similarity: 0.8,
+            for_image_goals: true,
         }
     }
 }

@@ -296,12 +296,17 @@ impl Navigator {
         if self.subtask.is_none() {
             return Err(AgentError::NoSubtask);
         }
-        if let (Some(AgentAction::MoveForward), Some(last)) = (self.last_action, self.last_pose) {
-            if (pose.x_m - last.x_m).hypot(pose.y_m - last.y_m) < 0.05 {
-                self.blocked_forward += 1;
-            } else {
-                self.blocked_forward = 0;
+        // Forward moves in a row that did not move the robot; any other action ends the
+        // row (a turn faces elsewhere, so the next forward move is a new attempt).
+        match (self.last_action, self.last_pose) {
+            (Some(AgentAction::MoveForward), Some(last)) => {
+                if (pose.x_m - last.x_m).hypot(pose.y_m - last.y_m) < 0.05 {
+                    self.blocked_forward += 1;
+                } else {
+                    self.blocked_forward = 0;
+                }
             }
+            _ => self.blocked_forward = 0,
         }
         self.frame = FrameState {
             pose: Some(pose),
@@ -713,7 +718,9 @@ impl Navigator {
         query: &[f32],
     ) -> Result<f32, EmbedError> {
         if let (Some(weights), Some(facts)) = (&self.config.facts, self.goal_facts()) {
-            if modality != Modality::Category {
+            if modality == Modality::Language
+                || (modality == Modality::Image && weights.for_image_goals)
+            {
                 let node_facts = NodeFacts::of(graph, node, category, attributes);
                 let mut failure = None;
                 let mut similar = |a: &str, b: &str| {
@@ -891,6 +898,7 @@ impl Navigator {
                 similarity,
                 rejected,
                 distance_m: approach.and_then(|c| distance.distance_m(c)),
+                observations: node.observation_count,
             });
         }
         let decision = self.reasoner.decide(&DecisionContext {
@@ -1548,6 +1556,31 @@ mod tests {
         let _ = nav.step(&world.view(), &mut field).expect("step");
         assert!(nav.memory().ruled_out(world.mug.0));
         assert_eq!(nav.memory().records()[0].outcome, VisitOutcome::Unreachable);
+    }
+
+    #[test]
+    fn a_blocked_row_of_forward_moves_ends_with_a_turn() {
+        // Two forward moves that did not move the robot abandon the target; after a turn
+        // the next target is a fresh attempt, not abandoned at once (which emptied the
+        // frontier list in a few actions and ended subtasks with 0 m travelled).
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 0);
+        let mut field = SemanticField::new(FieldConfig::default());
+        for _ in 0..3 {
+            frame(&mut nav, 1.0, 1.0, 0.0);
+            let _ = nav.step(&world.view(), &mut field).expect("step");
+            nav.end_frame(AgentAction::MoveForward);
+        }
+        assert_eq!(nav.blocked_forward, 2);
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        nav.end_frame(AgentAction::TurnLeft);
+        frame(&mut nav, 1.0, 1.0, 0.5);
+        assert_eq!(nav.blocked_forward, 0);
+        let visited_before = nav.subtask.as_ref().map_or(0, |s| s.visited_targets.len());
+        let out = nav.step(&world.view(), &mut field).expect("step");
+        assert!(matches!(out, StepOutcome::Follow(_)), "{out:?}");
+        let visited_after = nav.subtask.as_ref().map_or(0, |s| s.visited_targets.len());
+        assert_eq!(visited_before, visited_after, "the new leg was abandoned");
     }
 
     #[test]

@@ -26,6 +26,8 @@ pub struct Candidate {
     pub rejected: bool,
     /// Geodesic distance from the robot in metres, `None` if not reachable now.
     pub distance_m: Option<f64>,
+    /// Detections merged into the node so far (a spurious detection is seen once).
+    pub observations: u32,
 }
 
 /// What the reasoner sees at one decision cycle.
@@ -110,6 +112,9 @@ pub struct RuleConfig {
     pub min_relevance: f32,
     /// Visits of one node per subtask before it is no longer chosen.
     pub max_visits: u32,
+    /// A candidate needs this many detections behind it (ApexNav and SG-Nav require
+    /// repeated observations before a target is believed).
+    pub min_observations: u32,
 }
 
 impl Default for RuleConfig {
@@ -139,11 +144,65 @@ impl Default for RuleConfig {
             },
             min_relevance: 0.05,
             max_visits: 2,
+            min_observations: 1,
         }
     }
 }
 
 impl RuleConfig {
+    /// The tunables [`RuleConfig::set`] accepts.
+    pub const TUNABLES: &'static [(&'static str, &'static str)] = &[
+        ("rule-min-observations", "detections a candidate needs"),
+        ("rule-max-visits", "visits of one node per subtask"),
+        ("rule-min-relevance", "relevance a candidate needs"),
+        (
+            "rule-category-select",
+            "similarity to choose a category candidate",
+        ),
+        ("rule-language-select", "… a language candidate"),
+        ("rule-image-select", "… an image candidate"),
+        ("rule-category-yes", "similarity for Yes on a category goal"),
+        ("rule-language-yes", "… a language goal"),
+        ("rule-image-yes", "… an image goal"),
+        (
+            "rule-language-no",
+            "below this, No-Confirmed on a language goal",
+        ),
+        ("rule-image-no", "… an image goal"),
+    ];
+
+    /// Sets one tunable by name (see [`RuleConfig::TUNABLES`]).
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
+        let number = value
+            .parse::<f32>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("{key}: expected a number, got '{value}'"));
+        match key {
+            "rule-min-observations" | "rule-max-visits" => {
+                let n = value
+                    .parse::<u32>()
+                    .map_err(|_| format!("{key}: expected a whole number, got '{value}'"))?;
+                if key == "rule-max-visits" {
+                    self.max_visits = n;
+                } else {
+                    self.min_observations = n;
+                }
+            }
+            "rule-min-relevance" => self.min_relevance = number?,
+            "rule-category-select" => self.category.select_similarity = number?,
+            "rule-language-select" => self.language.select_similarity = number?,
+            "rule-image-select" => self.image.select_similarity = number?,
+            "rule-category-yes" => self.category.verify_yes = number?,
+            "rule-language-yes" => self.language.verify_yes = number?,
+            "rule-image-yes" => self.image.verify_yes = number?,
+            "rule-language-no" => self.language.verify_no = number?,
+            "rule-image-no" => self.image.verify_no = number?,
+            _ => return Err(format!("unknown tunable '{key}'")),
+        }
+        Ok(())
+    }
+
     pub fn thresholds(&self, modality: Modality) -> ModalityThresholds {
         match modality {
             Modality::Category => self.category,
@@ -180,6 +239,7 @@ impl Reasoner for RuleReasoner {
                 !c.rejected
                     && c.distance_m.is_some()
                     && c.relevance >= self.config.min_relevance
+                    && c.observations >= self.config.min_observations
                     && c.similarity >= thresholds.select_similarity
                     && !context.memory.ruled_out(c.node_id.0)
                     && context.memory.visits_of(c.node_id.0) < self.config.max_visits
@@ -258,6 +318,7 @@ mod tests {
             similarity,
             rejected,
             distance_m: Some(2.0),
+            observations: 3,
         }
     }
 

@@ -262,6 +262,7 @@ fn candidates() -> Vec<Candidate> {
             similarity,
             rejected: false,
             distance_m: Some(2.0 + id as f64),
+            observations: 3,
         },
     )
     .collect()
