@@ -1574,13 +1574,52 @@ mod tests {
         assert_eq!(nav.blocked_forward, 2);
         frame(&mut nav, 1.0, 1.0, 0.0);
         nav.end_frame(AgentAction::TurnLeft);
+        // The next goal: its first exploration leg must be followed, not dropped.
+        nav.begin_subtask(
+            GoalId(1),
+            GoalSpec::Category {
+                category: "sofa".into(),
+            },
+        )
+        .expect("subtask");
         frame(&mut nav, 1.0, 1.0, 0.5);
         assert_eq!(nav.blocked_forward, 0);
-        let visited_before = nav.subtask.as_ref().map_or(0, |s| s.visited_targets.len());
         let out = nav.step(&world.view(), &mut field).expect("step");
         assert!(matches!(out, StepOutcome::Follow(_)), "{out:?}");
-        let visited_after = nav.subtask.as_ref().map_or(0, |s| s.visited_targets.len());
-        assert_eq!(visited_before, visited_after, "the new leg was abandoned");
+        assert!(matches!(nav.mode(), Some(Mode::Explore(_))));
+    }
+
+    #[test]
+    fn a_robot_wedged_in_the_margin_snaps_farther_or_gives_up_instead_of_spinning() {
+        // The robot at (4.6, 1): 0.6 m into unknown space, beyond the 0.4 m snap radius.
+        let world = World::new();
+        let mut field = SemanticField::new(FieldConfig::default());
+        let mut nav = navigator(Scripted::default(), 0);
+        nav.config.max_snap_radius_m = 0.8;
+        frame(&mut nav, 4.6, 1.0, 0.0);
+        assert!(matches!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Follow(_)
+        ));
+        // Without the wider snap it can only turn; with an idle limit it stops.
+        let mut nav = navigator(Scripted::default(), 0);
+        nav.config.max_idle_turns = Some(3);
+        let mut actions = Vec::new();
+        for _ in 0..6 {
+            frame(&mut nav, 4.6, 1.0, 0.0);
+            let StepOutcome::Act(action) = nav.step(&world.view(), &mut field).expect("step")
+            else {
+                panic!("no route can start here");
+            };
+            nav.end_frame(action);
+            actions.push(action);
+        }
+        assert_eq!(&actions[..3], &[AgentAction::TurnLeft; 3]);
+        assert_eq!(actions[3], AgentAction::Stop);
+        assert_eq!(
+            nav.log().end_reason.as_deref(),
+            Some("no reachable destination")
+        );
     }
 
     #[test]
