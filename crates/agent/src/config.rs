@@ -133,6 +133,10 @@ impl AgentConfig {
         ),
         ("min-overlap", "association overlap gate"),
         (
+            "gain-bonus",
+            "κ: frontiers by information gain × (1 + κ S̄/max S̄); 0 off",
+        ),
+        (
             "facts-image",
             "on|off: image goals matched by facts too (with facts on)",
         ),
@@ -211,6 +215,7 @@ impl AgentConfig {
             }
             "association-margin-m" => self.graph.association_margin_m = number(value)?,
             "min-overlap" => self.graph.min_overlap = number(value)?,
+            "gain-bonus" => self.scoring.gain_bonus = number(value)? as f32,
             "facts-image" => {
                 let on = on_off(value)?;
                 if let Some(f) = self.facts.as_mut() {

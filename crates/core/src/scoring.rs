@@ -43,6 +43,11 @@ pub struct ScoringConfig {
     pub weak_field: WeakFieldChoice,
     /// Distance scale of the information-gain fallback size / (1 + d / scale).
     pub gain_distance_scale_m: f64,
+    /// κ > 0: every frontier competes on information gain scaled by its field value,
+    /// G(f) · (1 + κ · S̄(f) / max S̄), instead of U(f | q) with a fallback. Where the
+    /// field is flat this is the information-gain ranking; where it peaks, the frontiers
+    /// near the peak win unless much smaller or farther. 0: off.
+    pub gain_bonus: f32,
 }
 
 /// The exploration choice when the field does not tell frontiers apart.
@@ -69,6 +74,7 @@ impl Default for ScoringConfig {
             keep_fraction: 0.0,
             weak_field: WeakFieldChoice::Nearest,
             gain_distance_scale_m: 5.0,
+            gain_bonus: 0.0,
         }
     }
 }
@@ -188,6 +194,10 @@ pub fn choose_explore_target(
         .iter()
         .map(|s| s.semantic_mean)
         .fold(f32::NEG_INFINITY, f32::max);
+    if config.gain_bonus > 0.0 {
+        let target = gain_bonus_target(frontiers, &scores, best_semantic, config);
+        return (scores, target);
+    }
     let keep = config.keep_fraction * best_semantic;
     let best =
         scores
@@ -225,6 +235,42 @@ pub fn field_discriminates(scores: &[FrontierScore], config: &ScoringConfig) -> 
         max > 0.0 || config.gate_min_ratio <= 1.0
     };
     sd >= f64::from(config.gate_min_sd) && ratio_ok
+}
+
+/// Information gain with the field as a bonus (see [`ScoringConfig::gain_bonus`]).
+fn gain_bonus_target(
+    frontiers: &[Frontier],
+    scores: &[FrontierScore],
+    best_semantic: f32,
+    config: &ScoringConfig,
+) -> ExploreTarget {
+    let scale = config.gain_distance_scale_m.max(1e-6);
+    let utility = |s: &FrontierScore| {
+        let gain = frontiers[s.index].size_m / (1.0 + s.travel_distance_m / scale);
+        let bonus = if best_semantic > 0.0 {
+            f64::from(config.gain_bonus * s.semantic_mean.max(0.0) / best_semantic)
+        } else {
+            0.0
+        };
+        gain * (1.0 + bonus)
+    };
+    let best = scores.iter().fold(None::<&FrontierScore>, |b, s| match b {
+        Some(b) if utility(b) >= utility(s) => Some(b),
+        _ => Some(s),
+    });
+    match best {
+        Some(b) => {
+            let choice = if b.semantic_mean > 0.0
+                && b.semantic_mean >= config.keep_fraction * best_semantic
+            {
+                FrontierChoice::BestScore
+            } else {
+                FrontierChoice::GainFallback
+            };
+            frontier_target(frontiers, b.index, utility(b) as f32, choice)
+        }
+        None => ExploreTarget::NothingLeft,
+    }
 }
 
 /// The weak-field choice over the scored frontiers (non-empty).
@@ -415,6 +461,42 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn gain_bonus_ranks_by_information_gain_until_the_field_peaks() {
+        let config = ScoringConfig {
+            gain_bonus: 3.0,
+            ..ScoringConfig::default()
+        };
+        // A flat field: the nearer of two equal openings.
+        let (g, m, d, f, field) = setup(&[]);
+        let (_, target) = choose_explore_target(&g, &field, &m, &d, &f, &config);
+        assert!(matches!(
+            target,
+            ExploreTarget::Frontier {
+                index: 0,
+                choice: FrontierChoice::GainFallback,
+                ..
+            }
+        ));
+        // A relevant object by the far opening: its bonus outweighs the distance.
+        let relevant = FieldSource {
+            id: NodeId(0),
+            x_m: 10.5,
+            y_m: 2.0,
+            relevance: 0.4,
+        };
+        let (g, m, d, f, field) = setup(&[relevant]);
+        let (_, target) = choose_explore_target(&g, &field, &m, &d, &f, &config);
+        assert!(matches!(
+            target,
+            ExploreTarget::Frontier {
+                index: 1,
+                choice: FrontierChoice::BestScore,
+                ..
+            }
+        ));
     }
 
     #[test]
