@@ -3,7 +3,7 @@
 
 use cgfm_core::field::FieldConfig;
 use cgfm_core::frontier::FrontierConfig;
-use cgfm_core::graph::GraphConfig;
+use cgfm_core::graph::{GeometricMerge, GraphConfig};
 use cgfm_core::mapping::DepthMapConfig;
 use cgfm_core::planner::FollowerConfig;
 use cgfm_core::scoring::ScoringConfig;
@@ -86,14 +86,31 @@ impl Default for AgentConfig {
                 pixel_stride: 2,
                 ..DepthMapConfig::default()
             },
-            graph: GraphConfig::default(),
+            // Confused labels become votes, and boxes are padded in association: with
+            // neither, a house's graph held about 7 nodes per object seen (tuning notes
+            // in docs/agent.md).
+            graph: GraphConfig {
+                geometric_merge: Some(GeometricMerge::default()),
+                association_margin_m: 0.1,
+                ..GraphConfig::default()
+            },
             field: FieldConfig::default(),
             frontier: FrontierConfig::default(),
-            scoring: ScoringConfig::default(),
-            follower: FollowerConfig::default(),
+            // Frontiers by information gain with the field as a bonus (κ = 2): the
+            // paper's U(f|q) with a nearest-frontier fallback explored worse than the
+            // field-free size/distance rule.
+            scoring: ScoringConfig {
+                gain_bonus: 2.0,
+                ..ScoringConfig::default()
+            },
+            // A robot wedged in the inflated margin drives out of it first.
+            follower: FollowerConfig {
+                start_snap_radius_m: 0.4,
+                ..FollowerConfig::default()
+            },
             snap_radius_m: 0.4,
-            max_snap_radius_m: 0.4,
-            max_idle_turns: None,
+            max_snap_radius_m: 1.2,
+            max_idle_turns: Some(12),
             object_standoff_m: 0.7,
             viewpoint_separation_m: 0.8,
             max_viewpoints: 2,
@@ -109,8 +126,8 @@ impl Default for AgentConfig {
             mode_changes_per_frame: 4,
             explore_blocked_moves: 2,
             approach_blocked_moves: 3,
-            stop: None,
-            facts: None,
+            stop: Some(StopCellConfig::default()),
+            facts: Some(FactWeights::default()),
         }
     }
 }

@@ -1512,7 +1512,8 @@ mod tests {
         script.verdicts.push_back(VerificationOutcome::NoConfirmed);
         let mut nav = navigator(script, 0);
         let mut field = SemanticField::new(FieldConfig::default());
-        frame(&mut nav, 2.0, 4.0, PI / 2.0);
+        // Facing the mug within the tolerance (76° to it, heading 90°).
+        frame(&mut nav, 1.0, 1.0, PI / 2.0);
         assert!(matches!(
             nav.step(&world.view(), &mut field).expect("step"),
             StepOutcome::Follow(_)
@@ -1603,6 +1604,7 @@ mod tests {
         ));
         // Without the wider snap it can only turn; with an idle limit it stops.
         let mut nav = navigator(Scripted::default(), 0);
+        nav.config.max_snap_radius_m = 0.4;
         nav.config.max_idle_turns = Some(3);
         let mut actions = Vec::new();
         for _ in 0..6 {
