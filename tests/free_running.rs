@@ -6,7 +6,7 @@
 
 use std::time::Duration;
 
-use cgfm_stages::EpisodeResult;
+use cgfm_sim_stage::EpisodeResult;
 use cgfm_system_tests::{Launcher, Scratch, binary, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 40;
@@ -18,7 +18,7 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
     let result_path = scratch.path("result.json");
     let mut graph = stage_toml(
         "sim",
-        &binary("cgfm-sim"),
+        &binary("cgfm-sim-stage"),
         &format!(
             r#""--mode", "free", "--seed", "2", "--min-subtasks", "2", "--max-subtasks", "2", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
             result_path.display()

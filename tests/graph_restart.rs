@@ -9,7 +9,8 @@
 use std::time::{Duration, Instant};
 
 use cgfm_launch::control::StageStatus;
-use cgfm_stages::{EpisodeResult, MappingCheckpoint};
+use cgfm_sim_stage::EpisodeResult;
+use cgfm_stages::MappingCheckpoint;
 use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 200;
@@ -34,7 +35,7 @@ fn episode_completes_through_restart_replace_and_kill() {
     };
     let mut graph = stage_toml(
         "sim",
-        &binary("cgfm-sim"),
+        &binary("cgfm-sim-stage"),
         &format!(
             r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
             result_path.display()

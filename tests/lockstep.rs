@@ -8,9 +8,9 @@ use std::process::Command;
 use std::sync::Arc;
 
 use cgfm_agent::Policy;
-use cgfm_agent::runner::run_episode;
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
-use cgfm_stages::{EpisodeResult, demo_episode};
+use cgfm_eval::runner::run_episode;
+use cgfm_sim_stage::{EpisodeResult, demo_episode};
 use cgfm_system_tests::{Scratch, binary, unique_domain};
 
 const SUBTASKS: usize = 2;

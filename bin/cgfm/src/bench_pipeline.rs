@@ -383,7 +383,7 @@ mod tests {
 
     #[test]
     fn camera_rate_is_set_on_the_sim_stage_only() {
-        let text = "domain = \"d\"\n[[stage]]\nname = \"sim\"\ncommand = \"cgfm-sim\"\nrate_hz = 20\n[[stage]]\nname = \"planner\"\ncommand = \"cgfm-planner\"\nrate_hz = 20\n";
+        let text = "domain = \"d\"\n[[stage]]\nname = \"sim\"\ncommand = \"cgfm-sim-stage\"\nrate_hz = 20\n[[stage]]\nname = \"planner\"\ncommand = \"cgfm-planner\"\nrate_hz = 20\n";
         let out = graph_with_camera_rate(text, 7.5).expect("rewritten");
         let value: toml::Value = toml::from_str(&out).expect("valid toml");
         let stages = value["stage"].as_array().expect("stages");

@@ -8,9 +8,9 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use cgfm_agent::report::{PolicySummary, markdown_table};
+use cgfm_eval::report::{PolicySummary, markdown_table};
 use cgfm_launch::control::{Request, Response};
-use cgfm_stages::EpisodeResult;
+use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 

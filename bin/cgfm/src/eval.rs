@@ -11,14 +11,15 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
-use cgfm_agent::report::{
+use cgfm_agent::Policy;
+use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_eval::report::{
     EpisodeQuality, PairedComparison, PolicySpread, PolicySummary, SeededOutcome,
     graph_quality_lines, markdown_paired_table, markdown_spread_table, markdown_table,
 };
-use cgfm_agent::runner::{EpisodeRun, RunConfig, SubtaskResult, run_episode_full};
-use cgfm_agent::stats::{BOOTSTRAP_RESAMPLES, CONFIDENCE};
-use cgfm_agent::{Policy, seeding};
-use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_eval::runner::{EpisodeRun, RunConfig, SubtaskResult, run_episode_full};
+use cgfm_eval::seeding;
+use cgfm_eval::stats::{BOOTSTRAP_RESAMPLES, CONFIDENCE};
 use cgfm_reason::{ReasonerKind, StatsHandle, VlmOptions, VlmStats, build_reasoner};
 use cgfm_sim::episode::{Episode, generate_episodes};
 use cgfm_sim::generate::{HouseSize, generate_house};

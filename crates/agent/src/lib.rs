@@ -6,7 +6,8 @@
 //! The stage logic here is transport-free: plain structs fed with values through
 //! `handle`/`tick`-shaped methods, so a later issue can put each stage in its own process.
 //! The algorithms themselves live in `cgfm-core`; this crate must not reimplement them,
-//! read files, or talk to a bus. The reasoner sits behind the [`Reasoner`] trait so that a
+//! read files, talk to a bus, or know the simulator (the evaluation harness that runs it
+//! on the simulator is `cgfm-eval`). The reasoner sits behind the [`Reasoner`] trait so that a
 //! VLM reasoner can replace the built-in rule reasoner.
 
 pub mod agent;
@@ -19,14 +20,9 @@ pub mod mapping;
 pub mod memory;
 pub mod nav;
 pub mod navigator;
-pub mod picture;
 pub mod planner;
 pub mod policy;
 pub mod reasoner;
-pub mod report;
-pub mod runner;
-pub mod seeding;
-pub mod stats;
 
 pub use agent::{Agent, AgentConfig, AgentError, AgentObservation, SubtaskLog};
 pub use goal::{GoalFeature, GoalSpec, Modality};

@@ -13,9 +13,9 @@ use std::sync::{Arc, Mutex};
 
 use cgfm_agent::Policy;
 use cgfm_agent::reasoner::RuleReasoner;
-use cgfm_agent::report::SubtaskOutcome;
-use cgfm_agent::runner::{RunConfig, run_episode, run_episode_with};
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_eval::report::SubtaskOutcome;
+use cgfm_eval::runner::{RunConfig, run_episode, run_episode_with};
 use cgfm_reason::{VlmConfig, VlmReasoner};
 use cgfm_sim::episode::{Episode, EpisodeConfig, generate_episodes};
 use cgfm_sim::generate::{GeneratorConfig, generate_house};
@@ -77,7 +77,7 @@ fn vlm_config(url: String) -> VlmConfig {
     }
 }
 
-fn outcomes(results: Vec<cgfm_agent::runner::SubtaskResult>) -> Vec<SubtaskOutcome> {
+fn outcomes(results: Vec<cgfm_eval::runner::SubtaskResult>) -> Vec<SubtaskOutcome> {
     results.into_iter().map(|r| r.outcome).collect()
 }
 

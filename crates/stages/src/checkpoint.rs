@@ -6,7 +6,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use crate::StagesError;
-use crate::picture::write_bytes_atomic;
+use crate::files::write_bytes_atomic;
 
 /// Reads a checkpoint; `Ok(None)` when there is none, an error naming the file when it
 /// cannot be decoded.

@@ -1,5 +1,5 @@
-//! What the stages keep of the channels between messages: a depth frame copied out of
-//! shared memory, a grid converted to core's, and the per-frame join of lock-step mode.
+//! What the stages keep of the channels between messages: a frame copied out of shared
+//! memory, a grid converted to core's, and the per-frame join of lock-step mode.
 
 use std::collections::BTreeMap;
 
@@ -8,8 +8,8 @@ use cgfm_agent::planner::Pose2;
 use cgfm_core::camera::PinholeIntrinsics;
 use cgfm_core::detection::Detection;
 use cgfm_core::grid::{OccupancyGrid, TraversableMask};
-use cgfm_wire::sensor::{Odometry, RgbdFrame};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use cgfm_wire::sensor::{FrameError, Odometry, RgbdFrame};
+use nalgebra::Isometry3;
 
 /// A depth frame kept until its detections and odometry arrive.
 pub struct HeldFrame {
@@ -22,31 +22,18 @@ pub struct HeldFrame {
 
 impl HeldFrame {
     /// Copies what mapping needs out of a shared-memory frame; an invalid frame (bad
-    /// size, checksum) is an error naming why.
+    /// size, checksum, pose) is an error naming why.
     pub fn from_wire(frame: &RgbdFrame) -> Result<Self, String> {
-        frame
-            .validate()
-            .map_err(|e| format!("frame {}: {e}", frame.header.seq))?;
         let h = &frame.header;
-        let [x, y, z] = h.t_world_camera_xyz_m;
-        let [qx, qy, qz, qw] = h.t_world_camera_quat_xyzw;
-        if ![x, y, z, qx, qy, qz, qw].iter().all(|v| v.is_finite()) {
-            return Err(format!("frame {}: pose is not finite", h.seq));
-        }
-        // The quaternion's coordinates travel bit for bit, so this is the sender's pose.
-        let rotation = UnitQuaternion::new_unchecked(Quaternion::new(qw, qx, qy, qz));
+        let t_world_camera = frame
+            .validate()
+            .and_then(|()| h.t_world_camera())
+            .map_err(|e| format!("frame {}: {e}", h.seq))?;
         Ok(Self {
             seq: h.seq,
             stamp_ns: h.stamp_ns,
-            t_world_camera: Isometry3::from_parts(Translation3::new(x, y, z), rotation),
-            intrinsics: PinholeIntrinsics {
-                fx: h.intrinsics.fx,
-                fy: h.intrinsics.fy,
-                cx: h.intrinsics.cx,
-                cy: h.intrinsics.cy,
-                width: h.width,
-                height: h.height,
-            },
+            t_world_camera,
+            intrinsics: h.pinhole_intrinsics(),
             depth_m: frame.depth_used_m().to_vec(),
         })
     }
@@ -67,6 +54,35 @@ impl HeldFrame {
             depth_m: &self.depth_m,
             detections,
         }
+    }
+}
+
+/// An owned copy of a whole `sensor/rgbd` frame, colour included: the perception stage
+/// keeps the newest frame between its arrival and the next tick, so it cannot hold the
+/// shared-memory sample.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CapturedFrame {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub t_world_camera: Isometry3<f64>,
+    pub intrinsics: PinholeIntrinsics,
+    pub rgb: Vec<u8>,
+    pub depth_m: Vec<f32>,
+}
+
+impl CapturedFrame {
+    /// Validates (size, unit and finite pose, checksum) and copies the meaningful pixels.
+    pub fn copy_from(frame: &RgbdFrame) -> Result<Self, FrameError> {
+        frame.validate()?;
+        let h = &frame.header;
+        Ok(Self {
+            seq: h.seq,
+            stamp_ns: h.stamp_ns,
+            t_world_camera: h.t_world_camera()?,
+            intrinsics: h.pinhole_intrinsics(),
+            rgb: frame.rgb_used().to_vec(),
+            depth_m: frame.depth_used_m().to_vec(),
+        })
     }
 }
 

@@ -14,7 +14,6 @@ use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::traversable;
 use cgfm_agent::nav::{AgentAction, RouteEnd};
 use cgfm_agent::navigator::{Navigator, StepOutcome, WorldView};
-use cgfm_agent::runner::draw_world;
 use cgfm_core::detection::Detection;
 use cgfm_core::field::SemanticField;
 use cgfm_core::graph::{GoalId, NodeId};
@@ -34,7 +33,6 @@ use crate::frames::{
     FrameQueue, agent_action, agent_goal, decode_grid, decode_input, pose_of, wire_action,
 };
 use crate::latency::LatencyWindow;
-use crate::picture::write_png;
 use crate::replica::{GraphReplica, Received};
 
 /// An order is sent again if the planner has not answered it this long.
@@ -368,7 +366,7 @@ impl ReasoningStage {
             .uses_field()
             .then_some(self.picture.field.as_ref())
             .flatten();
-        let canvas = draw_world(
+        let canvas = cgfm_picture::draw_world(
             self.replica.graph(),
             self.picture.grid.as_ref(),
             field,
@@ -376,7 +374,8 @@ impl ReasoningStage {
             &self.picture.trajectory,
             &[],
         );
-        write_png(&dir.join(format!("subtask_{k:02}.png")), &canvas)
+        cgfm_picture::write_png(&dir.join(format!("subtask_{k:02}.png")), &canvas)?;
+        Ok(())
     }
 }
 

@@ -6,6 +6,9 @@
 //! depth f32 for up to [`MAX_WIDTH`] × [`MAX_HEIGHT`] pixels) written once into a loaned
 //! shared-memory sample; only the first `width × height` pixels are meaningful.
 
+use cgfm_core::camera::PinholeIntrinsics;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+
 use crate::{Channel, Delivery, FixedPayload};
 
 pub const MAX_WIDTH: u32 = 640;
@@ -55,6 +58,57 @@ pub enum FrameError {
     NotUnitQuaternion { norm: f64 },
     #[error("pixel checksum mismatch: header says {declared:#x}, pixels give {computed:#x}")]
     ChecksumMismatch { declared: u64, computed: u64 },
+    #[error("pose is not finite")]
+    PoseNotFinite,
+}
+
+impl RgbdHeader {
+    /// `T_world_camera` exactly as the sender had it: the quaternion's coordinates travel
+    /// bit for bit, so it is taken as unit without renormalising (renormalising would
+    /// move the pose by rounding and break lock-step equality with the in-process run).
+    /// [`RgbdFrame::validate`] checks the norm; this checks that every coordinate is
+    /// finite.
+    pub fn t_world_camera(&self) -> Result<Isometry3<f64>, FrameError> {
+        let [x, y, z] = self.t_world_camera_xyz_m;
+        let [qx, qy, qz, qw] = self.t_world_camera_quat_xyzw;
+        if ![x, y, z, qx, qy, qz, qw].iter().all(|v| v.is_finite()) {
+            return Err(FrameError::PoseNotFinite);
+        }
+        let rotation = UnitQuaternion::new_unchecked(Quaternion::new(qw, qx, qy, qz));
+        Ok(Isometry3::from_parts(Translation3::new(x, y, z), rotation))
+    }
+
+    /// Stores `T_world_camera` (the inverse of [`Self::t_world_camera`]).
+    pub fn set_t_world_camera(&mut self, t: &Isometry3<f64>) {
+        let v = t.translation.vector;
+        self.t_world_camera_xyz_m = [v.x, v.y, v.z];
+        let q = t.rotation.quaternion().coords;
+        self.t_world_camera_quat_xyzw = [q.x, q.y, q.z, q.w];
+    }
+
+    /// The camera model of the frame: its intrinsics at its size.
+    pub fn pinhole_intrinsics(&self) -> PinholeIntrinsics {
+        PinholeIntrinsics {
+            fx: self.intrinsics.fx,
+            fy: self.intrinsics.fy,
+            cx: self.intrinsics.cx,
+            cy: self.intrinsics.cy,
+            width: self.width,
+            height: self.height,
+        }
+    }
+
+    /// Stores the camera model: intrinsics and size.
+    pub fn set_pinhole_intrinsics(&mut self, k: &PinholeIntrinsics) {
+        self.intrinsics = Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        };
+        self.width = k.width;
+        self.height = k.height;
+    }
 }
 
 /// One RGB-D frame, zero-copy.
@@ -208,6 +262,22 @@ mod tests {
                 Err(FrameError::ChecksumMismatch { .. })
             ));
         });
+    }
+
+    #[test]
+    fn the_pose_and_camera_model_come_back_bit_for_bit() {
+        let t = cgfm_core::camera::t_world_camera(1.25, -3.5, 0.7, 1.31);
+        let k = PinholeIntrinsics::from_hfov(160, 120, 1.38);
+        let mut header = RgbdHeader::default();
+        header.set_t_world_camera(&t);
+        header.set_pinhole_intrinsics(&k);
+        assert_eq!(header.t_world_camera(), Ok(t));
+        assert_eq!(header.pinhole_intrinsics(), k);
+        header.t_world_camera_xyz_m[1] = f64::NAN;
+        assert_eq!(header.t_world_camera(), Err(FrameError::PoseNotFinite));
+        header.t_world_camera_xyz_m[1] = 0.0;
+        header.t_world_camera_quat_xyzw[3] = f64::INFINITY;
+        assert_eq!(header.t_world_camera(), Err(FrameError::PoseNotFinite));
     }
 
     #[test]

@@ -4,8 +4,8 @@
 
 use std::path::PathBuf;
 
+use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::MapBuilder;
-use cgfm_agent::runner::RunConfig;
 use cgfm_graph_stages::{RunMode, run_file, text_embedder};
 use cgfm_stage::StageError;
 use cgfm_stages::{MappingStage, MappingStageConfig};
@@ -28,8 +28,7 @@ struct Args {
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     cgfm_stage::run_main("mapping", 20.0, |_| {
-        let config = RunConfig::default();
-        let builder = MapBuilder::new(config.agent, text_embedder("mapping")?);
+        let builder = MapBuilder::new(AgentConfig::default(), text_embedder("mapping")?);
         MappingStage::new(
             builder,
             MappingStageConfig {

@@ -1,6 +1,6 @@
 //! `cgfm-planner`: routes and primitive actions; `nav/action`, `nav/status` out.
 
-use cgfm_agent::runner::RunConfig;
+use cgfm_agent::AgentConfig;
 use cgfm_graph_stages::RunMode;
 use cgfm_stages::{PlannerStage, PlannerStageConfig};
 use clap::Parser;
@@ -16,7 +16,7 @@ fn main() -> std::process::ExitCode {
     let args = Args::parse();
     cgfm_stage::run_main("planner", 20.0, |_| {
         Ok(PlannerStage::new(
-            RunConfig::default().agent,
+            AgentConfig::default(),
             PlannerStageConfig {
                 lockstep: args.mode.is_lockstep(),
             },

@@ -3,9 +3,8 @@
 
 use std::path::PathBuf;
 
-use cgfm_agent::Policy;
 use cgfm_agent::navigator::Navigator;
-use cgfm_agent::runner::RunConfig;
+use cgfm_agent::{AgentConfig, Policy, RuleConfig};
 use cgfm_graph_stages::{RunMode, failed, run_file, text_embedder};
 use cgfm_reason::{ReasonerKind, VlmOptions, build_reasoner};
 use cgfm_stages::{ReasoningStage, ReasoningStageConfig, StagesError};
@@ -47,26 +46,26 @@ fn main() -> std::process::ExitCode {
             )
         })?;
         let embedder = text_embedder("reasoning")?;
-        let config = RunConfig::default();
+        let agent_config = AgentConfig::default();
         let options = VlmOptions {
             config_path: args.vlm_config.clone(),
             url: args.vlm_url.clone(),
             model: args.vlm_model.clone(),
         };
-        let agent_config = config.agent.clone();
-        let rule = config.rule;
+        let rule = RuleConfig::default();
+        let navigator_config = agent_config.clone();
         let make_navigator = move || -> Result<Navigator, StagesError> {
             let built = build_reasoner(kind, &options, rule)
                 .map_err(|e| StagesError::Episode(format!("reasoner: {e}")))?;
             Ok(Navigator::new(
-                agent_config.clone(),
+                navigator_config.clone(),
                 policy,
                 embedder.clone(),
                 built.reasoner,
             ))
         };
         ReasoningStage::new(
-            config.agent,
+            agent_config,
             ReasoningStageConfig {
                 lockstep: args.mode.is_lockstep(),
                 pictures_dir: args.pictures.clone().or_else(|| run_file("pictures")),

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use cgfm_agent::GoalSpec as AgentGoal;
-use cgfm_agent::report::SubtaskOutcome;
-use cgfm_agent::runner::{goal_for, modality_of};
+use cgfm_eval::report::SubtaskOutcome;
+use cgfm_eval::runner::{goal_for, modality_of};
 use cgfm_sim::episode::Episode;
 use cgfm_sim::metrics::score_subtask;
 use cgfm_sim::scene::Scene;
@@ -21,8 +21,9 @@ use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
-use crate::StagesError;
-use crate::picture::{append_line, write_atomic};
+use cgfm_stages::files::{append_line, write_atomic};
+
+use crate::SimStageError;
 
 /// How the simulator stage runs.
 #[derive(Clone, Debug)]
@@ -43,7 +44,7 @@ pub struct SimStageConfig {
 /// The next episode after `index` episodes ran: scene, episode and simulator settings,
 /// or `None` when the run is over.
 pub type NextEpisode =
-    Box<dyn FnMut(usize) -> Result<Option<(Scene, Episode, SimConfig)>, StagesError> + Send>;
+    Box<dyn FnMut(usize) -> Result<Option<(Scene, Episode, SimConfig)>, SimStageError> + Send>;
 
 impl Default for SimStageConfig {
     fn default() -> Self {
@@ -99,10 +100,10 @@ impl SimStage {
         episode: Episode,
         sim_config: SimConfig,
         config: SimStageConfig,
-    ) -> Result<Self, StagesError> {
+    ) -> Result<Self, SimStageError> {
         let camera = sim_config.camera;
         if camera.width > MAX_WIDTH || camera.height > MAX_HEIGHT {
-            return Err(StagesError::Episode(format!(
+            return Err(SimStageError::Episode(format!(
                 "camera {}x{} exceeds the frame layout's {MAX_WIDTH}x{MAX_HEIGHT}",
                 camera.width, camera.height
             )));
@@ -158,7 +159,7 @@ impl SimStage {
                 stage: "sim".to_owned(),
                 reason: format!("encoding the result: {e}"),
             })?;
-            append_line(path, &line)?;
+            append_line(path, &line).map_err(SimStageError::from)?;
         }
         let Some(next) = self.next_episode.as_mut() else {
             return Ok(false);
@@ -167,9 +168,9 @@ impl SimStage {
             return Ok(false);
         };
         let last_frame = self.observe().frame_seq;
-        let mut sim = Simulator::new(scene.clone(), sim_config).map_err(StagesError::from)?;
+        let mut sim = Simulator::new(scene.clone(), sim_config).map_err(SimStageError::from)?;
         sim.start_episode(episode.clone())
-            .map_err(StagesError::from)?;
+            .map_err(SimStageError::from)?;
         tracing::info!(episode = %episode.episode_id, "next episode");
         self.result = EpisodeResult {
             episode_id: episode.episode_id.clone(),
@@ -196,8 +197,8 @@ impl SimStage {
     }
 
     /// The goal of the current subtask in both forms (wire message, summary).
-    fn make_goal(&self) -> Result<(Goal, String), StagesError> {
-        let sim_goal = self.sim.goal().ok_or(StagesError::NoGoal {
+    fn make_goal(&self) -> Result<(Goal, String), SimStageError> {
+        let sim_goal = self.sim.goal().ok_or(SimStageError::NoGoal {
             subtask: self.subtask,
         })?;
         let goal = goal_for(
@@ -207,7 +208,7 @@ impl SimStage {
             self.sim.config(),
             &sim_goal,
         )
-        .ok_or(StagesError::NoGoal {
+        .ok_or(SimStageError::NoGoal {
             subtask: self.subtask,
         })?;
         let summary = goal.summary();
@@ -262,16 +263,9 @@ impl SimStage {
             // The clock every stage measures end-to-end latency against; no stage's
             // decisions read it, so lock-step results stay reproducible.
             h.stamp_ns = stamp_ns;
-            let t = obs.t_world_camera.translation.vector;
-            h.t_world_camera_xyz_m = [t.x, t.y, t.z];
-            let q = obs.t_world_camera.rotation.quaternion().coords;
-            h.t_world_camera_quat_xyzw = [q.x, q.y, q.z, q.w];
-            h.intrinsics = cgfm_wire::sensor::Intrinsics {
-                fx: obs.intrinsics.fx,
-                fy: obs.intrinsics.fy,
-                cx: obs.intrinsics.cx,
-                cy: obs.intrinsics.cy,
-            };
+            h.set_t_world_camera(&obs.t_world_camera);
+            h.set_pinhole_intrinsics(&obs.intrinsics);
+            // The size of the pixels copied below, whatever the intrinsics say.
             h.width = obs.image.width;
             h.height = obs.image.height;
             frame.rgb_used_mut().copy_from_slice(&obs.image.rgb);
@@ -307,7 +301,7 @@ impl SimStage {
             Action::TurnRight => cgfm_sim::body::Action::TurnRight,
             Action::Stop => cgfm_sim::body::Action::Stop,
         };
-        let event = self.sim.act(sim_action).map_err(StagesError::from)?;
+        let event = self.sim.act(sim_action).map_err(SimStageError::from)?;
         let pose = self.sim.pose();
         if let Some(t) = self.result.trajectories.last_mut() {
             t.push([pose.x_m, pose.y_m]);
@@ -358,7 +352,7 @@ impl SimStage {
                                 reason: format!("encoding the result: {e}"),
                             }
                         })?;
-                        write_atomic(path, &text)?;
+                        write_atomic(path, &text).map_err(SimStageError::from)?;
                     }
                     return Ok(());
                 }

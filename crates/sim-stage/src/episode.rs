@@ -2,13 +2,13 @@
 //! derives its single episode (one procedural house with seed S, episode seed
 //! S · 1 000 003, detector seed S), so the graph and the in-process run can be compared.
 
-use cgfm_agent::runner::RunConfig;
-use cgfm_agent::seeding;
+use cgfm_eval::runner::RunConfig;
+use cgfm_eval::seeding;
 use cgfm_sim::episode::{Episode, generate_episodes};
 use cgfm_sim::generate::generate_house;
 use cgfm_sim::scene::Scene;
 
-use crate::StagesError;
+use crate::SimStageError;
 
 /// A scene, one episode in it, and the run configuration for a seed.
 #[derive(Clone, Debug)]
@@ -24,7 +24,7 @@ pub fn demo_episode(
     seed: u64,
     subtasks: (usize, usize),
     max_steps: u32,
-) -> Result<DemoEpisode, StagesError> {
+) -> Result<DemoEpisode, SimStageError> {
     demo_episode_at(seed, 0, subtasks, max_steps)
 }
 
@@ -35,14 +35,14 @@ pub fn demo_episode_at(
     index: usize,
     subtasks: (usize, usize),
     max_steps: u32,
-) -> Result<DemoEpisode, StagesError> {
+) -> Result<DemoEpisode, SimStageError> {
     let scene = generate_house(&seeding::house(seed, index));
     let config = seeding::episodes(seed, index, subtasks, max_steps);
     let episode = generate_episodes(&scene, 1, &config)
-        .map_err(|e| StagesError::Episode(e.to_string()))?
+        .map_err(|e| SimStageError::Episode(e.to_string()))?
         .into_iter()
         .next()
-        .ok_or_else(|| StagesError::Episode("no episode generated".to_owned()))?;
+        .ok_or_else(|| SimStageError::Episode("no episode generated".to_owned()))?;
     let run = seeding::run_config(seed);
     Ok(DemoEpisode {
         scene,

@@ -1,13 +1,14 @@
-//! Bad input into the mapping stage (issue #9 item 4): a frame with an impossible size, a
-//! frame whose checksum lies, undecodable messages and detections at NaN positions each
-//! get a typed `BadInput` error or are counted, and the good frames around them are
-//! integrated as if nothing happened. NaN and infinite depth are counted, never written.
+//! Bad input into the mapping stage, fed by the simulator stage's frames: a frame with an
+//! impossible size, a frame whose checksum lies, undecodable messages and detections at
+//! NaN positions each get a typed `BadInput` error or are counted, and the good frames
+//! around them are integrated as if nothing happened. NaN and infinite depth are counted, never written.
 
+use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::MapBuilder;
-use cgfm_agent::runner::RunConfig;
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_sim_stage::{SimStage, SimStageConfig, demo_episode};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
-use cgfm_stages::{MappingStage, MappingStageConfig, SimStage, SimStageConfig, demo_episode};
+use cgfm_stages::{MappingStage, MappingStageConfig};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch};
 use cgfm_wire::map::{MAX_CELLS, OccupancyGrid, OccupancyHeader};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
@@ -105,7 +106,7 @@ fn run() {
     )
     .expect("sim");
     let mut mapping = MappingStage::new(
-        MapBuilder::new(RunConfig::default().agent, embedder),
+        MapBuilder::new(AgentConfig::default(), embedder),
         MappingStageConfig::default(),
     )
     .expect("mapping");

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use cgfm_core::camera::t_world_camera;
 use cgfm_core::detection::Detection;
-use cgfm_core::graph::{GoalId, SceneGraph, VerificationOutcome};
+use cgfm_core::graph::{GoalId, SceneGraph};
 use cgfm_embed::TextEmbedder;
 use cgfm_sim::body::Action as SimAction;
 use cgfm_sim::episode::{Episode, Modality as SimModality, RenderedImageGoal};
@@ -17,18 +17,19 @@ use cgfm_sim::scene::{OrientedBox, Scene};
 use cgfm_sim::{SimConfig, SimError, Simulator, StepEvent};
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use crate::agent::{Agent, AgentConfig, AgentError, AgentObservation};
-use crate::goal::{GoalSpec, Modality};
-use crate::memory::{DecisionRecord, DestinationKind, VisitOutcome};
-use crate::nav::AgentAction;
-use cgfm_sim::picture::Canvas;
+use cgfm_agent::memory::{DecisionRecord, DestinationKind, VisitOutcome};
+use cgfm_agent::{
+    Agent, AgentAction, AgentConfig, AgentError, AgentObservation, GoalSpec, Modality, Policy,
+    Reasoner, RuleConfig, RuleReasoner,
+};
+use cgfm_picture::Canvas;
+use cgfm_picture::map::{NodeMark, draw_marks, node_marks};
 
-use crate::picture::{NodeMark, SubtaskScene, draw_subtask};
-use crate::policy::Policy;
-use crate::reasoner::{Reasoner, RuleConfig, RuleReasoner};
 use crate::report::{EpisodeQuality, SubtaskKind, SubtaskOutcome};
 
-/// What an evaluation run needs besides the episodes.
+/// What an evaluation run needs besides the episodes. The agent and rule settings are
+/// those crates' defaults: the process graph's stages start from the same defaults, which
+/// keeps a lock-step graph equal to the in-process run.
 #[derive(Clone, Debug)]
 pub struct RunConfig {
     pub sim: SimConfig,
@@ -496,80 +497,6 @@ pub fn draw(
     )
 }
 
-/// [`draw`] from the parts (what a stage of the process graph holds), without goal boxes.
-pub fn draw_world(
-    graph: &SceneGraph,
-    grid: Option<&cgfm_core::grid::OccupancyGrid>,
-    field: Option<&cgfm_core::field::SemanticField>,
-    query: Option<&cgfm_core::field::GoalQuery>,
-    trajectory: &[[f64; 2]],
-    goal_points: &[[f64; 2]],
-) -> Canvas {
-    draw_world_with_goals(graph, grid, field, query, trajectory, goal_points, &[])
-}
-
-/// [`draw_world`] with the footprints of the goal's true instances outlined.
-pub fn draw_world_with_goals(
-    graph: &SceneGraph,
-    grid: Option<&cgfm_core::grid::OccupancyGrid>,
-    field: Option<&cgfm_core::field::SemanticField>,
-    query: Option<&cgfm_core::field::GoalQuery>,
-    trajectory: &[[f64; 2]],
-    goal_points: &[[f64; 2]],
-    goal_boxes: &[[[f64; 2]; 4]],
-) -> Canvas {
-    let nodes = node_marks(graph, query);
-    draw_marks(grid, field, &nodes, trajectory, goal_points, goal_boxes)
-}
-
-/// The graph's nodes as drawn, in the graph's order, with the states its verification
-/// records hold for the query's goal.
-fn node_marks(graph: &SceneGraph, query: Option<&cgfm_core::field::GoalQuery>) -> Vec<NodeMark> {
-    graph
-        .nodes()
-        .map(|n| NodeMark {
-            x_m: n.position_m.x,
-            y_m: n.position_m.y,
-            relevance: query.map_or(0.0, |q| cgfm_core::field::relevance(n, q)),
-            rejected: query.is_some_and(|q| n.is_rejected_for(q.goal)),
-            verified: query.is_some_and(|q| {
-                n.verification
-                    .get(&q.goal)
-                    .is_some_and(|v| v.outcome == VerificationOutcome::Yes)
-            }),
-        })
-        .collect()
-}
-
-fn draw_marks(
-    grid: Option<&cgfm_core::grid::OccupancyGrid>,
-    field: Option<&cgfm_core::field::SemanticField>,
-    nodes: &[NodeMark],
-    trajectory: &[[f64; 2]],
-    goal_points: &[[f64; 2]],
-    goal_boxes: &[[[f64; 2]; 4]],
-) -> Canvas {
-    match grid {
-        Some(grid) => {
-            let field = field
-                .filter(|f| f.dimensions() == Some((grid.width(), grid.height())))
-                .map(|f| f.values());
-            draw_subtask(
-                &SubtaskScene {
-                    grid,
-                    field,
-                    nodes,
-                    trajectory,
-                    goal_points,
-                    goal_boxes,
-                },
-                2,
-            )
-        }
-        None => Canvas::new(1, 1, [150, 150, 150]),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use cgfm_sim::scene::{Attributes, Room, SCENE_FORMAT_VERSION, SceneObject};
@@ -617,6 +544,13 @@ mod tests {
                 object("chair_1", "chair", chair),
             ],
         }
+    }
+
+    #[test]
+    fn the_agent_runs_with_the_defaults_the_graph_stages_use() {
+        let run = RunConfig::default();
+        assert_eq!(run.agent, AgentConfig::default());
+        assert_eq!(run.rule, RuleConfig::default());
     }
 
     #[test]

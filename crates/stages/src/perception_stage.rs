@@ -1,132 +1,57 @@
-//! The perception stage: keeps the newest `sensor/rgbd` frame (latest-only), runs the
-//! chosen chain on it at the stage's own rate, publishes `perception/detections`, and
+//! [`PerceptionStage`]: keeps the newest `sensor/rgbd` frame (latest-only), runs a
+//! [`Detector`] on it at the stage's own rate, publishes `perception/detections`, and
 //! keeps its status (per-frame latency, dropped frames) in a JSON file and the log.
 
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use cgfm_core::detection::Detection;
 use cgfm_perception::lift::DepthView;
-use cgfm_perception::{Frame, PerceptionChain, PerceptionConfig, RgbImage};
+use cgfm_perception::{Frame, PerceptionChain, RgbImage};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::Channel;
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
 use cgfm_wire::sensor::RGBD;
 use serde::{Deserialize, Serialize};
 
-use crate::frame::CapturedFrame;
-use crate::simulated::SimulatedChain;
+use crate::frames::CapturedFrame;
 
-/// The stage's config file (`config/perception-stage-*.toml`).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StageConfig {
-    pub chain: ChainChoice,
-    /// `chain = "onnx"`: the model config (relative to this file).
-    pub models: Option<PathBuf>,
-    /// `chain = "simulated"`.
-    pub simulated: Option<SimulatedConfig>,
+/// What turns a frame into detections: the ONNX chain ([`OnnxDetector`]) on a robot, or
+/// the simulator's detector (`cgfm-sim-stage`) when the frames come from the simulator.
+pub trait Detector {
+    /// Shown in the stage's status (`onnx`, `simulated`).
+    fn name(&self) -> &'static str;
+    /// Where it runs (`cpu`, `cuda`).
+    fn provider(&self) -> &'static str;
+    fn detect(&mut self, frame: &CapturedFrame) -> Result<Vec<Detection>, String>;
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ChainChoice {
-    Onnx,
-    Simulated,
-}
+/// The ONNX chain (CLIP / YOLO / SAM, lifted with the frame's depth) as a [`Detector`].
+pub struct OnnxDetector(pub Box<PerceptionChain>);
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SimulatedConfig {
-    /// The simulator's scene file (relative to this file).
-    pub scene: PathBuf,
-    /// Noise of the simulated detector; all keys of `cgfm_sim`'s `DetectorConfig`.
-    #[serde(default)]
-    pub detector: cgfm_sim::perception::DetectorConfig,
-}
-
-impl StageConfig {
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("reading {}: {e}", path.display()))?;
-        let mut config: Self =
-            toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        if let Some(models) = config.models.as_mut().filter(|m| m.is_relative()) {
-            *models = base.join(&*models);
-        }
-        if let Some(sim) = config.simulated.as_mut().filter(|s| s.scene.is_relative()) {
-            sim.scene = base.join(&sim.scene);
-        }
-        match (config.chain, &config.models, &config.simulated) {
-            (ChainChoice::Onnx, Some(_), _) | (ChainChoice::Simulated, _, Some(_)) => Ok(config),
-            (ChainChoice::Onnx, None, _) => Err(format!(
-                "{}: chain = \"onnx\" needs `models = \"<perception config>\"`",
-                path.display()
-            )),
-            (ChainChoice::Simulated, _, None) => Err(format!(
-                "{}: chain = \"simulated\" needs a [simulated] section with `scene`",
-                path.display()
-            )),
-        }
-    }
-}
-
-/// The detector behind the stage.
-pub enum Chain {
-    Onnx(Box<PerceptionChain>),
-    Simulated(Box<SimulatedChain>),
-}
-
-impl Chain {
-    pub fn build(config: &StageConfig) -> Result<Self, String> {
-        match (config.chain, &config.models, &config.simulated) {
-            (ChainChoice::Onnx, Some(models), _) => {
-                let models = PerceptionConfig::load(models).map_err(|e| e.to_string())?;
-                let chain = PerceptionChain::from_config(&models).map_err(|e| e.to_string())?;
-                Ok(Chain::Onnx(Box::new(chain)))
-            }
-            (ChainChoice::Simulated, _, Some(sim)) => Ok(Chain::Simulated(Box::new(
-                SimulatedChain::load(&sim.scene, sim.detector.clone())?,
-            ))),
-            _ => Err("incomplete stage config".into()),
-        }
-    }
-
+impl Detector for OnnxDetector {
     fn name(&self) -> &'static str {
-        match self {
-            Chain::Onnx(_) => "onnx",
-            Chain::Simulated(_) => "simulated",
-        }
+        "onnx"
     }
 
     fn provider(&self) -> &'static str {
-        match self {
-            Chain::Onnx(chain) => chain.provider(),
-            Chain::Simulated(_) => "cpu",
-        }
+        self.0.provider()
     }
 
-    pub fn detect(&mut self, frame: &CapturedFrame) -> Result<Vec<Detection>, String> {
-        match self {
-            Chain::Onnx(chain) => {
-                let k = &frame.intrinsics;
-                let image =
-                    RgbImage::new(k.width, k.height, &frame.rgb).map_err(|e| e.to_string())?;
-                let view = Frame {
-                    seq: frame.seq,
-                    image,
-                    depth: DepthView {
-                        depth_m: &frame.depth_m,
-                        intrinsics: k,
-                        t_world_camera: &frame.t_world_camera,
-                    },
-                };
-                chain.process(&view).map_err(|e| e.to_string())
-            }
-            Chain::Simulated(chain) => Ok(chain.detect(frame)),
-        }
+    fn detect(&mut self, frame: &CapturedFrame) -> Result<Vec<Detection>, String> {
+        let k = &frame.intrinsics;
+        let image = RgbImage::new(k.width, k.height, &frame.rgb).map_err(|e| e.to_string())?;
+        let view = Frame {
+            seq: frame.seq,
+            image,
+            depth: DepthView {
+                depth_m: &frame.depth_m,
+                intrinsics: k,
+                t_world_camera: &frame.t_world_camera,
+            },
+        };
+        self.0.process(&view).map_err(|e| e.to_string())
     }
 }
 
@@ -165,7 +90,7 @@ impl PerceptionStatus {
 }
 
 pub struct PerceptionStage {
-    chain: Chain,
+    chain: Box<dyn Detector>,
     pending: Option<CapturedFrame>,
     status: PerceptionStatus,
     latencies_ms: VecDeque<f64>,
@@ -176,7 +101,7 @@ pub struct PerceptionStage {
 }
 
 impl PerceptionStage {
-    pub fn new(chain: Chain, status_path: Option<PathBuf>) -> Self {
+    pub fn new(chain: Box<dyn Detector>, status_path: Option<PathBuf>) -> Self {
         let status = PerceptionStatus {
             pid: std::process::id(),
             chain: chain.name().to_owned(),
@@ -335,8 +260,21 @@ impl Stage for PerceptionStage {
 mod tests {
     use super::*;
     use cgfm_core::camera::{PinholeIntrinsics, t_world_camera};
-    use cgfm_sim::perception::DetectorConfig;
-    use cgfm_sim::scene::Scene;
+
+    /// Sees nothing, in no time.
+    struct Blind;
+
+    impl Detector for Blind {
+        fn name(&self) -> &'static str {
+            "blind"
+        }
+        fn provider(&self) -> &'static str {
+            "cpu"
+        }
+        fn detect(&mut self, _frame: &CapturedFrame) -> Result<Vec<Detection>, String> {
+            Ok(Vec::new())
+        }
+    }
 
     fn frame(seq: u64) -> CapturedFrame {
         let k = PinholeIntrinsics::from_hfov(8, 6, 1.2);
@@ -350,33 +288,10 @@ mod tests {
         }
     }
 
-    fn empty_scene() -> Scene {
-        Scene {
-            format_version: cgfm_sim::scene::SCENE_FORMAT_VERSION,
-            scene_id: "empty".into(),
-            source: "test".into(),
-            wall_height_m: 2.5,
-            rooms: vec![cgfm_sim::scene::Room {
-                name: "room".into(),
-                kind: "office".into(),
-                min_m: [-5.0, -5.0],
-                max_m: [5.0, 5.0],
-                floor_colour: "grey".into(),
-            }],
-            walls: vec![],
-            doors: vec![],
-            objects: vec![],
-        }
-    }
-
-    fn stage() -> PerceptionStage {
-        let chain = SimulatedChain::new(empty_scene(), DetectorConfig::perfect());
-        PerceptionStage::new(Chain::Simulated(Box::new(chain)), None)
-    }
-
     #[test]
     fn newest_frame_wins_and_drops_are_counted() {
-        let mut stage = stage();
+        let mut stage = PerceptionStage::new(Box::new(Blind), None);
+        assert_eq!(stage.status().chain, "blind");
         stage.accept(frame(0));
         let batch = stage.process_pending().expect("a batch");
         assert_eq!((batch.frame_seq, batch.stamp_ns), (0, 0));
@@ -393,25 +308,5 @@ mod tests {
         assert_eq!((s.dropped_stale, s.dropped_unseen), (2, 2));
         assert_eq!(s.dropped(), 4);
         assert!(s.latency_ms_p50 >= 0.0 && s.latency_ms_max >= s.latency_ms_last);
-    }
-
-    #[test]
-    fn config_needs_the_section_of_its_chain() {
-        let dir =
-            std::env::temp_dir().join(format!("cgfm-perception-stage-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let write = |text: &str| {
-            let path = dir.join("stage.toml");
-            std::fs::write(&path, text).expect("write");
-            StageConfig::load(&path)
-        };
-        let ok = write("chain = \"onnx\"\nmodels = \"m.toml\"\n").expect("valid");
-        assert_eq!(ok.models, Some(dir.join("m.toml")));
-        assert!(write("chain = \"onnx\"\n").is_err());
-        assert!(write("chain = \"simulated\"\n").is_err());
-        let unknown =
-            write("chain = \"onnx\"\nmodels = \"m\"\nmodel = \"x\"\n").expect_err("unknown");
-        assert!(unknown.contains("model"), "{unknown}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

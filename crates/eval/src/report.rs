@@ -9,8 +9,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::goal::Modality;
 use crate::stats::{MeanSd, PairedDiff};
+use cgfm_agent::Modality;
 
 /// Whether a subtask's goal was already in the agent's map when it started. A lifelong
 /// agent should retrieve remembered objects cheaply and explore only for new ones; the

@@ -1,17 +1,30 @@
-//! The simulated detector as a separate process. The `sensor/rgbd` frame carries no
+//! The simulated detector behind the perception stage (`chain = "simulated"`), for a
+//! graph whose frames come from the simulator. The `sensor/rgbd` frame carries no
 //! instance labels (a real camera has none), so this chain loads the same scene file as
 //! the simulator and recovers the labels by casting each pixel's ray from the frame's own
 //! pose and intrinsics — the rays the renderer cast, so labels and depth agree. The labels
 //! stay inside `cgfm_sim::perception::SimulatedDetector`; only `Detection`s leave.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use cgfm_core::detection::Detection;
 use cgfm_sim::perception::{DetectorConfig, DetectorInput, SimulatedDetector};
 use cgfm_sim::render::{LABEL_NONE, LabelImage, Raycaster, RgbdImage};
 use cgfm_sim::scene::Scene;
+use cgfm_stages::frames::CapturedFrame;
+use cgfm_stages::perception_stage::Detector;
+use serde::Deserialize;
 
-use crate::frame::CapturedFrame;
+/// The `[simulated]` section of a perception stage config.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulatedConfig {
+    /// The simulator's scene file (relative to the stage config).
+    pub scene: PathBuf,
+    /// Noise of the simulated detector; all keys of `cgfm_sim`'s `DetectorConfig`.
+    #[serde(default)]
+    pub detector: DetectorConfig,
+}
 
 /// Farther than any indoor scene; the detector applies its own range limit.
 const RAY_LIMIT_M: f64 = 100.0;
@@ -65,7 +78,8 @@ impl SimulatedChain {
         }
     }
 
-    pub fn detect(&mut self, frame: &CapturedFrame) -> Vec<Detection> {
+    /// The detections of `frame`, as the simulator's own detector reports them.
+    pub fn detect_frame(&mut self, frame: &CapturedFrame) -> Vec<Detection> {
         let mut labels = std::mem::replace(&mut self.labels, LabelImage::new(1, 1));
         self.labels_for(frame, &mut labels);
         self.labels = labels;
@@ -83,6 +97,20 @@ impl SimulatedChain {
             labels: &self.labels,
         };
         self.detector.detect(&self.scene, &input)
+    }
+}
+
+impl Detector for SimulatedChain {
+    fn name(&self) -> &'static str {
+        "simulated"
+    }
+
+    fn provider(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn detect(&mut self, frame: &CapturedFrame) -> Result<Vec<Detection>, String> {
+        Ok(self.detect_frame(frame))
     }
 }
 
@@ -150,7 +178,7 @@ mod tests {
                 labels: &labels,
             },
         );
-        let got = chain.detect(&frame);
+        let got = chain.detect_frame(&frame);
         assert_eq!(got, expected);
     }
 }

@@ -1,15 +1,15 @@
-//! The agent on the simulator across subtasks (issue #5): the graph persists, the
-//! decision memory is reset per subtask, a node rejected for a goal is never chosen again
-//! for it, and a run is deterministic per seed.
+//! The agent on the simulator across the subtasks of a lifelong episode: the graph
+//! persists, the decision memory is reset per subtask, a node rejected for a goal is never
+//! chosen again for it, and a run is deterministic per seed.
 
 mod support;
 
 use std::sync::Arc;
 
 use cgfm_agent::memory::{DestinationKind, VisitOutcome};
-use cgfm_agent::runner::{RunConfig, image_goal_detections, run_episode};
 use cgfm_agent::{Agent, AgentAction, AgentObservation, GoalSpec, Policy, RuleReasoner};
 use cgfm_core::graph::GoalId;
+use cgfm_eval::runner::{RunConfig, image_goal_detections, run_episode};
 use cgfm_sim::body::Action;
 use cgfm_sim::{GoalSpec as SimGoal, Simulator, StepEvent};
 

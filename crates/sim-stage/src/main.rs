@@ -1,4 +1,4 @@
-//! `cgfm-sim`: the embedded simulator as the graph's robot: the episode
+//! `cgfm-sim-stage`: the embedded simulator as the graph's robot: the episode
 //! `cgfm eval --episodes 1 --seed S` runs (or `--episodes N` of them back to back, each
 //! in its own house; 0 = endless, for soak runs), in lock-step or free-running. Writes
 //! the scored episode to `--result` when the last one ends, and every episode as one
@@ -6,8 +6,8 @@
 
 use std::path::PathBuf;
 
+use cgfm_sim_stage::{SimStage, SimStageConfig, demo_episode, demo_episode_at};
 use cgfm_stage::StageError;
-use cgfm_stages::{SimStage, SimStageConfig, demo_episode, demo_episode_at};
 use clap::Parser;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

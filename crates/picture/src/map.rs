@@ -1,11 +1,14 @@
 //! Per-subtask pictures: occupancy, the field heatmap, graph nodes by state, the
 //! trajectory with its start and end, and (evaluation only) the goal's true instances
-//! and viewpoints, on one RGB canvas (the simulator's `Canvas`), north (+y) up, with a
+//! and viewpoints, on one RGB [`Canvas`], north (+y) up, with a
 //! legend strip below the map so that a picture explains itself. Pixels only; the caller
 //! encodes and writes the PNG.
 
+use cgfm_core::field::{GoalQuery, SemanticField, relevance};
+use cgfm_core::graph::{SceneGraph, VerificationOutcome};
 use cgfm_core::grid::{CellIndex, CellState, OccupancyGrid};
-use cgfm_sim::picture::{Canvas, GLYPH_HEIGHT_PX, text_width_px};
+
+use crate::canvas::{Canvas, GLYPH_HEIGHT_PX, text_width_px};
 
 /// A node as drawn: position, relevance to the goal, and its verification state.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -286,6 +289,82 @@ pub fn draw_subtask(scene: &SubtaskScene<'_>, px_per_cell: u32) -> Canvas {
     // The legend last: nothing drawn near the map's lower edge may spill into it.
     draw_legend(&mut image, map_h, &entries);
     image
+}
+
+/// A subtask picture from what a stage of the process graph holds: the graph, grid and
+/// field, the query of the current goal, the trajectory and the goal's viewpoints.
+pub fn draw_world(
+    graph: &SceneGraph,
+    grid: Option<&OccupancyGrid>,
+    field: Option<&SemanticField>,
+    query: Option<&GoalQuery>,
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+) -> Canvas {
+    draw_world_with_goals(graph, grid, field, query, trajectory, goal_points, &[])
+}
+
+/// [`draw_world`] with the footprints of the goal's true instances outlined.
+pub fn draw_world_with_goals(
+    graph: &SceneGraph,
+    grid: Option<&OccupancyGrid>,
+    field: Option<&SemanticField>,
+    query: Option<&GoalQuery>,
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+    goal_boxes: &[[[f64; 2]; 4]],
+) -> Canvas {
+    let nodes = node_marks(graph, query);
+    draw_marks(grid, field, &nodes, trajectory, goal_points, goal_boxes)
+}
+
+/// The graph's nodes as drawn, in the graph's order, with the states its verification
+/// records hold for the query's goal.
+pub fn node_marks(graph: &SceneGraph, query: Option<&GoalQuery>) -> Vec<NodeMark> {
+    graph
+        .nodes()
+        .map(|n| NodeMark {
+            x_m: n.position_m.x,
+            y_m: n.position_m.y,
+            relevance: query.map_or(0.0, |q| relevance(n, q)),
+            rejected: query.is_some_and(|q| n.is_rejected_for(q.goal)),
+            verified: query.is_some_and(|q| {
+                n.verification
+                    .get(&q.goal)
+                    .is_some_and(|v| v.outcome == VerificationOutcome::Yes)
+            }),
+        })
+        .collect()
+}
+
+/// The subtask picture of given node marks; a 1 × 1 grey canvas before the first grid.
+pub fn draw_marks(
+    grid: Option<&OccupancyGrid>,
+    field: Option<&SemanticField>,
+    nodes: &[NodeMark],
+    trajectory: &[[f64; 2]],
+    goal_points: &[[f64; 2]],
+    goal_boxes: &[[[f64; 2]; 4]],
+) -> Canvas {
+    match grid {
+        Some(grid) => {
+            let field = field
+                .filter(|f| f.dimensions() == Some((grid.width(), grid.height())))
+                .map(|f| f.values());
+            draw_subtask(
+                &SubtaskScene {
+                    grid,
+                    field,
+                    nodes,
+                    trajectory,
+                    goal_points,
+                    goal_boxes,
+                },
+                2,
+            )
+        }
+        None => Canvas::new(1, 1, colours::UNKNOWN),
+    }
 }
 
 #[cfg(test)]
