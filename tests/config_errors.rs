@@ -1,5 +1,9 @@
 //! Bad graph files are refused before anything starts, naming file, stage and key.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::process::Command;
 
 use cgfm_system_tests::{Scratch, binary, source_stage, unique_domain};

@@ -1,6 +1,10 @@
 //! kill -9 a stage: it is respawned within a second, frames resume, and no stale
 //! iceoryx2 resources are left behind.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::time::{Duration, Instant};
 
 use cgfm_system_tests::{

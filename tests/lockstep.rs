@@ -3,6 +3,10 @@
 //! behind `cgfm eval` give identical per-subtask results for the same seed, on two
 //! episodes (seeds 1 and 2, two subtasks each, 80-action budget, to keep CI fast).
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::PathBuf;
 use std::process::Command;
 use std::sync::Arc;

@@ -2,6 +2,10 @@
 //! `cgfm_bus::die_with_parent`, so the kernel kills it when the launcher dies. The next
 //! launcher on the same domain removes what the dead processes left behind.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};

@@ -6,6 +6,10 @@
 //! (`scripts/test.sh` builds `--workspace --bins` first). Every test uses its own
 //! `--domain`, so tests run in parallel without sharing iceoryx2 services.
 
+// Test support, not production code: a helper that cannot do its job stops the test on
+// the spot, with the message saying why.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};

@@ -2,6 +2,10 @@
 //! related to the goal keeps a positive s_i(q), an unrelated one is pushed to (or near)
 //! zero, and s_i(q) is exactly max(0, sim − b(q)).
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 mod support;
 
 use cgfm_agent::goal::{

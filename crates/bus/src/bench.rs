@@ -152,12 +152,14 @@ impl BenchPublisher {
         // uninitialised slice as `&mut [u8]` and overwriting every byte before anyone
         // reads it is sound; `fill_bench_payload` writes bytes 0..8 and 16.., the stamp
         // below writes 8..16, so the slice is fully initialised before `assume_init`.
+        #[allow(unsafe_code)]
         let payload: &mut [u8] =
             unsafe { std::slice::from_raw_parts_mut(slot.as_mut_ptr().cast::<u8>(), slot.len()) };
         fill_bench_payload(payload, seq);
         let started = Instant::now();
         payload[8..16].copy_from_slice(&monotonic_now_ns().to_le_bytes());
         // SAFETY: every byte was written above.
+        #[allow(unsafe_code)]
         let sample = unsafe { sample.assume_init() };
         sample
             .send()

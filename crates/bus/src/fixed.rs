@@ -31,6 +31,7 @@ impl<T: FixedPayload> std::fmt::Debug for Shm<T> {
 // SAFETY: `RgbdFrame` is `#[repr(C)]`, fixed-size and contains only integers, floats and
 // arrays of them (no pointers, references or heap handles), so its bytes mean the same
 // in every process; `Shm` is `repr(transparent)` over it. The type name is versioned.
+#[allow(unsafe_code)]
 unsafe impl ZeroCopySend for Shm<RgbdFrame> {
     unsafe fn type_name() -> &'static str {
         RgbdFrame::TYPE_NAME
@@ -38,6 +39,7 @@ unsafe impl ZeroCopySend for Shm<RgbdFrame> {
 }
 
 // SAFETY: as for `RgbdFrame`: `#[repr(C)]`, fixed-size, only integers, floats and arrays.
+#[allow(unsafe_code)]
 unsafe impl ZeroCopySend for Shm<OccupancyGrid> {
     unsafe fn type_name() -> &'static str {
         OccupancyGrid::TYPE_NAME
@@ -104,12 +106,14 @@ where
         // integers, floats and arrays of them (see the impls above), for which the
         // all-zero bit pattern is a valid value. After `write_bytes` the slot is fully
         // initialised, so `assume_init_mut` is sound.
+        #[allow(unsafe_code)]
         let value = unsafe {
             std::ptr::write_bytes(slot.as_mut_ptr(), 0, 1);
             slot.assume_init_mut()
         };
         let result = write(&mut value.0);
         // SAFETY: the payload was fully initialised above.
+        #[allow(unsafe_code)]
         let sample = unsafe { sample.assume_init() };
         sample
             .send()

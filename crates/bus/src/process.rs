@@ -28,6 +28,7 @@ pub fn die_with_parent(command: &mut Command) {
     // touches no shared state: `parent` is a copied integer, and the error values are
     // built from an errno integer or a static kind without allocating
     // (`io::Error::from_raw_os_error`, `io::ErrorKind::into`).
+    #[allow(unsafe_code)]
     unsafe {
         command.pre_exec(move || {
             prctl::set_pdeathsig(Signal::SIGKILL)

@@ -5,6 +5,10 @@
 //! The server is this test binary itself, re-run with environment variables that make the
 //! ignored `server_process` test serve (or hold requests unanswered) until it is killed.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::io::{BufRead, BufReader};
 use std::ops::ControlFlow;
 use std::process::{Child, ChildStdout, Command, Stdio};

@@ -3,6 +3,9 @@
 //! one local update, binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*.
 //! `cgfm bench core` measures the same functions as medians with JSON output.
 
+// A bench is a measuring harness, not production code: a broken set-up should stop it.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::hint::black_box;
 
 use cgfm_core::camera::PinholeIntrinsics;

@@ -2,6 +2,10 @@
 //! These need `scripts/setup.sh` (CI runs it first); without the model they fail with
 //! the setup command in the message instead of skipping.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::Path;
 use std::sync::OnceLock;
 

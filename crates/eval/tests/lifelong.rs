@@ -2,6 +2,10 @@
 //! persists, the decision memory is reset per subtask, a node rejected for a goal is never
 //! chosen again for it, and a run is deterministic per seed.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 mod support;
 
 use std::sync::Arc;

@@ -3,6 +3,10 @@
 //! real exports). Needs the runtime library from `scripts/setup.sh` (CI runs it first);
 //! without it the tests fail with the setup command in the message.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

@@ -4,6 +4,10 @@
 //! request bodies are checked (images as data URLs, key subgraph and memory in the
 //! prompt, image budget).
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::PathBuf;

@@ -1,7 +1,12 @@
 //! Bad input into the mapping stage, fed by the simulator stage's frames: a frame with an
 //! impossible size, a frame whose checksum lies, undecodable messages and detections at
 //! NaN positions each get a typed `BadInput` error or are counted, and the good frames
-//! around them are integrated as if nothing happened. NaN and infinite depth are counted, never written.
+//! around them are integrated as if nothing happened. NaN and infinite depth are
+//! counted, never written.
+
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::MapBuilder;

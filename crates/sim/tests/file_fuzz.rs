@@ -1,6 +1,10 @@
 //! Bad scene and episode files: arbitrary text and mutated valid files give a typed
 //! error, never a panic; whatever is accepted is written back to the same value.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use cgfm_sim::episode::{EpisodeConfig, EpisodeSet, generate_episodes};
 use cgfm_sim::generate::{GeneratorConfig, generate_house};
 use cgfm_sim::scene::Scene;

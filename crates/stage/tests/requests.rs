@@ -5,6 +5,10 @@
 //! The stage process is this test binary, re-run with an environment variable that makes
 //! the ignored `stage_process` test run the `Tally` stage.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 

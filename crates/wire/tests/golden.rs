@@ -10,6 +10,10 @@
 //! `CGFM_BLESS=1 cargo test -p cgfm-wire --test golden` and check them in; existing files
 //! are never overwritten.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
