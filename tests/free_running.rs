@@ -1,8 +1,8 @@
-//! Free-running mode (issue #8): the simulator renders a frame every tick (its rate_hz is
-//! the camera rate) and applies the newest action; mapping, field, reasoning and planner
-//! work on the newest data without waiting for one another. A short episode runs to the
-//! end with every subtask scored, every stage reports end-to-end latencies, and no stage
-//! restarted.
+//! Free-running mode (docs/process-graph.md): the simulator renders a frame every tick (its
+//! rate_hz is the camera rate) and applies the newest action; mapping, field, reasoning and
+//! planner work on the newest data without waiting for one another. A short episode runs to
+//! the end with every subtask scored, every stage reports end-to-end latencies, and no
+//! stage restarted.
 
 use std::time::Duration;
 

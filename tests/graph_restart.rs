@@ -1,4 +1,5 @@
-//! The lock-step graph survives losing stages mid-episode (issue #8): during one episode
+//! The lock-step graph survives losing stages mid-episode (docs/process-graph.md): during
+//! one episode
 //! `ctl restart mapping`, then `ctl replace field -- <same binary>`, then kill -9 of
 //! `reasoning`. Mapping reloads graph, grid and delta sequence from its checkpoint
 //! (written every frame); field and reasoning rebuild their replicas from mapping's

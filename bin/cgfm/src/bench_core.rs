@@ -1,8 +1,7 @@
-//! `cgfm bench core [--json FILE]` (issue #3): times the core's per-cycle algorithms on
-//! the seeded synthetic 30 m × 30 m house at 5 cm with 200 object sources, each as the
-//! median of repeated runs on one core, next to a baseline measured in the same run
-//! (full field rebuild vs local update, binary-heap vs bucket-queue Dijkstra, Dijkstra
-//! vs A*).
+//! `cgfm bench core [--json FILE]`: times the core's per-cycle algorithms on the seeded
+//! synthetic 30 m × 30 m house at 5 cm with 200 object sources, each as the median of
+//! repeated runs on one core, next to a baseline measured in the same run (full field
+//! rebuild vs local update, binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*).
 
 use std::path::PathBuf;
 use std::time::Instant;

@@ -1,6 +1,6 @@
 //! `cgfm bench perception`: median ms per frame and frames/s of each configured ONNX model
 //! and of the whole chain, with the Rust preprocessing of the same frame as the in-run
-//! baseline (issue #6). The measurement lives in `cgfm_perception::bench`.
+//! baseline (docs/bench.md). The measurement lives in `cgfm_perception::bench`.
 
 use std::path::PathBuf;
 

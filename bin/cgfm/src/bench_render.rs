@@ -1,5 +1,5 @@
 //! `cgfm bench render`: renderer frames per second on a 150-object procedural house,
-//! against a brute-force baseline on the same poses, one thread (issue #4). The
+//! against a brute-force baseline on the same poses, one thread (docs/bench.md). The
 //! measurement lives in `cgfm_sim::bench`; this prints and writes it.
 
 use std::path::PathBuf;

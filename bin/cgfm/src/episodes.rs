@@ -1,4 +1,4 @@
-//! `cgfm episodes`: generate GOAT-style lifelong episodes (issue #4).
+//! `cgfm episodes`: generate GOAT-style lifelong episodes (docs/simulator.md).
 
 use std::path::{Path, PathBuf};
 

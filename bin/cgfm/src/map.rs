@@ -1,8 +1,8 @@
 //! `cgfm map inspect MAP.yaml [--robot X,Y] [--goal X,Y] [--png FILE] [--json FILE]`
-//! (issue #3): reads a ROS map_server map (YAML + PGM, or a PNG image), and reports its
-//! size, free / obstacle / unknown area, the frontiers, the area reachable from the robot
-//! and, with `--goal`, the A* path. The parsing is cgfm-core's `map_server`; this module
-//! only reads and writes files.
+//! (docs/core.md, map_server): reads a ROS map_server map (YAML + PGM, or a PNG image), and
+//! reports its size, free / obstacle / unknown area, the frontiers, the area reachable from
+//! the robot and, with `--goal`, the A* path. The parsing is cgfm-core's `map_server`; this
+//! module only reads and writes files.
 
 use std::io::BufReader;
 use std::path::{Path, PathBuf};

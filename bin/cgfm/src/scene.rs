@@ -1,4 +1,4 @@
-//! `cgfm scene`: generate, render, import and draw simulator scenes (issue #4).
+//! `cgfm scene`: generate, render, import and draw simulator scenes (docs/simulator.md).
 
 use std::path::{Path, PathBuf};
 

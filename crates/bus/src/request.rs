@@ -54,7 +54,8 @@ fn open_service(bus: &Bus, service: &str) -> Result<BytesService, BusError> {
         .service_builder(&name)
         .request_response::<[u8], [u8]>()
         // Overflow instead of the default RetryUntilDelivered: a dead peer's full buffer
-        // must never block the other side (see FACTS: the SIGKILLed-reader trap).
+        // must never block the other side (docs/bus.md, delivery modes: a SIGKILLed
+        // reader's resources stay until cleanup, and RetryUntilDelivered waits for them).
         .enable_safe_overflow_for_requests(true)
         .enable_safe_overflow_for_responses(true)
         // A request whose client gave up (dropped its pending response) is not served.

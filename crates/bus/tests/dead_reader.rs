@@ -1,6 +1,7 @@
-//! The lossless policy against a SIGKILLed reader process (FACTS' RetryUntilDelivered trap):
-//! the writer blocks at most `max_block_ms` per message for the dead reader, never
-//! indefinitely, and is back to full speed once the dead node's resources are removed.
+//! The lossless policy against a SIGKILLed reader process (iceoryx2's RetryUntilDelivered
+//! trap, docs/bus.md): the writer blocks at most `max_block_ms` per message for the dead
+//! reader, never indefinitely, and is back to full speed once the dead node's resources are
+//! removed.
 //!
 //! The reader is this test binary itself, re-run with an environment variable that makes
 //! the ignored `reader_process` test open a subscriber and wait to be killed.

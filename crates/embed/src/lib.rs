@@ -1,9 +1,9 @@
 //! Text embeddings for cgfm: the default feature extractor of the scene graph and of the
-//! goal (DESIGN §4). It runs all-MiniLM-L6-v2, converted to ONNX by
-//! `scripts/export_minilm_onnx.py`, through ONNX Runtime loaded at run time from the
-//! library of the PyPI `onnxruntime` wheel (`ort` with `load-dynamic`), tokenises with
-//! the model's own `tokenizer.json`, mean-pools the last hidden state over real tokens
-//! and L2-normalises, exactly as sentence-transformers does for this model.
+//! goal (docs/design.md, perception and embeddings). It runs all-MiniLM-L6-v2, converted to
+//! ONNX by `scripts/export_minilm_onnx.py`, through ONNX Runtime loaded at run time from
+//! the library of the PyPI `onnxruntime` wheel (`ort` with `load-dynamic`), tokenises with
+//! the model's own `tokenizer.json`, mean-pools the last hidden state over real tokens and
+//! L2-normalises, exactly as sentence-transformers does for this model.
 //!
 //! It must not download anything, guess at model files, or panic on a missing or broken
 //! installation: every such case is an [`EmbedError`] that names the setup command

@@ -1,10 +1,10 @@
-//! Perception for real cameras (paper §II-B1, DESIGN §4): open-vocabulary detection
-//! (YOLOv8 / YOLO-World), promptable masks (SAM / MobileSAM) and CLIP-family image–text
-//! features, all ONNX exports the user supplies, run through ONNX Runtime (`ort`, with
-//! the runtime library and environment that `cgfm-embed` loads). The chain turns one RGB-D
-//! frame into [`cgfm_core::detection::Detection`]s: boxes → masks → world-frame points
-//! (median / trimmed) → centroid, extent, crop and L2-normalised feature. It also
-//! re-detects an image goal in an observation image (§II-C3).
+//! Perception for real cameras (paper §II-B1; docs/design.md, perception and embeddings):
+//! open-vocabulary detection (YOLOv8 / YOLO-World), promptable masks (SAM / MobileSAM) and
+//! CLIP-family image–text features, all ONNX exports the user supplies, run through ONNX
+//! Runtime (`ort`, with the runtime library and environment that `cgfm-embed` loads). The
+//! chain turns one RGB-D frame into [`cgfm_core::detection::Detection`]s: boxes → masks →
+//! world-frame points (median / trimmed) → centroid, extent, crop and L2-normalised
+//! feature. It also re-detects an image goal in an observation image (§II-C3).
 //!
 //! Every adapter reads its tensors' names and shapes from the model and refuses one that
 //! does not fit, naming the tensor and the shape it expected. This crate must not

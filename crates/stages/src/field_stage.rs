@@ -1,4 +1,5 @@
-//! [`FieldStage`]: the semantic-frontier field of the current goal (DESIGN §2 `field`).
+//! [`FieldStage`]: the semantic-frontier field of the current goal (docs/design.md,
+//! `field`).
 //!
 //! In: `map/occupancy`, `graph/delta`, `task/goal`. Out: `field/frontiers`. Keeps a graph
 //! replica (resynchronised from mapping's snapshot on a gap or a mapping restart) and a

@@ -1,4 +1,4 @@
-//! [`MappingStage`]: occupancy grid and scene graph (DESIGN §2 `mapping`).
+//! [`MappingStage`]: occupancy grid and scene graph (docs/design.md, `mapping`).
 //!
 //! In: `sensor/rgbd`, `perception/detections`, `sensor/odometry`, `reason/verdict`,
 //! `task/goal`. Out: `map/occupancy`, `graph/delta`; serves `graph/snapshot`.

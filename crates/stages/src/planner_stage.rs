@@ -1,4 +1,4 @@
-//! [`PlannerStage`]: routes and primitive actions (DESIGN §2 `planner`).
+//! [`PlannerStage`]: routes and primitive actions (docs/design.md, `planner`).
 //!
 //! In: `map/occupancy`, `sensor/odometry`, `nav/destination`. Out: `nav/action`,
 //! `nav/status`. An `Act` order is passed on as the frame's action; a `Follow` order is

@@ -1,4 +1,5 @@
-//! [`ReasoningStage`]: decisions and verification (DESIGN §2 `reasoning`, paper §II-C).
+//! [`ReasoningStage`]: decisions and verification (docs/design.md, `reasoning`, paper
+//! §II-C).
 //!
 //! In: `graph/delta`, `map/occupancy`, `field/frontiers`, `task/goal`, `sensor/odometry`,
 //! `nav/status`. Out: `nav/destination`, `reason/verdict`. Per frame it runs the

@@ -1,6 +1,7 @@
 //! [`GraphReplica`]: a consumer's copy of mapping's scene graph, kept by applying every
 //! `graph/delta` batch in order and rebuilt from a snapshot (request-response to mapping)
-//! when a batch is missing, mapping restarted, or the node counts disagree (DESIGN §2).
+//! when a batch is missing, mapping restarted, or the node counts disagree
+//! (docs/design.md, restarts and snapshots).
 
 use std::time::Duration;
 

@@ -2,7 +2,7 @@
 //! frame (possibly empty batches are not sent); read by field and reasoning, which keep a
 //! replica by applying every delta in order. Lossless: a lost delta desynchronises the
 //! replica. A reader that (re)starts late rebuilds from a snapshot plus the deltas after
-//! its `seq` (DESIGN §2).
+//! its `seq` (docs/design.md, restarts and snapshots).
 
 use cgfm_core::detection::Detection;
 use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph};
@@ -52,7 +52,7 @@ impl Message for GraphDeltaBatch {
     const VERSION: u16 = 2;
 }
 
-/// The request-response service that serves [`GraphSnapshot`]s (DESIGN §2).
+/// The request-response service that serves [`GraphSnapshot`]s (docs/bus.md).
 pub const SNAPSHOT_SERVICE: &str = "graph/snapshot";
 
 /// Asks mapping for its whole graph.

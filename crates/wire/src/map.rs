@@ -33,7 +33,7 @@ const EXPLORED_BIT: u8 = 0b1000_0000;
 pub struct InvalidCell(pub u8);
 
 /// One cell as stored on the wire: state in bits 0–1 (0 unknown, 1 free, 2 obstacle),
-/// bit 7 = explored (observed free space, DESIGN §3); other bits must be zero.
+/// bit 7 = explored (observed free space, docs/core.md); other bits must be zero.
 pub fn encode_cell(state: CellState, explored: bool) -> u8 {
     let state_bits = match state {
         CellState::Unknown => 0,

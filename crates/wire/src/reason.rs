@@ -45,7 +45,7 @@ impl Message for Verdict {
     const VERSION: u16 = 2;
 }
 
-/// One line of the decision memory (DESIGN §3).
+/// One line of the decision memory (paper §II-C2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Decision {
     pub cycle: u64,

@@ -1,7 +1,7 @@
 //! The VLM reasoner inside real agent episodes on the simulator (needs the text embedder
-//! from `scripts/setup.sh`, like the agent's own tests): with the endpoint down the run is
-//! exactly the rule reasoner's run and every cycle is a counted fallback; with a server
-//! that fails some calls, every failed call is one counted fallback.
+//! from `scripts/setup.sh`, like the harness's other tests): with the endpoint down the
+//! run is exactly the rule reasoner's run and every cycle is a counted fallback; with a
+//! server that fails some calls, every failed call is one counted fallback.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.

@@ -1,0 +1,209 @@
+//! The crate layering of docs/architecture.md, checked against the manifests: every
+//! workspace crate depends only on the workspace crates its row allows, and nothing on
+//! the robot's side reaches the simulator, even through another crate.
+
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// What each crate may use (normal dependencies), as docs/architecture.md's table says.
+const ALLOWED: &[(&str, &[&str])] = &[
+    ("cgfm-core", &[]),
+    ("cgfm-embed", &[]),
+    ("cgfm-wire", &["cgfm-core"]),
+    ("cgfm-bus", &["cgfm-wire"]),
+    ("cgfm-stage", &["cgfm-bus", "cgfm-wire"]),
+    ("cgfm-launch", &["cgfm-bus", "cgfm-wire"]),
+    ("cgfm-perception", &["cgfm-core", "cgfm-embed"]),
+    ("cgfm-picture", &["cgfm-core"]),
+    ("cgfm-agent", &["cgfm-core", "cgfm-embed"]),
+    ("cgfm-reason", &["cgfm-core", "cgfm-agent"]),
+    (
+        "cgfm-stages",
+        &[
+            "cgfm-wire",
+            "cgfm-stage",
+            "cgfm-core",
+            "cgfm-agent",
+            "cgfm-embed",
+            "cgfm-perception",
+            "cgfm-picture",
+        ],
+    ),
+    ("cgfm-sim", &["cgfm-core", "cgfm-picture"]),
+    (
+        "cgfm-eval",
+        &[
+            "cgfm-core",
+            "cgfm-embed",
+            "cgfm-agent",
+            "cgfm-sim",
+            "cgfm-picture",
+        ],
+    ),
+    (
+        "cgfm-sim-stage",
+        &[
+            "cgfm-core",
+            "cgfm-wire",
+            "cgfm-stage",
+            "cgfm-stages",
+            "cgfm-agent",
+            "cgfm-eval",
+            "cgfm-sim",
+            "cgfm-picture",
+            "cgfm-embed",
+            "cgfm-perception",
+        ],
+    ),
+    (
+        "cgfm-graph-stages",
+        &[
+            "cgfm-agent",
+            "cgfm-embed",
+            "cgfm-reason",
+            "cgfm-stage",
+            "cgfm-stages",
+        ],
+    ),
+    (
+        "cgfm-perception-stage",
+        &[
+            "cgfm-perception",
+            "cgfm-stage",
+            "cgfm-stages",
+            "cgfm-sim-stage",
+        ],
+    ),
+    ("cgfm-frame-source", &["cgfm-stage"]),
+    ("cgfm-frame-sink", &["cgfm-stage"]),
+];
+
+/// Crates that may use anything (the CLI and the process tests).
+const ANYTHING: &[&str] = &["cgfm", "cgfm-system-tests"];
+
+/// The robot's side: neither they nor what they use may reach these, and their own
+/// tests may not either (`cargo tree -p cgfm-stages -i cgfm-sim` must find nothing).
+const ROBOT: &[&str] = &[
+    "cgfm-reason",
+    "cgfm-agent",
+    "cgfm-stages",
+    "cgfm-graph-stages",
+    "cgfm-core",
+    "cgfm-wire",
+    "cgfm-bus",
+    "cgfm-stage",
+    "cgfm-launch",
+    "cgfm-perception",
+    "cgfm-embed",
+    "cgfm-picture",
+];
+const SIMULATOR: &[&str] = &["cgfm-sim", "cgfm-eval", "cgfm-sim-stage"];
+
+struct Manifest {
+    normal: BTreeSet<String>,
+    dev: BTreeSet<String>,
+}
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the workspace")
+        .to_path_buf()
+}
+
+fn cgfm_keys(table: Option<&toml::Value>) -> BTreeSet<String> {
+    table
+        .and_then(toml::Value::as_table)
+        .map(|t| {
+            t.keys()
+                .filter(|k| k.starts_with("cgfm"))
+                .cloned()
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Every member's workspace dependencies, by package name.
+fn manifests() -> BTreeMap<String, Manifest> {
+    let root = workspace_root();
+    let mut paths = vec![root.join("tests/Cargo.toml")];
+    for folder in ["crates", "bin"] {
+        for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
+            let path = entry.expect("entry").path().join("Cargo.toml");
+            if path.is_file() {
+                paths.push(path);
+            }
+        }
+    }
+    paths
+        .into_iter()
+        .map(|path| {
+            let text = std::fs::read_to_string(&path).expect("manifest");
+            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
+            let name = value["package"]["name"]
+                .as_str()
+                .expect("package name")
+                .to_owned();
+            let manifest = Manifest {
+                normal: cgfm_keys(value.get("dependencies")),
+                dev: cgfm_keys(value.get("dev-dependencies")),
+            };
+            (name, manifest)
+        })
+        .collect()
+}
+
+#[test]
+fn every_crate_uses_only_what_its_layer_allows() {
+    let manifests = manifests();
+    let allowed: BTreeMap<&str, &[&str]> = ALLOWED.iter().copied().collect();
+    for (name, manifest) in &manifests {
+        if ANYTHING.contains(&name.as_str()) {
+            continue;
+        }
+        let Some(row) = allowed.get(name.as_str()) else {
+            panic!("{name} has no row in docs/architecture.md's table (and ALLOWED here)");
+        };
+        let extra: Vec<&String> = manifest
+            .normal
+            .iter()
+            .filter(|d| !row.contains(&d.as_str()))
+            .collect();
+        assert!(
+            extra.is_empty(),
+            "{name} depends on {extra:?}, which its layer does not allow"
+        );
+    }
+    for name in allowed.keys() {
+        assert!(manifests.contains_key(*name), "{name} is not a member");
+    }
+}
+
+#[test]
+fn nothing_on_the_robots_side_reaches_the_simulator() {
+    let manifests = manifests();
+    for &robot in ROBOT {
+        let own = &manifests[robot];
+        // What the crate and its tests use, and everything that uses in turn.
+        let mut reached: BTreeSet<String> = own.normal.union(&own.dev).cloned().collect();
+        let mut todo: Vec<String> = reached.iter().cloned().collect();
+        while let Some(next) = todo.pop() {
+            for dep in manifests
+                .get(&next)
+                .map(|m| &m.normal)
+                .into_iter()
+                .flatten()
+            {
+                if reached.insert(dep.clone()) {
+                    todo.push(dep.clone());
+                }
+            }
+        }
+        let bad: Vec<&&str> = SIMULATOR.iter().filter(|s| reached.contains(**s)).collect();
+        assert!(bad.is_empty(), "{robot} reaches {bad:?}");
+    }
+}
