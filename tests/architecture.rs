@@ -20,7 +20,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("cgfm-perception", &["cgfm-core", "cgfm-embed"]),
     ("cgfm-picture", &["cgfm-core"]),
     ("cgfm-agent", &["cgfm-core", "cgfm-embed"]),
-    ("cgfm-reason", &["cgfm-core", "cgfm-agent"]),
+    ("cgfm-reason", &["cgfm-core", "cgfm-agent", "cgfm-picture"]),
     (
         "cgfm-stages",
         &[

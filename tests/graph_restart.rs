@@ -64,7 +64,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         stages
             .iter()
             .find(|s| s.name == "planner")
-            .map_or(0, |s| s.metrics.messages_out)
+            .map_or(0, |s| s.metrics.counters.messages_out)
     };
     let mut gauge_max = 0.0f64;
     let mut check_gauge = |stages: &[StageStatus], when: &str| {

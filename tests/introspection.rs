@@ -33,16 +33,19 @@ fn status_and_topics_show_the_rates_of_a_running_graph() {
     );
     let m = &sink.metrics;
     assert!((30.0..=60.0).contains(&m.rate_hz), "sink input rate: {m:?}");
-    assert!(m.messages_in > 50, "{m:?}");
+    assert!(m.counters.messages_in > 50, "{m:?}");
     assert!(
         m.last_latency_ms.is_some_and(|l| (0.0..50.0).contains(&l)),
         "{m:?}"
     );
     // The source stamps CLOCK_MONOTONIC capture times: the age is known and small.
     assert!(m.last_frame_age_ms.is_some_and(|a| a < 100.0), "{m:?}");
-    assert_eq!(m.rejected_inputs, 0);
+    assert_eq!(m.counters.rejected_inputs, 0);
     let intact = m.gauge("frames_intact").expect("sink gauge");
-    assert!(intact > 50.0 && intact <= m.messages_in as f64, "{m:?}");
+    assert!(
+        intact > 50.0 && intact <= m.counters.messages_in as f64,
+        "{m:?}"
+    );
     assert_eq!(m.gauge("frames_corrupt"), Some(0.0));
 
     let table = launcher.ctl(&["status"]);

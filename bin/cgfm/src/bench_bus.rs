@@ -140,11 +140,7 @@ fn parse_size(text: &str) -> anyhow::Result<usize> {
 
 /// Nearest-rank percentile of sorted nanoseconds, in microseconds.
 fn percentile_us(sorted_ns: &[u64], p: f64) -> f64 {
-    if sorted_ns.is_empty() {
-        return f64::NAN;
-    }
-    let rank = ((p * sorted_ns.len() as f64).ceil() as usize).clamp(1, sorted_ns.len());
-    sorted_ns[rank - 1] as f64 / 1e3
+    cgfm_core::quantile::nearest_rank(sorted_ns, p).map_or(f64::NAN, |ns| ns as f64 / 1e3)
 }
 
 /// A subscriber process, killed if still running when dropped.

@@ -53,7 +53,7 @@ fn median_ms<S, T>(
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    cgfm_core::quantile::nearest_rank(&times, 0.5).unwrap_or(f64::NAN)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

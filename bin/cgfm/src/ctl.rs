@@ -124,10 +124,10 @@ fn print_table(domain: &str, stages: &[StageStatus]) {
             or_dash(stage.uptime_s.map(|u| format!("{u:.1}"))),
             or_dash(stage.ms_since_heartbeat.map(|m| m.to_string())),
             m.rate_hz,
-            m.messages_in,
-            m.messages_out,
+            m.counters.messages_in,
+            m.counters.messages_out,
             or_dash(m.last_latency_ms.map(|l| format!("{l:.2}"))),
-            m.rejected_inputs,
+            m.counters.rejected_inputs,
             stage.last_exit.as_deref().unwrap_or("-"),
         );
     }

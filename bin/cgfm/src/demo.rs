@@ -159,12 +159,12 @@ fn graph_status(domain: &str) -> Option<String> {
                     s.uptime_s.unwrap_or(0.0),
                     s.ms_since_heartbeat.map_or("-".into(), |m| m.to_string()),
                     s.metrics.rate_hz,
-                    s.metrics.messages_in,
-                    s.metrics.messages_out,
+                    s.metrics.counters.messages_in,
+                    s.metrics.counters.messages_out,
                     s.metrics
                         .last_latency_ms
                         .map_or("-".into(), |l| format!("{l:.2}")),
-                    s.metrics.rejected_inputs,
+                    s.metrics.counters.rejected_inputs,
                     gauges.join(", ")
                 ));
             }

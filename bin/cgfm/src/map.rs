@@ -353,18 +353,6 @@ fn draw_png(
     if let Some(r) = robot {
         disc(r, [255, 140, 0]);
     }
-    let file = std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
-    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), grid.width(), grid.height());
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder
-        .write_header()
-        .with_context(|| format!("writing {}", out.display()))?;
-    writer
-        .write_image_data(&rgb)
-        .with_context(|| format!("writing {}", out.display()))?;
-    writer
-        .finish()
-        .with_context(|| format!("writing {}", out.display()))?;
+    cgfm_picture::write_rgb_png(out, grid.width(), grid.height(), &rgb)?;
     Ok(())
 }

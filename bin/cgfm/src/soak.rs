@@ -367,11 +367,9 @@ fn print_summary(report: &SoakReport) {
 }
 
 /// A minimal line plot into a PNG: axes with ticks and numbers, one colour per series,
-/// a legend; text in a 3×5 pixel font scaled up.
+/// a legend; drawn on cgfm-picture's canvas, text in its 3×5 pixel font scaled up.
 pub(crate) mod plot {
     use std::path::Path;
-
-    use anyhow::Context;
 
     const WIDTH: usize = 960;
     const HEIGHT: usize = 540;
@@ -396,100 +394,31 @@ pub(crate) mod plot {
         pub series: Vec<(&'a str, &'a [(f64, f64)])>,
     }
 
-    struct Canvas {
-        rgb: Vec<u8>,
-    }
+    /// cgfm-picture's canvas with the plot's pen: lines two pixels thick, text at the
+    /// plot's scale.
+    struct Canvas(cgfm_picture::Canvas);
 
     impl Canvas {
-        fn set(&mut self, x: i64, y: i64, colour: [u8; 3]) {
-            if (0..WIDTH as i64).contains(&x) && (0..HEIGHT as i64).contains(&y) {
-                let i = (y as usize * WIDTH + x as usize) * 3;
-                self.rgb[i..i + 3].copy_from_slice(&colour);
-            }
+        fn new() -> Self {
+            Self(cgfm_picture::Canvas::new(
+                WIDTH as u32,
+                HEIGHT as u32,
+                [255, 255, 255],
+            ))
         }
 
         fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), colour: [u8; 3]) {
-            let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
-            for i in 0..=steps {
-                let t = i as f64 / steps as f64;
-                let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-                // Two pixels thick.
-                self.set(x.round() as i64, y.round() as i64, colour);
-                self.set(x.round() as i64, y.round() as i64 + 1, colour);
-            }
+            self.0.line([x0, y0], [x1, y1], colour);
+            self.0.line([x0, y0 + 1.0], [x1, y1 + 1.0], colour);
         }
 
         fn text(&mut self, x: usize, y: usize, text: &str, colour: [u8; 3]) {
-            for (k, c) in text.chars().enumerate() {
-                let glyph = glyph(c);
-                for (row, bits) in glyph.iter().enumerate() {
-                    for col in 0..3 {
-                        if bits & (0b100 >> col) != 0 {
-                            for dy in 0..SCALE {
-                                for dx in 0..SCALE {
-                                    self.set(
-                                        (x + (k * 4 + col) * SCALE + dx) as i64,
-                                        (y + row * SCALE + dy) as i64,
-                                        colour,
-                                    );
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            self.0.text(x as i64, y as i64, text, colour, SCALE as u32);
         }
     }
 
     fn text_width(text: &str) -> usize {
-        text.chars().count() * 4 * SCALE
-    }
-
-    /// 3×5 glyphs, one row per entry, bit 2 the left column. Unknown characters are blank.
-    fn glyph(c: char) -> [u8; 5] {
-        match c.to_ascii_uppercase() {
-            '0' => [7, 5, 5, 5, 7],
-            '1' => [2, 6, 2, 2, 7],
-            '2' => [7, 1, 7, 4, 7],
-            '3' => [7, 1, 7, 1, 7],
-            '4' => [5, 5, 7, 1, 1],
-            '5' => [7, 4, 7, 1, 7],
-            '6' => [7, 4, 7, 5, 7],
-            '7' => [7, 1, 1, 1, 1],
-            '8' => [7, 5, 7, 5, 7],
-            '9' => [7, 5, 7, 1, 7],
-            '.' => [0, 0, 0, 0, 2],
-            '-' => [0, 0, 7, 0, 0],
-            '_' => [0, 0, 0, 0, 7],
-            '/' => [1, 1, 2, 4, 4],
-            'A' => [2, 5, 7, 5, 5],
-            'B' => [6, 5, 6, 5, 6],
-            'C' => [7, 4, 4, 4, 7],
-            'D' => [6, 5, 5, 5, 6],
-            'E' => [7, 4, 6, 4, 7],
-            'F' => [7, 4, 6, 4, 4],
-            'G' => [7, 4, 5, 5, 7],
-            'H' => [5, 5, 7, 5, 5],
-            'I' => [7, 2, 2, 2, 7],
-            'J' => [1, 1, 1, 5, 7],
-            'K' => [5, 5, 6, 5, 5],
-            'L' => [4, 4, 4, 4, 7],
-            'M' => [5, 7, 7, 5, 5],
-            'N' => [6, 5, 5, 5, 5],
-            'O' => [7, 5, 5, 5, 7],
-            'P' => [7, 5, 7, 4, 4],
-            'Q' => [7, 5, 5, 7, 1],
-            'R' => [6, 5, 6, 5, 5],
-            'S' => [7, 4, 7, 1, 7],
-            'T' => [7, 2, 2, 2, 2],
-            'U' => [5, 5, 5, 5, 7],
-            'V' => [5, 5, 5, 5, 2],
-            'W' => [5, 5, 7, 7, 5],
-            'X' => [5, 5, 2, 5, 5],
-            'Y' => [5, 5, 2, 2, 2],
-            'Z' => [7, 1, 2, 4, 7],
-            _ => [0; 5],
-        }
+        cgfm_picture::text_width_px(text, SCALE as u32) as usize
     }
 
     /// A round tick step giving about `target` ticks over `span`.
@@ -514,9 +443,7 @@ pub(crate) mod plot {
 
     impl LinePlot<'_> {
         pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
-            let mut canvas = Canvas {
-                rgb: vec![255; WIDTH * HEIGHT * 3],
-            };
+            let mut canvas = Canvas::new();
             let points = self.series.iter().flat_map(|(_, s)| s.iter());
             let (mut x_max, mut y_max) = (0.0f64, 0.0f64);
             for &(x, y) in points {
@@ -592,18 +519,7 @@ pub(crate) mod plot {
                 );
                 canvas.text(legend_x + 28, legend_y, name, colour);
             }
-            let file = std::fs::File::create(path)
-                .with_context(|| format!("creating {}", path.display()))?;
-            let mut encoder =
-                png::Encoder::new(std::io::BufWriter::new(file), WIDTH as u32, HEIGHT as u32);
-            encoder.set_color(png::ColorType::Rgb);
-            encoder.set_depth(png::BitDepth::Eight);
-            let mut writer = encoder
-                .write_header()
-                .with_context(|| format!("writing {}", path.display()))?;
-            writer
-                .write_image_data(&canvas.rgb)
-                .with_context(|| format!("writing {}", path.display()))?;
+            cgfm_picture::write_png(path, &canvas.0)?;
             Ok(())
         }
     }

@@ -14,6 +14,7 @@ pub mod grid;
 pub mod map_server;
 pub mod mapping;
 pub mod planner;
+pub mod quantile;
 pub mod scoring;
 pub mod similarity;
 pub mod subgraph;

@@ -92,18 +92,10 @@ impl PairedDiff {
     }
 }
 
-/// The `q` quantile of sorted values, interpolating linearly between order statistics.
+/// The `q` quantile of sorted values, interpolating linearly between order statistics;
+/// NaN for no values.
 pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    match sorted.len() {
-        0 => f64::NAN,
-        1 => sorted[0],
-        len => {
-            let h = q.clamp(0.0, 1.0) * (len - 1) as f64;
-            let below = h.floor() as usize;
-            let above = (below + 1).min(len - 1);
-            sorted[below] + (h - below as f64) * (sorted[above] - sorted[below])
-        }
-    }
+    cgfm_core::quantile::linear(sorted, q).unwrap_or(f64::NAN)
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use std::os::unix::net::UnixStream;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use cgfm_wire::status::{ChannelActivity, Heartbeat};
+use cgfm_wire::status::{ChannelActivity, Heartbeat, StageCounters};
 use serde::{Deserialize, Serialize};
 
 /// Folder of a domain's launcher files.
@@ -44,12 +44,9 @@ pub enum Request {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct StageMetrics {
-    pub ticks: u64,
-    pub messages_in: u64,
-    pub messages_out: u64,
-    pub undelivered: u64,
-    pub rejected_inputs: u64,
-    pub requests_served: u64,
+    /// The heartbeat's totals, as top-level keys of the JSON.
+    #[serde(flatten)]
+    pub counters: StageCounters,
     /// Inputs handled per second over the last ≈ 2 s.
     pub rate_hz: f64,
     /// Duration of the stage's last `handle`, milliseconds.
@@ -64,12 +61,7 @@ pub struct StageMetrics {
 impl From<&Heartbeat> for StageMetrics {
     fn from(beat: &Heartbeat) -> Self {
         StageMetrics {
-            ticks: beat.ticks,
-            messages_in: beat.messages_in,
-            messages_out: beat.messages_out,
-            undelivered: beat.undelivered,
-            rejected_inputs: beat.rejected_inputs,
-            requests_served: beat.requests_served,
+            counters: beat.counters,
             rate_hz: beat.rate_hz,
             last_latency_ms: beat.last_latency_ms,
             last_frame_age_ms: beat.last_frame_age_ms,

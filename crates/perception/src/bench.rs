@@ -104,7 +104,7 @@ fn time<T>(
         ms.push(started.elapsed().as_secs_f64() * 1e3);
     }
     ms.sort_by(f64::total_cmp);
-    Ok(ms[ms.len() / 2])
+    Ok(cgfm_core::quantile::nearest_rank(&ms, 0.5).unwrap_or(f64::NAN))
 }
 
 fn row(

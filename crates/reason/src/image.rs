@@ -137,20 +137,12 @@ pub fn downscale(image: &RgbImage, max_side_px: u32) -> RgbImage {
 }
 
 /// PNG bytes of an image.
-pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, png::EncodingError> {
-    let mut out = Vec::new();
-    {
-        let mut encoder = png::Encoder::new(&mut out, image.width, image.height);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header()?;
-        writer.write_image_data(&image.rgb)?;
-    }
-    Ok(out)
+pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, cgfm_picture::PngError> {
+    cgfm_picture::encode_rgb_png(image.width, image.height, &image.rgb)
 }
 
 /// `data:image/png;base64,…` of an image, scaled to `max_side_px`.
-pub fn png_data_url(image: &RgbImage, max_side_px: u32) -> Result<String, png::EncodingError> {
+pub fn png_data_url(image: &RgbImage, max_side_px: u32) -> Result<String, cgfm_picture::PngError> {
     let png = encode_png(&downscale(image, max_side_px))?;
     Ok(format!(
         "data:image/png;base64,{}",

@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use cgfm_wire::Channel;
-use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat};
+use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
 
 /// Rates are messages per second over about this long.
 pub const RATE_WINDOW: Duration = Duration::from_secs(2);
@@ -45,13 +45,8 @@ impl RateWindow {
 /// Counters the runtime keeps for one stage process.
 #[derive(Debug, Default)]
 pub struct Counters {
-    pub ticks: u64,
-    pub messages_in: u64,
-    pub messages_out: u64,
-    pub undelivered: u64,
-    /// Inputs and requests the stage refused with `StageError::BadInput`.
-    pub rejected_inputs: u64,
-    pub requests_served: u64,
+    /// The totals every heartbeat reports (rejected inputs: `StageError::BadInput`).
+    pub totals: StageCounters,
     pub last_latency: Option<Duration>,
     pub last_frame_age: Option<Duration>,
     /// Per input channel, in `Stage::inputs` order.
@@ -71,7 +66,7 @@ impl Counters {
 
     /// `count` messages were handed to the stage from input `index`.
     pub fn received(&mut self, index: usize, count: u64) {
-        self.messages_in += count;
+        self.totals.messages_in += count;
         if let Some((_, n)) = self.inputs.get_mut(index) {
             *n += count;
         }
@@ -79,7 +74,7 @@ impl Counters {
 
     /// One message was published on `channel`.
     pub fn published(&mut self, channel: Channel) {
-        self.messages_out += 1;
+        self.totals.messages_out += 1;
         if let Some((_, n)) = self.outputs.iter_mut().find(|(c, _)| *c == channel) {
             *n += 1;
         }
@@ -154,13 +149,8 @@ impl HeartbeatBuilder {
             pid: self.pid,
             seq: self.seq,
             uptime_ms: now.duration_since(self.started).as_millis() as u64,
-            ticks: counters.ticks,
-            messages_in: counters.messages_in,
-            messages_out: counters.messages_out,
-            undelivered: counters.undelivered,
-            rejected_inputs: counters.rejected_inputs,
-            requests_served: counters.requests_served,
-            rate_hz: self.handled.rate_hz(now, counters.messages_in),
+            counters: counters.totals,
+            rate_hz: self.handled.rate_hz(now, counters.totals.messages_in),
             last_latency_ms: counters.last_latency.map(ms),
             last_frame_age_ms: counters.last_frame_age.map(ms),
             channels,
@@ -222,7 +212,14 @@ mod tests {
             counters.published(b);
         }
         let beat = builder.beat(&counters, vec![("graph_nodes", 7.0)], t0 + RATE_WINDOW);
-        assert_eq!((beat.messages_in, beat.messages_out, beat.seq), (20, 5, 2));
+        assert_eq!(
+            (
+                beat.counters.messages_in,
+                beat.counters.messages_out,
+                beat.seq
+            ),
+            (20, 5, 2)
+        );
         assert!((beat.rate_hz - 10.0).abs() < 1e-9);
         let summary: Vec<_> = beat
             .channels

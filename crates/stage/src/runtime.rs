@@ -143,7 +143,7 @@ impl Counters {
     ) -> Result<(), StageError> {
         match result {
             Err(StageError::BadInput { channel, reason }) => {
-                self.rejected_inputs += 1;
+                self.totals.rejected_inputs += 1;
                 tracing::warn!(stage, channel, "rejected input: {reason}");
                 Ok(())
             }
@@ -234,7 +234,7 @@ impl Outbox for BusOutbox {
             }
             // The lossless policy's report: count and log, keep running.
             Err(error @ BusError::Undelivered { .. }) => {
-                self.counters.undelivered += 1;
+                self.counters.totals.undelivered += 1;
                 tracing::warn!(stage = %self.stage, "{error}");
                 Ok(())
             }
@@ -309,7 +309,7 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
                 None => Ok(ControlFlow::Continue(())),
             },
             Wake::Timer(0) => {
-                outbox.counters.ticks += 1;
+                outbox.counters.totals.ticks += 1;
                 stage
                     .tick(started.elapsed(), &mut outbox)
                     .map(|()| ControlFlow::Continue(()))
@@ -430,7 +430,7 @@ fn on_requests<S: Stage>(
             }
         }
     })?;
-    counters.requests_served += served as u64;
+    counters.totals.requests_served += served as u64;
     failure?;
     Ok(ControlFlow::Continue(()))
 }

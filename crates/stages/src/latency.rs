@@ -36,8 +36,7 @@ impl LatencyWindow {
         }
         let mut sorted: Vec<f64> = self.samples_ms.iter().copied().collect();
         sorted.sort_by(f64::total_cmp);
-        let rank = ((q.clamp(0.0, 1.0) * sorted.len() as f64).ceil() as usize).max(1);
-        Some(sorted[rank.min(sorted.len()) - 1])
+        cgfm_core::quantile::nearest_rank(&sorted, q)
     }
 
     /// `e2e_p50_ms`, `e2e_p90_ms`, `e2e_p99_ms`, `e2e_max_ms`, `e2e_samples`.

@@ -177,7 +177,8 @@ impl PerceptionStage {
         let mut sorted: Vec<f64> = self.latencies_ms.iter().copied().collect();
         sorted.sort_by(f64::total_cmp);
         self.status.latency_ms_last = latency_ms;
-        self.status.latency_ms_p50 = sorted[sorted.len() / 2];
+        self.status.latency_ms_p50 =
+            cgfm_core::quantile::nearest_rank(&sorted, 0.5).unwrap_or(latency_ms);
         self.status.latency_ms_max = self.status.latency_ms_max.max(latency_ms);
     }
 

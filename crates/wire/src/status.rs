@@ -36,15 +36,10 @@ pub struct ChannelActivity {
     pub rate_hz: f64,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Heartbeat {
-    /// Stage name from the graph file.
-    pub stage: String,
-    pub pid: u32,
-    /// Increases by one per heartbeat of this process.
-    pub seq: u64,
-    /// Time since the process started, milliseconds.
-    pub uptime_ms: u64,
+/// What a stage process has counted since it started: the totals its heartbeats carry,
+/// its runtime keeps and `ctl status` shows (one set of counters for all three).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StageCounters {
     /// Ticks run so far.
     pub ticks: u64,
     /// Messages handed to the stage so far.
@@ -57,6 +52,20 @@ pub struct Heartbeat {
     pub rejected_inputs: u64,
     /// Requests answered on the stage's request-response services.
     pub requests_served: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// Stage name from the graph file.
+    pub stage: String,
+    pub pid: u32,
+    /// Increases by one per heartbeat of this process.
+    pub seq: u64,
+    /// Time since the process started, milliseconds.
+    pub uptime_ms: u64,
+    /// The totals so far. A nested struct encodes exactly as its fields in line, so the
+    /// bytes are those of the flat layout of version 2 (the golden test checks it).
+    pub counters: StageCounters,
     /// Inputs handled per second over the last rate window (≈ 2 s).
     pub rate_hz: f64,
     /// How long the stage's last `handle` took, milliseconds; `None` before the first.

@@ -31,7 +31,7 @@ use cgfm_wire::nav::{Action, NavAction, NavDestination, NavOrder, NavProgress, N
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
-use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat};
+use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
 use cgfm_wire::task::{Goal, GoalSpec};
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -288,12 +288,14 @@ fn heartbeat() -> Heartbeat {
         pid: 4242,
         seq: 17,
         uptime_ms: 8_500,
-        ticks: 170,
-        messages_in: 300,
-        messages_out: 120,
-        undelivered: 1,
-        rejected_inputs: 2,
-        requests_served: 3,
+        counters: StageCounters {
+            ticks: 170,
+            messages_in: 300,
+            messages_out: 120,
+            undelivered: 1,
+            rejected_inputs: 2,
+            requests_served: 3,
+        },
         rate_hz: 20.0,
         last_latency_ms: Some(12.5),
         last_frame_age_ms: None,
