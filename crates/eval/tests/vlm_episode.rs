@@ -9,8 +9,7 @@
 
 use std::collections::HashSet;
 use std::hash::{DefaultHasher, Hash, Hasher};
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpListener;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -20,11 +19,12 @@ use cgfm_agent::reasoner::RuleReasoner;
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::report::SubtaskOutcome;
 use cgfm_eval::runner::{RunConfig, run_episode, run_episode_with};
+use cgfm_reason::local_server::{LocalRequest, completion, read_request, respond};
 use cgfm_reason::{VlmConfig, VlmReasoner};
 use cgfm_sim::episode::{Episode, EpisodeConfig, generate_episodes};
 use cgfm_sim::generate::{GeneratorConfig, generate_house};
 use cgfm_sim::scene::Scene;
-use serde_json::{Value, json};
+use serde_json::Value;
 
 fn embedder() -> Arc<TextEmbedder> {
     let paths = ModelPaths::discover()
@@ -156,8 +156,8 @@ fn failing_server() -> (String, Arc<AtomicUsize>) {
     let state = Mutex::new((0u64, HashSet::<u64>::new(), HashSet::<u64>::new()));
     std::thread::spawn(move || {
         for stream in listener.incoming() {
-            let Ok(stream) = stream else { continue };
-            let Some((body, stream)) = read_request(stream) else {
+            let Ok(mut stream) = stream else { continue };
+            let Some(LocalRequest { body, .. }) = read_request(&stream) else {
                 continue;
             };
             let mut h = DefaultHasher::new();
@@ -176,7 +176,7 @@ fn failing_server() -> (String, Arc<AtomicUsize>) {
             };
             if fail {
                 counter.fetch_add(1, Ordering::SeqCst);
-                respond(stream, 500, "{\"error\":\"injected\"}".into());
+                respond(&mut stream, 500, "{\"error\":\"injected\"}");
                 continue;
             }
             let request: Value = serde_json::from_slice(&body).unwrap_or(Value::Null);
@@ -188,48 +188,10 @@ fn failing_server() -> (String, Arc<AtomicUsize>) {
             } else {
                 "Answer: None"
             };
-            let body = json!({"choices": [{"message": {"role": "assistant", "content": answer}}],
-                              "usage": {"prompt_tokens": 100, "completion_tokens": 3}})
-            .to_string();
-            respond(stream, 200, body);
+            respond(&mut stream, 200, &completion(answer, 100, 3));
         }
     });
     (url, injected)
-}
-
-fn read_request(stream: TcpStream) -> Option<(Vec<u8>, TcpStream)> {
-    let mut reader = BufReader::new(stream.try_clone().ok()?);
-    let mut line = String::new();
-    reader.read_line(&mut line).ok()?;
-    let mut length = 0usize;
-    loop {
-        line.clear();
-        if reader.read_line(&mut line).ok()? == 0 {
-            return None;
-        }
-        let l = line.trim_end();
-        if l.is_empty() {
-            break;
-        }
-        if let Some((k, v)) = l.split_once(':')
-            && k.eq_ignore_ascii_case("content-length")
-        {
-            length = v.trim().parse().ok()?;
-        }
-    }
-    let mut body = vec![0u8; length];
-    reader.read_exact(&mut body).ok()?;
-    Some((body, stream))
-}
-
-fn respond(mut stream: TcpStream, status: u16, body: String) {
-    let _ = stream.write_all(
-        format!(
-            "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-            body.len()
-        )
-        .as_bytes(),
-    );
 }
 
 #[test]

@@ -17,11 +17,12 @@
 
 use std::collections::HashSet;
 use std::hash::{DefaultHasher, Hash, Hasher};
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::io::Write;
+use std::net::TcpListener;
 use std::time::Duration;
 
-use serde_json::{Value, json};
+use cgfm_reason::local_server::{LocalRequest, completion, read_request, respond};
+use serde_json::Value;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Failure {
@@ -108,8 +109,8 @@ fn main() {
     let mut failing: HashSet<u64> = HashSet::new();
     let mut seen: HashSet<u64> = HashSet::new();
     for (n, stream) in listener.incoming().enumerate() {
-        let Ok(stream) = stream else { continue };
-        let Some((body, stream)) = read_request(stream) else {
+        let Ok(mut stream) = stream else { continue };
+        let Some(LocalRequest { body, .. }) = read_request(&stream) else {
             continue;
         };
         let mut hasher = DefaultHasher::new();
@@ -126,8 +127,12 @@ fn main() {
         if failing.contains(&key) {
             println!("request {n}: {kind} -> injected {:?}", options.failure);
             match options.failure {
-                Failure::Status500 => respond(stream, 500, "{\"error\":\"injected\"}".into()),
-                Failure::Garbage => respond(stream, 200, completion("I would rather not say.")),
+                Failure::Status500 => respond(&mut stream, 500, "{\"error\":\"injected\"}"),
+                Failure::Garbage => respond(
+                    &mut stream,
+                    200,
+                    &completion("I would rather not say.", 0, 0),
+                ),
                 Failure::Hang => {
                     std::thread::spawn(move || {
                         std::thread::sleep(Duration::from_millis(options.hang_ms));
@@ -138,54 +143,10 @@ fn main() {
             }
         } else {
             println!("request {n}: {kind} -> {answer}");
-            respond(stream, 200, completion(&answer));
+            respond(&mut stream, 200, &completion(&answer, 0, 0));
         }
         let _ = std::io::stdout().flush();
     }
-}
-
-fn read_request(stream: TcpStream) -> Option<(Vec<u8>, TcpStream)> {
-    let mut reader = BufReader::new(stream.try_clone().ok()?);
-    let mut content_length = 0usize;
-    let mut line = String::new();
-    reader.read_line(&mut line).ok()?;
-    loop {
-        line.clear();
-        if reader.read_line(&mut line).ok()? == 0 {
-            return None;
-        }
-        let l = line.trim_end();
-        if l.is_empty() {
-            break;
-        }
-        if let Some((name, value)) = l.split_once(':')
-            && name.eq_ignore_ascii_case("content-length")
-        {
-            content_length = value.trim().parse().ok()?;
-        }
-    }
-    let mut body = vec![0u8; content_length];
-    reader.read_exact(&mut body).ok()?;
-    Some((body, stream))
-}
-
-fn completion(content: &str) -> String {
-    json!({
-        "id": "scripted",
-        "object": "chat.completion",
-        "model": "scripted-vlm",
-        "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
-        "usage": {"prompt_tokens": 0, "completion_tokens": 0, "total_tokens": 0}
-    })
-    .to_string()
-}
-
-fn respond(mut stream: TcpStream, status: u16, body: String) {
-    let response = format!(
-        "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    let _ = stream.write_all(response.as_bytes());
 }
 
 /// The call kind and the scripted answer for a request.

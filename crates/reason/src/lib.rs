@@ -17,6 +17,7 @@ pub mod client;
 pub mod config;
 pub mod error;
 pub mod image;
+pub mod local_server;
 pub mod parse;
 pub mod prompt;
 pub mod reasoner;

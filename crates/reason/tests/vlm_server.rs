@@ -8,7 +8,6 @@
 // covers only the test functions themselves.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
-use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -26,9 +25,10 @@ use cgfm_core::detection::{Detection, ImageCrop, ObservationView};
 use cgfm_core::graph::{
     GraphDelta, NodeId, SceneEdge, SceneGraph, SceneNode, SpatialRelation, VerificationOutcome,
 };
+use cgfm_reason::local_server::{completion, read_request, respond};
 use cgfm_reason::{VlmConfig, VlmReasoner};
 use nalgebra::{Point3, Vector3};
-use serde_json::{Value, json};
+use serde_json::Value;
 
 // ---------------------------------------------------------------------------------
 // Scripted server
@@ -74,61 +74,27 @@ impl Server {
 }
 
 fn serve_one(mut stream: TcpStream, reply: Reply, recorded: &Mutex<Vec<Value>>) {
-    let mut reader = BufReader::new(stream.try_clone().expect("clone"));
-    let mut content_length = 0usize;
-    let mut request_line = String::new();
-    if reader.read_line(&mut request_line).is_err() {
+    let Some(request) = read_request(&stream) else {
         return;
-    }
-    assert!(
-        request_line.starts_with("POST /v1/chat/completions "),
-        "{request_line}"
-    );
-    loop {
-        let mut line = String::new();
-        if reader.read_line(&mut line).unwrap_or(0) == 0 {
-            return;
-        }
-        let line = line.trim_end();
-        if line.is_empty() {
-            break;
-        }
-        if let Some((name, value)) = line.split_once(':')
-            && name.eq_ignore_ascii_case("content-length")
-        {
-            content_length = value.trim().parse().unwrap_or(0);
-        }
-    }
-    let mut body = vec![0u8; content_length];
-    if reader.read_exact(&mut body).is_err() {
-        return;
-    }
-    let json: Value = serde_json::from_slice(&body).expect("request body is JSON");
-    let prompt_tokens = body.len() / 4;
-    recorded.lock().expect("record").push(json);
-    let (status, body) = match reply {
-        Reply::Content(content) => (
-            200,
-            json!({
-                "id": "chatcmpl-test",
-                "object": "chat.completion",
-                "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
-                "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": 7, "total_tokens": prompt_tokens + 7}
-            })
-            .to_string(),
-        ),
-        Reply::Status(status, text) => (status, text.to_owned()),
-        Reply::Hang(duration) => {
-            std::thread::sleep(duration);
-            return;
-        }
-        Reply::Close => return,
     };
-    let response = format!(
-        "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
+    assert!(
+        request
+            .request_line
+            .starts_with("POST /v1/chat/completions "),
+        "{}",
+        request.request_line
     );
-    let _ = stream.write_all(response.as_bytes());
+    let json: Value = serde_json::from_slice(&request.body).expect("request body is JSON");
+    let prompt_tokens = request.body.len() as u64 / 4;
+    recorded.lock().expect("record").push(json);
+    match reply {
+        Reply::Content(content) => {
+            respond(&mut stream, 200, &completion(content, prompt_tokens, 7))
+        }
+        Reply::Status(status, text) => respond(&mut stream, status, text),
+        Reply::Hang(duration) => std::thread::sleep(duration),
+        Reply::Close => {}
+    }
 }
 
 /// Every text part of the user message, joined.
