@@ -671,6 +671,44 @@ fn disc_offsets(r: u32) -> Vec<(i64, i64)> {
     out
 }
 
+/// Visits the 8-connected component of cell `start` (row-major index into a
+/// `width` × `height` grid) among the cells `inside` accepts, calling `visit` on each cell
+/// once, marking it in `seen` (which may hold earlier components' marks; `start` is
+/// visited even if `inside` would refuse it). Depth-first with an explicit stack, the
+/// neighbours pushed row by row, lowest row and column first: the visiting order is
+/// fixed, so sums accumulated in `visit` are reproducible bit for bit.
+pub fn flood_fill_8(
+    width: usize,
+    height: usize,
+    start: usize,
+    seen: &mut [bool],
+    mut inside: impl FnMut(usize) -> bool,
+    mut visit: impl FnMut(usize),
+) {
+    if start >= width * height || seen.len() < width * height {
+        return;
+    }
+    let mut stack = vec![start];
+    seen[start] = true;
+    while let Some(i) = stack.pop() {
+        visit(i);
+        let (c, r) = ((i % width) as i64, (i / width) as i64);
+        for dr in -1..=1 {
+            for dc in -1..=1 {
+                let (nc, nr) = (c + dc, r + dr);
+                if nc < 0 || nr < 0 || nc >= width as i64 || nr >= height as i64 {
+                    continue;
+                }
+                let j = nr as usize * width + nc as usize;
+                if !seen[j] && inside(j) {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -768,5 +806,33 @@ mod tests {
         };
         m.update_region(&g, changed);
         assert_eq!(m, g.traversable(0.25, UnknownCells::Blocked));
+    }
+
+    #[test]
+    fn flood_fill_8_follows_diagonals_in_a_fixed_order() {
+        // 4 × 3, row-major; `#` cells are inside:
+        //   row 2: . . # .
+        //   row 1: . # . .
+        //   row 0: # . . #
+        let inside = [
+            true, false, false, true, //
+            false, true, false, false, //
+            false, false, true, false,
+        ];
+        let mut seen = vec![false; 12];
+        let mut order = Vec::new();
+        flood_fill_8(4, 3, 0, &mut seen, |j| inside[j], |i| order.push(i));
+        assert_eq!(
+            order,
+            vec![0, 5, 10],
+            "diagonal neighbours join, cell 3 does not"
+        );
+        assert!(seen[5] && !seen[3]);
+        // Marks persist: a second fill from a visited cell's neighbour skips them.
+        let mut again = Vec::new();
+        flood_fill_8(4, 3, 3, &mut seen, |j| inside[j], |i| again.push(i));
+        assert_eq!(again, vec![3]);
+        let mut short = vec![false; 2];
+        flood_fill_8(4, 3, 0, &mut short, |_| true, |_| panic!("no visit"));
     }
 }
