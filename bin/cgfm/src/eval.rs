@@ -135,7 +135,7 @@ pub struct Args {
 
 /// Applies `--tune KEY=VALUE` settings to the agent's configuration.
 fn apply_tunables(
-    config: &mut cgfm_agent::runner::RunConfig,
+    config: &mut cgfm_eval::runner::RunConfig,
     tune: &[String],
 ) -> anyhow::Result<()> {
     for setting in tune {
