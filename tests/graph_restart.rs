@@ -1,4 +1,5 @@
-//! The lock-step graph survives losing stages mid-episode (issue #8): during one episode
+//! The lock-step graph survives losing stages mid-episode (docs/process-graph.md): during
+//! one episode
 //! `ctl restart mapping`, then `ctl replace field -- <same binary>`, then kill -9 of
 //! `reasoning`. Mapping reloads graph, grid and delta sequence from its checkpoint
 //! (written every frame); field and reasoning rebuild their replicas from mapping's
@@ -9,7 +10,8 @@
 use std::time::{Duration, Instant};
 
 use cgfm_launch::control::StageStatus;
-use cgfm_stages::{EpisodeResult, MappingCheckpoint};
+use cgfm_sim_stage::EpisodeResult;
+use cgfm_stages::MappingCheckpoint;
 use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 200;
@@ -34,7 +36,7 @@ fn episode_completes_through_restart_replace_and_kill() {
     };
     let mut graph = stage_toml(
         "sim",
-        &binary("cgfm-sim"),
+        &binary("cgfm-sim-stage"),
         &format!(
             r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
             result_path.display()
@@ -62,7 +64,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         stages
             .iter()
             .find(|s| s.name == "planner")
-            .map_or(0, |s| s.metrics.messages_out)
+            .map_or(0, |s| s.metrics.counters.messages_out)
     };
     let mut gauge_max = 0.0f64;
     let mut check_gauge = |stages: &[StageStatus], when: &str| {

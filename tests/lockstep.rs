@@ -3,14 +3,18 @@
 //! behind `cgfm eval` give identical per-subtask results for the same seed, on two
 //! episodes (seeds 1 and 2, two subtasks each, 80-action budget, to keep CI fast).
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::PathBuf;
 use std::process::Command;
 use std::sync::Arc;
 
 use cgfm_agent::Policy;
-use cgfm_agent::runner::run_episode;
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
-use cgfm_stages::{EpisodeResult, demo_episode};
+use cgfm_eval::runner::run_episode;
+use cgfm_sim_stage::{EpisodeResult, demo_episode};
 use cgfm_system_tests::{Scratch, binary, unique_domain};
 
 const SUBTASKS: usize = 2;

@@ -1,0 +1,555 @@
+//! [`SimStage`]: the simulator as the graph's robot — in lock-step (the next frame only
+//! after the action for the current one) or free-running (a frame every tick, the newest
+//! action applied) — for one episode or several back to back (a new building each, frame
+//! numbers continuing).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cgfm_agent::GoalSpec as AgentGoal;
+use cgfm_eval::report::SubtaskOutcome;
+use cgfm_eval::runner::{goal_for, modality_of};
+use cgfm_sim::episode::Episode;
+use cgfm_sim::metrics::score_subtask;
+use cgfm_sim::scene::Scene;
+use cgfm_sim::{Observation, SimConfig, Simulator, StepEvent};
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::nav::{ACTION, Action, NavAction};
+use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
+use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
+use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal};
+use cgfm_wire::{Channel, decode};
+use serde::{Deserialize, Serialize};
+
+use cgfm_stages::files::{append_line, write_atomic};
+
+use crate::SimStageError;
+
+/// How the simulator stage runs.
+#[derive(Clone, Debug)]
+pub struct SimStageConfig {
+    /// Publish the current goal and frame again if no action for it came this long
+    /// (stages that joined late, or a restarted planner, then still get them).
+    pub resend_after: Duration,
+    /// Where the episode's result is written when its last subtask ends (with several
+    /// episodes: the last one's; every episode is also appended to `episodes_path`).
+    pub result_path: Option<PathBuf>,
+    /// One JSON line per finished episode.
+    pub episodes_path: Option<PathBuf>,
+    /// Free-running: render a frame every tick (the camera rate) and apply the newest
+    /// action that arrived since the last one.
+    pub free_running: bool,
+}
+
+/// The next episode after `index` episodes ran: scene, episode and simulator settings,
+/// or `None` when the run is over.
+pub type NextEpisode =
+    Box<dyn FnMut(usize) -> Result<Option<(Scene, Episode, SimConfig)>, SimStageError> + Send>;
+
+impl Default for SimStageConfig {
+    fn default() -> Self {
+        Self {
+            resend_after: Duration::from_millis(1000),
+            result_path: None,
+            episodes_path: None,
+            free_running: false,
+        }
+    }
+}
+
+/// The scored episode, as the simulator stage writes it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub episode_id: String,
+    pub outcomes: Vec<SubtaskOutcome>,
+    /// Robot positions per subtask (for pictures), world frame, metres.
+    pub trajectories: Vec<Vec<[f64; 2]>>,
+    /// Goal viewpoints per subtask (ground truth, for pictures only).
+    pub viewpoints: Vec<Vec<[f64; 2]>>,
+}
+
+/// The simulator stage: `nav/action` in; `task/goal`, `perception/detections`,
+/// `sensor/odometry`, `sensor/rgbd` out.
+pub struct SimStage {
+    sim: Simulator,
+    scene: Scene,
+    episode: Episode,
+    config: SimStageConfig,
+    subtask: usize,
+    goal: Option<(Goal, String)>,
+    /// The frame waiting for its action.
+    pending: Option<Observation>,
+    last_sent: Duration,
+    now: Duration,
+    started: bool,
+    result: EpisodeResult,
+    finished: bool,
+    next_episode: Option<NextEpisode>,
+    episodes_done: usize,
+    /// Added to the simulator's frame numbers: frames count on across episodes.
+    frame_offset: u64,
+    /// Free-running: the newest action not applied yet, and the frame of the last one
+    /// applied.
+    latest_action: Option<NavAction>,
+    acted_frame: Option<u64>,
+}
+
+impl SimStage {
+    pub fn new(
+        scene: Scene,
+        episode: Episode,
+        sim_config: SimConfig,
+        config: SimStageConfig,
+    ) -> Result<Self, SimStageError> {
+        let camera = sim_config.camera;
+        if camera.width > MAX_WIDTH || camera.height > MAX_HEIGHT {
+            return Err(SimStageError::Episode(format!(
+                "camera {}x{} exceeds the frame layout's {MAX_WIDTH}x{MAX_HEIGHT}",
+                camera.width, camera.height
+            )));
+        }
+        let mut sim = Simulator::new(scene.clone(), sim_config)?;
+        sim.start_episode(episode.clone())?;
+        let result = EpisodeResult {
+            episode_id: episode.episode_id.clone(),
+            outcomes: Vec::new(),
+            trajectories: vec![vec![[sim.pose().x_m, sim.pose().y_m]]],
+            viewpoints: vec![episode.viewpoints_m(0)],
+        };
+        Ok(Self {
+            sim,
+            scene,
+            episode,
+            config,
+            subtask: 0,
+            goal: None,
+            pending: None,
+            last_sent: Duration::ZERO,
+            now: Duration::ZERO,
+            started: false,
+            result,
+            finished: false,
+            next_episode: None,
+            episodes_done: 0,
+            frame_offset: 0,
+            latest_action: None,
+            acted_frame: None,
+        })
+    }
+
+    /// Runs further episodes after this one, as `next` provides them.
+    pub fn with_next_episodes(mut self, next: NextEpisode) -> Self {
+        self.next_episode = Some(next);
+        self
+    }
+
+    /// The simulator's observation with frame numbers continuing across episodes.
+    fn observe(&mut self) -> Observation {
+        let mut obs = self.sim.observe();
+        obs.frame_seq += self.frame_offset;
+        obs
+    }
+
+    /// Writes the finished episode and starts the next one, if any; false when the run
+    /// is over.
+    fn next_episode(&mut self) -> Result<bool, StageError> {
+        self.episodes_done += 1;
+        if let Some(path) = &self.config.episodes_path {
+            let line = serde_json::to_string(&self.result).map_err(|e| StageError::Failed {
+                stage: "sim".to_owned(),
+                reason: format!("encoding the result: {e}"),
+            })?;
+            append_line(path, &line).map_err(SimStageError::from)?;
+        }
+        let Some(next) = self.next_episode.as_mut() else {
+            return Ok(false);
+        };
+        let Some((scene, episode, sim_config)) = next(self.episodes_done)? else {
+            return Ok(false);
+        };
+        let last_frame = self.observe().frame_seq;
+        let mut sim = Simulator::new(scene.clone(), sim_config).map_err(SimStageError::from)?;
+        sim.start_episode(episode.clone())
+            .map_err(SimStageError::from)?;
+        tracing::info!(episode = %episode.episode_id, "next episode");
+        self.result = EpisodeResult {
+            episode_id: episode.episode_id.clone(),
+            outcomes: Vec::new(),
+            trajectories: vec![vec![[sim.pose().x_m, sim.pose().y_m]]],
+            viewpoints: vec![episode.viewpoints_m(0)],
+        };
+        self.sim = sim;
+        self.scene = scene;
+        self.episode = episode;
+        self.subtask = 0;
+        self.frame_offset = last_frame + 1;
+        self.goal = Some(self.make_goal()?);
+        Ok(true)
+    }
+
+    /// Whether the last subtask has ended.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    pub fn result(&self) -> &EpisodeResult {
+        &self.result
+    }
+
+    /// The goal of the current subtask in both forms (wire message, summary).
+    fn make_goal(&self) -> Result<(Goal, String), SimStageError> {
+        let sim_goal = self.sim.goal().ok_or(SimStageError::NoGoal {
+            subtask: self.subtask,
+        })?;
+        let goal = goal_for(
+            &self.scene,
+            &self.episode,
+            self.subtask,
+            self.sim.config(),
+            &sim_goal,
+        )
+        .ok_or(SimStageError::NoGoal {
+            subtask: self.subtask,
+        })?;
+        let summary = goal.summary();
+        let spec = match goal {
+            AgentGoal::Category { category } => WireGoal::Category(category),
+            AgentGoal::Language { description } => WireGoal::Language(description),
+            AgentGoal::Image {
+                detections,
+                width_px,
+                height_px,
+            } => WireGoal::ImageDetections {
+                detections,
+                width_px,
+                height_px,
+            },
+        };
+        Ok((
+            Goal {
+                episode_id: self.episode.episode_id.clone(),
+                subtask_index: self.subtask as u32,
+                spec,
+            },
+            summary,
+        ))
+    }
+
+    /// Publishes the current goal and the frame waiting for its action.
+    fn send(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.last_sent = self.now;
+        if let Some((goal, _)) = &self.goal {
+            out.message(goal)?;
+        }
+        let Some(obs) = &self.pending else {
+            return Ok(());
+        };
+        let stamp_ns = cgfm_stage::monotonic_now_ns();
+        out.message(&DetectionBatch {
+            frame_seq: obs.frame_seq,
+            stamp_ns,
+            detections: obs.detections.clone(),
+        })?;
+        out.message(&Odometry {
+            frame_seq: obs.frame_seq,
+            subtask_index: self.subtask as u32,
+            x_m: obs.pose.x_m,
+            y_m: obs.pose.y_m,
+            yaw_rad: obs.pose.yaw_rad,
+        })?;
+        out.frame(&mut |frame| {
+            let h = &mut frame.header;
+            h.seq = obs.frame_seq;
+            // The clock every stage measures end-to-end latency against; no stage's
+            // decisions read it, so lock-step results stay reproducible.
+            h.stamp_ns = stamp_ns;
+            h.set_t_world_camera(&obs.t_world_camera);
+            h.set_pinhole_intrinsics(&obs.intrinsics);
+            // The size of the pixels copied below, whatever the intrinsics say.
+            h.width = obs.image.width;
+            h.height = obs.image.height;
+            frame.rgb_used_mut().copy_from_slice(&obs.image.rgb);
+            frame.depth_used_m_mut().copy_from_slice(&obs.image.depth_m);
+            frame.seal();
+        })
+    }
+
+    fn on_action(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if self.config.free_running {
+            // Applied at the next tick; only the newest counts.
+            if self
+                .latest_action
+                .is_none_or(|a| action.frame_seq >= a.frame_seq)
+            {
+                self.latest_action = Some(*action);
+            }
+            return Ok(());
+        }
+        match &self.pending {
+            Some(obs) if obs.frame_seq == action.frame_seq => {}
+            // A repeated action for a frame already acted on.
+            _ => return Ok(()),
+        }
+        self.pending = None;
+        self.apply(action, out)
+    }
+
+    fn apply(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let sim_action = match action.action {
+            Action::MoveForward => cgfm_sim::body::Action::MoveForward,
+            Action::TurnLeft => cgfm_sim::body::Action::TurnLeft,
+            Action::TurnRight => cgfm_sim::body::Action::TurnRight,
+            Action::Stop => cgfm_sim::body::Action::Stop,
+        };
+        let event = self.sim.act(sim_action).map_err(SimStageError::from)?;
+        let pose = self.sim.pose();
+        if let Some(t) = self.result.trajectories.last_mut() {
+            t.push([pose.x_m, pose.y_m]);
+        }
+        if let StepEvent::SubtaskEnded { record, next_goal } = event {
+            let score = score_subtask(&record);
+            let goal = self
+                .goal
+                .as_ref()
+                .map(|(_, s)| s.clone())
+                .unwrap_or_default();
+            self.result.outcomes.push(SubtaskOutcome {
+                episode_id: self.episode.episode_id.clone(),
+                subtask_index: record.subtask_index,
+                modality: modality_of(record.modality),
+                goal,
+                success: score.success,
+                spl: score.spl,
+                actions: record.steps,
+                path_m: record.path_length_m,
+                shortest_m: record.shortest_path_m,
+                end_reason: if record.called_stop {
+                    "stopped".to_owned()
+                } else {
+                    "step budget exhausted".to_owned()
+                },
+                // Explore / retrieve needs the agent's graph, which lives in another
+                // process.
+                kind: None,
+            });
+            tracing::info!(
+                subtask = record.subtask_index,
+                success = score.success,
+                spl = score.spl,
+                steps = record.steps,
+                "subtask ended"
+            );
+            if next_goal.is_none() {
+                tracing::info!(episode = %self.result.episode_id, "episode finished");
+                let finished_result = self.result.clone();
+                if !self.next_episode()? {
+                    self.finished = true;
+                    self.goal = None;
+                    if let Some(path) = &self.config.result_path {
+                        let text = serde_json::to_string_pretty(&finished_result).map_err(|e| {
+                            StageError::Failed {
+                                stage: "sim".to_owned(),
+                                reason: format!("encoding the result: {e}"),
+                            }
+                        })?;
+                        write_atomic(path, &text).map_err(SimStageError::from)?;
+                    }
+                    return Ok(());
+                }
+            } else {
+                self.subtask += 1;
+                self.goal = Some(self.make_goal()?);
+                self.result.trajectories.push(vec![[pose.x_m, pose.y_m]]);
+                self.result
+                    .viewpoints
+                    .push(self.episode.viewpoints_m(self.subtask));
+            }
+        }
+        if self.config.free_running {
+            // The next frame comes with the next tick.
+            return Ok(());
+        }
+        self.pending = Some(self.observe());
+        self.send(out)
+    }
+}
+
+impl Stage for SimStage {
+    fn inputs(&self) -> Vec<Channel> {
+        vec![ACTION]
+    }
+
+    fn outputs(&self) -> Vec<Channel> {
+        vec![GOAL, DETECTIONS, ODOMETRY, RGBD]
+    }
+
+    fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let Input::Message { channel, bytes } = input else {
+            return Ok(());
+        };
+        if channel != ACTION || self.finished {
+            return Ok(());
+        }
+        match decode::<NavAction>(bytes) {
+            Ok(action) => self.on_action(&action, out),
+            Err(error) => {
+                tracing::warn!("dropping an undecodable nav/action: {error}");
+                Ok(())
+            }
+        }
+    }
+
+    fn tick(&mut self, now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.now = now;
+        if self.finished {
+            return Ok(());
+        }
+        if !self.started {
+            // Same order as the in-process runner: goal first, then the first frame.
+            self.started = true;
+            self.goal = Some(self.make_goal()?);
+            self.pending = Some(self.observe());
+            return self.send(out);
+        }
+        if self.config.free_running {
+            // The camera's rate: a frame every tick, after the newest action.
+            if let Some(action) = self.latest_action.take()
+                && self.acted_frame.is_none_or(|f| action.frame_seq > f)
+            {
+                self.acted_frame = Some(action.frame_seq);
+                self.apply(&action, out)?;
+                if self.finished {
+                    return Ok(());
+                }
+            }
+            self.pending = Some(self.observe());
+            return self.send(out);
+        }
+        if now.saturating_sub(self.last_sent) >= self.config.resend_after {
+            self.send(out)?;
+        }
+        Ok(())
+    }
+
+    fn peer_restarted(&mut self, _peer: &str, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if self.started && !self.finished {
+            self.send(out)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgfm_wire::map::OccupancyGrid;
+    use cgfm_wire::sensor::RgbdFrame;
+
+    /// Records what was published (frames are counted, not written: no 2 MiB buffer).
+    #[derive(Default)]
+    struct Recorder {
+        frames: usize,
+        messages: Vec<(Channel, Vec<u8>)>,
+    }
+
+    impl Outbox for Recorder {
+        fn frame(&mut self, _write: &mut dyn FnMut(&mut RgbdFrame)) -> Result<(), StageError> {
+            self.frames += 1;
+            Ok(())
+        }
+        fn grid(&mut self, _write: &mut dyn FnMut(&mut OccupancyGrid)) -> Result<(), StageError> {
+            Ok(())
+        }
+        fn bytes(&mut self, channel: Channel, bytes: &[u8]) -> Result<(), StageError> {
+            self.messages.push((channel, bytes.to_vec()));
+            Ok(())
+        }
+    }
+
+    impl Recorder {
+        fn odometry(&self) -> Vec<Odometry> {
+            self.messages
+                .iter()
+                .filter(|(c, _)| *c == ODOMETRY)
+                .map(|(_, b)| decode::<Odometry>(b).expect("odometry decodes"))
+                .collect()
+        }
+    }
+
+    fn action_bytes(frame_seq: u64, action: Action) -> Vec<u8> {
+        cgfm_wire::encode(&NavAction {
+            seq: frame_seq + 1,
+            frame_seq,
+            action,
+        })
+        .expect("encode")
+    }
+
+    #[test]
+    fn steps_only_on_the_action_for_the_waiting_frame_and_resends_when_stalled() {
+        let demo = crate::demo_episode(1, (1, 1), 5).expect("episode");
+        let mut stage = SimStage::new(
+            demo.scene,
+            demo.episode,
+            demo.run.sim,
+            SimStageConfig::default(),
+        )
+        .expect("stage");
+        let mut out = Recorder::default();
+        stage.tick(Duration::ZERO, &mut out).expect("tick");
+        assert_eq!(out.frames, 1);
+        let channels: Vec<&str> = out.messages.iter().map(|(c, _)| c.name).collect();
+        assert_eq!(
+            channels,
+            vec!["task/goal", "perception/detections", "sensor/odometry"]
+        );
+        let first = out.odometry()[0];
+
+        // An action for another frame, and garbage, change nothing.
+        for bytes in [
+            action_bytes(first.frame_seq + 7, Action::TurnLeft),
+            vec![1, 2, 3],
+        ] {
+            stage
+                .handle(
+                    Input::Message {
+                        channel: ACTION,
+                        bytes: &bytes,
+                    },
+                    &mut out,
+                )
+                .expect("handled");
+        }
+        assert_eq!(out.frames, 1);
+
+        let turn = action_bytes(first.frame_seq, Action::TurnLeft);
+        for _ in 0..2 {
+            stage
+                .handle(
+                    Input::Message {
+                        channel: ACTION,
+                        bytes: &turn,
+                    },
+                    &mut out,
+                )
+                .expect("handled");
+        }
+        assert_eq!(out.frames, 2, "a repeated action is applied once");
+        let second = out.odometry()[1];
+        assert_eq!(second.frame_seq, first.frame_seq + 1);
+        assert!(
+            (second.yaw_rad - first.yaw_rad).abs() > 0.1,
+            "the turn was applied"
+        );
+
+        stage
+            .tick(Duration::from_millis(500), &mut out)
+            .expect("tick");
+        assert_eq!(out.frames, 2);
+        stage
+            .tick(Duration::from_millis(1600), &mut out)
+            .expect("tick");
+        assert_eq!(out.frames, 3, "stalled: the waiting frame is sent again");
+        assert_eq!(out.odometry()[2], second);
+    }
+}
