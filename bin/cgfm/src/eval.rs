@@ -1,5 +1,5 @@
 //! `cgfm eval`: runs GOAT-style lifelong episodes in-process on the embedded simulator
-//! with one or all policies and prints SR / SPL like the paper's Table I (issue #5).
+//! with one or all policies and prints SR / SPL like the paper's Table I (docs/agent.md).
 //! Deterministic per seed: episodes, detector noise and the agent depend only on it (the
 //! worker threads change the order of work, never its results). With several seeds
 //! (`--seeds 1-5`) each seed's run is exactly the one `--seed S` makes; the summary adds

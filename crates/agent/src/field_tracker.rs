@@ -1,4 +1,4 @@
-//! [`FieldTracker`]: the field stage's logic (DESIGN §2 `field`), transport-free.
+//! [`FieldTracker`]: the field stage's logic (docs/design.md, `field`), transport-free.
 //!
 //! It keeps the semantic-frontier field S(x | q) of the current goal consistent with the
 //! graph and the grid: each frame it takes the field sources (nodes with their relevance)

@@ -1,4 +1,4 @@
-//! Goals and their features (paper §II-A, issue #5 item 1): what the agent is asked to
+//! Goals and their features (paper §II-A; docs/agent.md): what the agent is asked to
 //! find, the text it embeds for it, and the background baseline b(q) subtracted from
 //! relevance. Image goals are seen through the same detector as the agent's frames: the
 //! goal feature is built from the central object of the goal image plus its context.
@@ -101,7 +101,7 @@ pub const GENERIC_INDOOR_WORDS: [&str; 10] = [
 /// A generic vocabulary of indoor object categories (the kind an open-vocabulary
 /// detector is prompted with; not the simulator's list). b(q) is a high quantile of the
 /// goal's similarity to these words: only objects closer to the goal than nearly all
-/// indoor categories are relevant (DESIGN §3, b(q) as a percentile over a vocabulary).
+/// indoor categories are relevant (docs/design.md: b(q) as a quantile over a vocabulary).
 pub const INDOOR_OBJECT_WORDS: [&str; 50] = [
     "chair",
     "sofa",

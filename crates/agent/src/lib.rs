@@ -19,9 +19,6 @@ pub mod goal;
 pub mod mapping;
 pub mod memory;
 pub mod nav;
-// Temporary: clippy's collapsible_if fires in the navigator (the nested `if` of the
-// fact-matching score); the navigator's owner collapses it, then this goes.
-#[allow(clippy::collapsible_if)]
 pub mod navigator;
 pub mod planner;
 pub mod policy;

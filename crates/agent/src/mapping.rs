@@ -1,4 +1,4 @@
-//! [`MapBuilder`]: the mapping stage's logic (DESIGN §2 `mapping`), transport-free.
+//! [`MapBuilder`]: the mapping stage's logic (docs/design.md, `mapping`), transport-free.
 //!
 //! Per frame it folds the depth image into the occupancy grid, embeds the frame's
 //! detections and associates them with the scene graph; before that it records the

@@ -717,30 +717,29 @@ impl Navigator {
         modality: Modality,
         query: &[f32],
     ) -> Result<f32, EmbedError> {
-        if let (Some(weights), Some(facts)) = (&self.config.facts, self.goal_facts()) {
-            if modality == Modality::Language
-                || (modality == Modality::Image && weights.for_image_goals)
-            {
-                let node_facts = NodeFacts::of(graph, node, category, attributes);
-                let mut failure = None;
-                let mut similar = |a: &str, b: &str| {
-                    if a == b {
-                        return 1.0;
+        if let (Some(weights), Some(facts)) = (&self.config.facts, self.goal_facts())
+            && (modality == Modality::Language
+                || (modality == Modality::Image && weights.for_image_goals))
+        {
+            let node_facts = NodeFacts::of(graph, node, category, attributes);
+            let mut failure = None;
+            let mut similar = |a: &str, b: &str| {
+                if a == b {
+                    return 1.0;
+                }
+                match (self.embedder.embed(a), self.embedder.embed(b)) {
+                    (Ok(x), Ok(y)) => cosine_similarity(&x, &y),
+                    (Err(e), _) | (_, Err(e)) => {
+                        failure = Some(e);
+                        0.0
                     }
-                    match (self.embedder.embed(a), self.embedder.embed(b)) {
-                        (Ok(x), Ok(y)) => cosine_similarity(&x, &y),
-                        (Err(e), _) | (_, Err(e)) => {
-                            failure = Some(e);
-                            0.0
-                        }
-                    }
-                };
-                let score = fact_match(&facts, &node_facts, weights, &mut similar);
-                return match failure {
-                    Some(e) => Err(e),
-                    None => Ok(score),
-                };
-            }
+                }
+            };
+            let score = fact_match(&facts, &node_facts, weights, &mut similar);
+            return match failure {
+                Some(e) => Err(e),
+                None => Ok(score),
+            };
         }
         let feature = match modality {
             Modality::Category => self.embedder.embed(category)?,

@@ -1,4 +1,4 @@
-//! [`RoutePlanner`]: the planner stage's logic (DESIGN §2 `planner`), transport-free.
+//! [`RoutePlanner`]: the planner stage's logic (docs/design.md, `planner`), transport-free.
 //!
 //! Reasoning names a destination (a world point with a route id); the planner keeps one
 //! path follower for it — A* on the traversable mask, line-of-sight shortcuts, replanning

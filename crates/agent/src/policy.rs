@@ -1,4 +1,4 @@
-//! The three policies of the evaluation (issue #5 item 2). All share perception, the
+//! The three policies of the evaluation (docs/agent.md, Policies). All share perception, the
 //! scene graph, object retrieval by relevance and verification; they differ in how they
 //! explore when the reasoner says Explore.
 

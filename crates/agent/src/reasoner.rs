@@ -1,7 +1,7 @@
 //! The decision maker behind a trait (paper §II-C2, §II-C4): given the goal, the
 //! candidate nodes with their relevance and the decision memory, choose Object i or
 //! Explore; after arriving at a candidate, verify it. [`RuleReasoner`] is the built-in,
-//! network-free reasoner (DESIGN §3 (b)); a VLM reasoner implements the same trait later
+//! network-free reasoner (docs/design.md, `reasoning`); a VLM reasoner implements the same trait later
 //! and falls back to the rule reasoner when it fails.
 
 use cgfm_core::detection::Detection;

@@ -19,7 +19,7 @@
 //!
 //! The background baseline b(q) is an input: embeddings are computed outside the core,
 //! so the caller supplies b(q), e.g. the mean similarity of the goal embedding to a fixed
-//! list of generic indoor words (DESIGN §3).
+//! list of generic indoor words (docs/design.md, §II-B2).
 
 use std::collections::BTreeMap;
 
@@ -30,7 +30,7 @@ use crate::graph::{GoalId, NodeId, SceneGraph, SceneNode};
 use crate::grid::{CellIndex, CellRect, CellState, OccupancyGrid};
 use crate::similarity::cosine_similarity;
 
-/// Field parameters (DESIGN §3 defaults: λ = 1.5 m, R = 4 m, K_s = 3).
+/// Field parameters (defaults in docs/design.md, §II-B2: λ = 1.5 m, R = 4 m, K_s = 3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FieldConfig {

@@ -21,7 +21,7 @@ use crate::camera::PinholeIntrinsics;
 use crate::error::GridError;
 use crate::grid::{CellIndex, CellRect, CellState, GridGrowth, OccupancyGrid};
 
-/// Depth integration parameters (DESIGN §3 defaults).
+/// Depth integration parameters (defaults in docs/design.md, `mapping`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DepthMapConfig {
