@@ -10,6 +10,7 @@ use cgfm_core::scoring::ScoringConfig;
 
 use crate::approach::StopCellConfig;
 use crate::facts::FactWeights;
+use crate::prune::PruneConfig;
 
 /// Everything tunable in the loop.
 #[derive(Clone, Debug, PartialEq)]
@@ -72,6 +73,9 @@ pub struct AgentConfig {
     /// Language and image goals match nodes by structured facts (category, attributes,
     /// support, neighbours); `None`: by the text embedding of the node in context.
     pub facts: Option<FactWeights>,
+    /// Nodes in plain view and not detected count misses; enough misses remove them
+    /// (false positives, starved duplicates; `crate::prune`). `None`: nodes stay.
+    pub prune: Option<PruneConfig>,
 }
 
 impl Default for AgentConfig {
@@ -128,6 +132,7 @@ impl Default for AgentConfig {
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
             facts: Some(FactWeights::default()),
+            prune: None,
         }
     }
 }
@@ -136,6 +141,20 @@ impl AgentConfig {
     /// The tunables [`AgentConfig::set`] accepts, with what each takes.
     pub const TUNABLES: &'static [(&'static str, &'static str)] = &[
         ("stop", "on|off: stop cells by visibility"),
+        (
+            "prune",
+            "on|off: nodes in view and not detected are removed after enough misses",
+        ),
+        ("prune-min-misses", "misses before a node can go"),
+        (
+            "part-merge",
+            "on|off: nodes of one label whose boxes overlap merge into one",
+        ),
+        ("prune-ratio", "…and more misses than this per observation"),
+        (
+            "prune-min-px",
+            "a node in view covers at least this many pixels",
+        ),
         (
             "facts",
             "on|off: structured fact matching for language and image goals",
@@ -203,6 +222,15 @@ impl AgentConfig {
         ("lambda-m", "the field's decay length"),
         ("cutoff-m", "the field's cutoff radius R"),
         ("top-k", "K_s"),
+        (
+            "context-weight",
+            "w_c: the field's room-context relevance; 0 off",
+        ),
+        ("context-temperature", "T of the softmax over room words"),
+        (
+            "context-floor",
+            "β: room-context similarity below this adds nothing",
+        ),
     ];
 
     /// Sets one tunable by name (see [`AgentConfig::TUNABLES`]), e.g. for tuning runs
@@ -225,6 +253,18 @@ impl AgentConfig {
         };
         match key {
             "stop" => self.stop = on_off(value)?.then(StopCellConfig::default),
+            "prune" => self.prune = on_off(value)?.then(PruneConfig::default),
+            "part-merge" => {
+                self.graph.part_merge = on_off(value)?.then(cgfm_core::graph::PartMerge::default)
+            }
+            "prune-min-misses" | "prune-ratio" | "prune-min-px" => {
+                let prune = self.prune.get_or_insert_with(PruneConfig::default);
+                match key {
+                    "prune-min-misses" => prune.min_misses = count(value)?,
+                    "prune-ratio" => prune.misses_per_observation = number(value)?,
+                    _ => prune.min_expected_px = number(value)?,
+                }
+            }
             "facts" => self.facts = on_off(value)?.then(FactWeights::default),
             "geometric-merge" => {
                 self.graph.geometric_merge =
@@ -271,6 +311,9 @@ impl AgentConfig {
             "lambda-m" => self.field.decay_length_m = number(value)?,
             "cutoff-m" => self.field.cutoff_radius_m = number(value)?,
             "top-k" => self.field.top_k = count(value)? as usize,
+            "context-weight" => self.field.context_weight = number(value)? as f32,
+            "context-temperature" => self.field.context_temperature = number(value)? as f32,
+            "context-floor" => self.field.context_floor = number(value)? as f32,
             _ => {
                 let known: Vec<&str> = Self::TUNABLES.iter().map(|(k, _)| *k).collect();
                 return Err(format!(
@@ -292,9 +335,10 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" => "on",
+                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" | "prune"
+                | "part-merge" => "on",
                 "weak-field" => "gain",
-                "idle-turns" | "redecide-every" | "top-k" => "3",
+                "idle-turns" | "redecide-every" | "top-k" | "prune-min-misses" => "3",
                 _ => "0.5",
             };
             config.set(key, value).expect(key);

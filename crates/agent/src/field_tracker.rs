@@ -51,7 +51,7 @@ impl FieldTracker {
     /// One frame's world: the graph after mapping, and the cells that changed.
     pub fn observe(&mut self, graph: &SceneGraph, changed: CellRect, grew: bool) {
         if let Some(query) = &self.query {
-            self.sources = field_sources(graph, query);
+            self.sources = field_sources(graph, query, self.field.config());
         }
         if grew {
             self.stale = true;

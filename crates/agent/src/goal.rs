@@ -79,7 +79,27 @@ pub struct GoalFeature {
     pub baseline: f32,
     /// The text that was embedded for the central part of the goal.
     pub text: String,
+    /// Embeddings of [`ROOM_WORDS`], for the field's room-context relevance.
+    pub rooms: Vec<Vec<f32>>,
 }
+
+/// Room kinds the field's room-context relevance compares goals and nodes through
+/// (`cgfm_core::field::RoomContext`): the common region types of indoor scene datasets
+/// (Matterport3D's region labels), not the simulator's list.
+pub const ROOM_WORDS: [&str; 12] = [
+    "kitchen",
+    "bathroom",
+    "bedroom",
+    "living room",
+    "dining room",
+    "office",
+    "hallway",
+    "laundry room",
+    "closet",
+    "garage",
+    "entryway",
+    "tv room",
+];
 
 /// Words that describe "anything indoors". Their mean similarity to a goal is about the
 /// mean over every object category (MiniLM puts any two indoor words near 0.3), so as
@@ -306,10 +326,12 @@ pub fn goal_feature(
         }
     };
     let baseline = background_baseline(embedder, &feature)?;
+    let rooms = embedder.embed_batch(&ROOM_WORDS)?;
     Ok(Some(GoalFeature {
         feature,
         baseline,
         text,
+        rooms,
     }))
 }
 

@@ -22,6 +22,7 @@ pub mod nav;
 pub mod navigator;
 pub mod planner;
 pub mod policy;
+pub mod prune;
 pub mod reasoner;
 
 pub use agent::{Agent, AgentConfig, AgentError, AgentObservation, SubtaskLog};

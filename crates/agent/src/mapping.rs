@@ -19,6 +19,7 @@ use cgfm_embed::TextEmbedder;
 use crate::agent::{AgentError, AgentObservation};
 use crate::config::AgentConfig;
 use crate::goal::detection_text;
+use crate::prune::{FrameView, MissCounter};
 
 /// What one frame changed.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -35,6 +36,8 @@ pub struct MapUpdate {
     pub non_finite_depth_px: u64,
     /// Detections dropped for a non-finite position or extent.
     pub rejected_detections: usize,
+    /// Nodes removed this frame for being in view and not detected (`crate::prune`).
+    pub pruned: Vec<NodeId>,
 }
 
 /// Occupancy grid and scene graph of one robot.
@@ -44,6 +47,7 @@ pub struct MapBuilder {
     grid: Option<OccupancyGrid>,
     mask: Option<TraversableMask>,
     graph: SceneGraph,
+    misses: MissCounter,
 }
 
 impl MapBuilder {
@@ -54,6 +58,7 @@ impl MapBuilder {
             grid: None,
             mask: None,
             graph: SceneGraph::new(),
+            misses: MissCounter::default(),
         }
     }
 
@@ -72,13 +77,16 @@ impl MapBuilder {
         self.grid = None;
         self.mask = None;
         self.graph = SceneGraph::new();
+        self.misses.clear();
     }
 
-    /// Restores graph and grid (from a checkpoint).
+    /// Restores graph and grid (from a checkpoint). Miss counts are not checkpointed:
+    /// they start again from zero.
     pub fn restore(&mut self, graph: SceneGraph, grid: Option<OccupancyGrid>) {
         self.mask = grid.as_ref().map(|g| traversable(&self.config, g));
         self.grid = grid;
         self.graph = graph;
+        self.misses.clear();
     }
 
     /// Records verdicts in their nodes; a verdict for a node that no longer exists is
@@ -188,7 +196,31 @@ impl MapBuilder {
             .graph
             .integrate(&self.config.graph, obs.frame_seq, &detections);
         update.deltas.extend(report.deltas);
-        update.assignments = report.assigned.into_iter().zip(detections).collect();
+        let merged = self.graph.merge_parts(&self.config.graph, &report.assigned);
+        update.deltas.extend(merged.deltas.iter().cloned());
+        let assigned: Vec<NodeId> = report
+            .assigned
+            .iter()
+            .map(|&id| merged.resolve(id))
+            .collect();
+        if let Some(prune) = &self.config.prune {
+            let detected = assigned.iter().copied().collect();
+            let view = FrameView {
+                t_world_camera: obs.t_world_camera,
+                intrinsics: obs.intrinsics,
+                depth_m: obs.depth_m,
+            };
+            for id in self.misses.observe(&self.graph, &view, &detected, prune) {
+                match self.graph.remove_node(id) {
+                    Ok(delta) => {
+                        update.deltas.push(delta);
+                        update.pruned.push(id);
+                    }
+                    Err(error) => tracing::warn!(node = id.0, "node not pruned: {error}"),
+                }
+            }
+        }
+        update.assignments = assigned.into_iter().zip(detections).collect();
         Ok(())
     }
 }

@@ -253,6 +253,7 @@ impl Navigator {
             goal: s.goal_id,
             feature: f.feature.clone(),
             baseline: f.baseline,
+            rooms: f.rooms.clone(),
         })
     }
 

@@ -55,6 +55,7 @@ fn relevance_subtracts_the_background_baseline() {
         goal: GoalId(0),
         feature: goal.feature.clone(),
         baseline: goal.baseline,
+        rooms: goal.rooms.clone(),
     };
 
     let mut graph = SceneGraph::new();

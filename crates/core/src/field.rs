@@ -42,6 +42,14 @@ pub struct FieldConfig {
     pub top_k: usize,
     /// A source's wave may cross any cell this close to its centre (its own footprint).
     pub source_escape_m: f64,
+    /// w_c: weight of the room-context relevance ([`RoomContext`]) in the field's
+    /// sources, s_i = max(direct, w_c · max(0, c_i − β)); 0 turns it off (the paper's s_i).
+    pub context_weight: f32,
+    /// T: temperature of the softmax that turns similarities to room words into a
+    /// distribution over rooms.
+    pub context_temperature: f32,
+    /// β: room-context similarity c_i below this adds nothing.
+    pub context_floor: f32,
 }
 
 impl Default for FieldConfig {
@@ -51,6 +59,9 @@ impl Default for FieldConfig {
             cutoff_radius_m: 4.0,
             top_k: 3,
             source_escape_m: 0.6,
+            context_weight: 0.0,
+            context_temperature: 0.05,
+            context_floor: 0.3,
         }
     }
 }
@@ -63,6 +74,10 @@ pub struct GoalQuery {
     pub feature: Vec<f32>,
     /// Background baseline b(q), supplied by the caller.
     pub baseline: f32,
+    /// Embeddings of room words (kitchen, bathroom, …) in the same space, for the
+    /// room-context relevance; empty: direct similarity only.
+    #[serde(default)]
+    pub rooms: Vec<Vec<f32>>,
 }
 
 /// s_i(q) = max(0, sim(z_i, q) − b(q)) · m_i. A node without a comparable feature has
@@ -77,6 +92,89 @@ pub fn relevance(node: &SceneNode, goal: &GoalQuery) -> f32 {
     }
 }
 
+/// Room-context relevance: which room a goal and a node belong in, compared.
+///
+/// MiniLM puts any two indoor words near 0.3–0.5 in cosine, so direct similarity says
+/// little about where an unseen goal is ("toilet" is 0.49 from "bathtub" and 0.42 from
+/// "bed"). Through rooms it says more: P(r | x) = softmax_r(sim(x, room_r) / T) over a
+/// fixed list of room words, and c_i = Σ_r P(r | z_i) · P(r | q) is the chance that the
+/// node and the goal belong in the same room (toilet–bathtub 0.97, toilet–bed 0.01).
+/// This is the co-occurrence prior SG-Nav asks an LLM for, read from the same text
+/// encoder; it only shapes the field (exploration), never what is verified.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoomContext {
+    goal_rooms: Vec<f32>,
+    temperature: f32,
+    weight: f32,
+    floor: f32,
+}
+
+impl RoomContext {
+    /// The goal's room distribution; `None` when the context is off or the goal has no
+    /// room words or no comparable feature.
+    pub fn of(goal: &GoalQuery, config: &FieldConfig) -> Option<Self> {
+        if !(config.context_weight > 0.0 && config.context_temperature > 0.0) {
+            return None;
+        }
+        let goal_rooms = room_distribution(&goal.feature, &goal.rooms, config.context_temperature)?;
+        Some(Self {
+            goal_rooms,
+            temperature: config.context_temperature,
+            weight: config.context_weight,
+            floor: config.context_floor,
+        })
+    }
+
+    /// c = Σ_r P(r | feature) · P(r | q), in 0..=1; `None` without a comparable feature.
+    pub fn similarity(&self, feature: &[f32], rooms: &[Vec<f32>]) -> Option<f32> {
+        let p = room_distribution(feature, rooms, self.temperature)?;
+        Some(p.iter().zip(&self.goal_rooms).map(|(a, b)| a * b).sum())
+    }
+
+    /// w_c · max(0, c − β) for a node (0 when rejected for the goal).
+    pub fn relevance(&self, node: &SceneNode, goal: &GoalQuery) -> f32 {
+        if node.is_rejected_for(goal.goal) {
+            return 0.0;
+        }
+        match self.similarity(&node.feature, &goal.rooms) {
+            Some(c) if c.is_finite() => self.weight * (c - self.floor).max(0.0),
+            _ => 0.0,
+        }
+    }
+}
+
+/// softmax_r(sim(feature, room_r) / T); `None` without rooms or a comparable feature.
+pub fn room_distribution(
+    feature: &[f32],
+    rooms: &[Vec<f32>],
+    temperature: f32,
+) -> Option<Vec<f32>> {
+    if rooms.is_empty() || temperature.is_nan() || temperature <= 0.0 {
+        return None;
+    }
+    let sims: Vec<f32> = rooms
+        .iter()
+        .map(|r| cosine_similarity(feature, r))
+        .collect::<Option<_>>()?;
+    let max = sims.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let weights: Vec<f64> = sims
+        .iter()
+        .map(|s| (f64::from(s - max) / f64::from(temperature)).exp())
+        .collect();
+    let total: f64 = weights.iter().sum();
+    (total.is_finite() && total > 0.0).then(|| weights.iter().map(|w| (w / total) as f32).collect())
+}
+
+/// The relevance a node radiates in the field: s_i(q), or its room-context relevance
+/// where that is larger ([`RoomContext`]; `context` from [`RoomContext::of`]).
+pub fn field_relevance(node: &SceneNode, goal: &GoalQuery, context: Option<&RoomContext>) -> f32 {
+    let direct = relevance(node, goal);
+    match context {
+        Some(c) => direct.max(c.relevance(node, goal)),
+        None => direct,
+    }
+}
+
 /// One point source of the field: a node's floor position and its relevance.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldSource {
@@ -87,15 +185,21 @@ pub struct FieldSource {
     pub relevance: f32,
 }
 
-/// Every node of the graph as a field source for `goal`, in id order.
-pub fn field_sources(graph: &SceneGraph, goal: &GoalQuery) -> Vec<FieldSource> {
+/// Every node of the graph as a field source for `goal`, in id order, with
+/// [`field_relevance`] under `config`'s room context.
+pub fn field_sources(
+    graph: &SceneGraph,
+    goal: &GoalQuery,
+    config: &FieldConfig,
+) -> Vec<FieldSource> {
+    let context = RoomContext::of(goal, config);
     graph
         .nodes()
         .map(|n| FieldSource {
             id: n.id,
             x_m: n.position_m.x,
             y_m: n.position_m.y,
-            relevance: relevance(n, goal),
+            relevance: field_relevance(n, goal, context.as_ref()),
         })
         .collect()
 }
@@ -878,6 +982,7 @@ mod tests {
             goal: GoalId(7),
             feature: vec![1.0, 0.2],
             baseline: 0.5,
+            rooms: Vec::new(),
         };
         let s = relevance(graph.node(id).unwrap(), &goal);
         assert!((s - (1.0 / 1.04f32.sqrt() - 0.5)).abs() < 1e-5, "{s}");
@@ -892,12 +997,12 @@ mod tests {
         graph
             .record_verification(&cfg, id, GoalId(7), fb(VerificationOutcome::NoUncertain))
             .unwrap();
-        f.sync(&g, &field_sources(&graph, &goal));
+        f.sync(&g, &field_sources(&graph, &goal, &FieldConfig::default()));
         assert!(f.peak().is_some(), "No-Uncertain does not suppress");
         graph
             .record_verification(&cfg, id, GoalId(7), fb(VerificationOutcome::NoConfirmed))
             .unwrap();
-        let report = f.sync(&g, &field_sources(&graph, &goal));
+        let report = f.sync(&g, &field_sources(&graph, &goal, &FieldConfig::default()));
         assert_eq!(report.sources_updated, 1);
         assert!(
             f.values().iter().all(|&v| v == 0.0),
@@ -908,15 +1013,56 @@ mod tests {
             goal: GoalId(8),
             ..goal.clone()
         };
-        f.sync(&g, &field_sources(&graph, &other));
+        f.sync(&g, &field_sources(&graph, &other, &FieldConfig::default()));
         assert!(f.peak().is_some());
         // Below the baseline: no source.
         let unrelated = GoalQuery {
             goal: GoalId(8),
             feature: vec![0.0, 1.0],
             baseline: 0.1,
+            rooms: Vec::new(),
         };
         assert_eq!(relevance(graph.node(id).unwrap(), &unrelated), 0.0);
+    }
+
+    #[test]
+    fn room_context_lights_a_node_of_the_goals_room_and_not_of_another() {
+        // Features in 3-D: axis 0 "bathroom-ness", axis 1 "bedroom-ness", axis 2 other.
+        let rooms = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
+        let goal = GoalQuery {
+            goal: GoalId(1),
+            // The goal ("toilet") is bathroom-like but far from both nodes directly.
+            feature: vec![0.6, 0.0, 0.8],
+            baseline: 0.9,
+            rooms: rooms.clone(),
+        };
+        let (bath_graph, bath) = node_with(vec![0.5, 0.0, -0.866]);
+        let (bed_graph, bed) = node_with(vec![0.0, 0.6, -0.8]);
+        let (bath, bed) = (bath_graph.node(bath).unwrap(), bed_graph.node(bed).unwrap());
+        assert_eq!(relevance(bath, &goal), 0.0, "below b(q) directly");
+        assert_eq!(field_relevance(bath, &goal, None), 0.0, "context off");
+        let config = FieldConfig {
+            context_weight: 0.5,
+            context_temperature: 0.05,
+            context_floor: 0.3,
+            ..FieldConfig::default()
+        };
+        let context = RoomContext::of(&goal, &config).expect("context on");
+        let c_bath = context.similarity(&bath.feature, &rooms).unwrap();
+        let c_bed = context.similarity(&bed.feature, &rooms).unwrap();
+        assert!(c_bath > 0.99 && c_bed < 0.01, "{c_bath} {c_bed}");
+        let s_bath = field_relevance(bath, &goal, Some(&context));
+        assert!((s_bath - 0.5 * (c_bath - 0.3)).abs() < 1e-6, "{s_bath}");
+        assert_eq!(field_relevance(bed, &goal, Some(&context)), 0.0);
+        // Off without room words, or with weight 0.
+        let no_rooms = GoalQuery {
+            rooms: Vec::new(),
+            ..goal.clone()
+        };
+        assert!(RoomContext::of(&no_rooms, &config).is_none());
+        assert!(RoomContext::of(&goal, &FieldConfig::default()).is_none());
+        // A feature of another length has no distribution (no panic, no relevance).
+        assert!(room_distribution(&[1.0, 0.0], &rooms, 0.05).is_none());
     }
 
     #[derive(Clone, Debug)]
@@ -949,7 +1095,7 @@ mod tests {
                 if o { CellState::Obstacle } else if u { CellState::Unknown } else { CellState::Free }
             }).collect();
             let mut g = OccupancyGrid::from_cells(0.0, 0.0, 0.1, 40, 40, cells).unwrap();
-            let cfg = FieldConfig { decay_length_m: 0.6, cutoff_radius_m: 1.2, top_k, source_escape_m: 0.25 };
+            let cfg = FieldConfig { decay_length_m: 0.6, cutoff_radius_m: 1.2, top_k, source_escape_m: 0.25, ..FieldConfig::default() };
             let mut local = SemanticField::new(cfg.clone());
             local.rebuild(&g, &[]);
             let mut current: BTreeMap<NodeId, FieldSource> = BTreeMap::new();

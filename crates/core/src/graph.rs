@@ -225,6 +225,30 @@ pub struct GraphConfig {
     /// object sees a part of it; the mean of partial boxes shrinks toward none of them).
     /// `false`: the box is the running mean of the detections' boxes.
     pub union_extent: bool,
+    /// Nodes that turn out to be one object seen in parts merge ([`SceneGraph::merge_parts`]).
+    /// `None`: nodes never merge.
+    #[serde(default)]
+    pub part_merge: Option<PartMerge>,
+}
+
+/// When two nodes are parts of one object: the same label, and boxes (padded by
+/// `GraphConfig::association_margin_m`) that overlap.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PartMerge {
+    /// Overlap (intersection / smaller padded box) at least this.
+    pub min_overlap: f64,
+    /// The merged box (the union) may be at most this long on its longest side: two
+    /// chairs side by side are not one chair.
+    pub max_side_m: f64,
+}
+
+impl Default for PartMerge {
+    fn default() -> Self {
+        Self {
+            min_overlap: 0.2,
+            max_side_m: 2.5,
+        }
+    }
 }
 
 /// When boxes alone identify the object (the largest label vote names it).
@@ -262,7 +286,29 @@ impl Default for GraphConfig {
             geometric_merge: None,
             association_margin_m: 0.0,
             union_extent: false,
+            part_merge: None,
         }
+    }
+}
+
+/// What one call to [`SceneGraph::merge_parts`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PartMergeReport {
+    /// Removals and upserts, in application order.
+    pub deltas: Vec<GraphDelta>,
+    /// (absorbed, survivor) in merge order; a survivor may later be absorbed itself.
+    pub absorbed: Vec<(NodeId, NodeId)>,
+}
+
+impl PartMergeReport {
+    /// Where `id` lives now (itself if it was not absorbed).
+    pub fn resolve(&self, mut id: NodeId) -> NodeId {
+        for &(absorbed, survivor) in &self.absorbed {
+            if absorbed == id {
+                id = survivor;
+            }
+        }
+        id
     }
 }
 
@@ -505,6 +551,62 @@ impl SceneGraph {
         Ok(delta)
     }
 
+    /// Merges nodes that are parts of one object (see [`PartMerge`]): each node in
+    /// `touched` (e.g. the nodes a frame's detections went to) absorbs every other node
+    /// with its label whose padded box overlaps its own, when the union stays within
+    /// `max_side_m`. Of two, the node with more observations survives (the lower id on a
+    /// tie); it takes the union box, the summed votes and counts, the views and the
+    /// observation-weighted feature. A node with a verification record is never absorbed
+    /// (its evidence stays where reasoning recorded it). Returns the deltas applied: the
+    /// survivor's upsert after each removal, and which node went into which.
+    pub fn merge_parts(&mut self, config: &GraphConfig, touched: &[NodeId]) -> PartMergeReport {
+        let mut report = PartMergeReport::default();
+        let Some(rule) = config.part_merge else {
+            return report;
+        };
+        let mut queue: Vec<NodeId> = touched.to_vec();
+        queue.sort();
+        queue.dedup();
+        while let Some(id) = queue.pop() {
+            let Some(node) = self.nodes.get(&id) else {
+                continue;
+            };
+            let partner = self
+                .nodes
+                .values()
+                .filter(|other| other.id != id && other.category == node.category)
+                .find(|other| parts_of_one(config, &rule, node, other))
+                .map(|other| other.id);
+            let Some(other) = partner else {
+                continue;
+            };
+            let (a, b) = (&self.nodes[&id], &self.nodes[&other]);
+            // The verified one (at most one is: `parts_of_one`) survives, else the
+            // better observed.
+            let a_wins = (
+                !a.verification.is_empty(),
+                a.observation_count,
+                std::cmp::Reverse(a.id),
+            ) >= (
+                !b.verification.is_empty(),
+                b.observation_count,
+                std::cmp::Reverse(b.id),
+            );
+            let (keep, absorb) = if a_wins { (id, other) } else { (other, id) };
+            let merged = absorb_node(config, &self.nodes[&keep], &self.nodes[&absorb]);
+            let removal = GraphDelta::RemoveNode(absorb);
+            let upsert = GraphDelta::UpsertNode(merged);
+            if self.apply(&removal).is_ok() && self.apply(&upsert).is_ok() {
+                report.deltas.push(removal);
+                report.deltas.push(upsert);
+                report.absorbed.push((absorb, keep));
+                // The grown box may now meet further parts.
+                queue.push(keep);
+            }
+        }
+        report
+    }
+
     /// Remove a node (e.g. a spurious detection) and its edges. Refused for a node that
     /// was ever rejected: its evidence must stay.
     pub fn remove_node(&mut self, id: NodeId) -> Result<GraphDelta, GraphError> {
@@ -512,6 +614,84 @@ impl SceneGraph {
         self.apply(&delta)?;
         Ok(delta)
     }
+}
+
+/// Same object seen in parts: padded boxes overlap enough and the union is not too long.
+fn parts_of_one(config: &GraphConfig, rule: &PartMerge, a: &SceneNode, b: &SceneNode) -> bool {
+    if !a.verification.is_empty() && !b.verification.is_empty() {
+        // Neither may be absorbed.
+        return false;
+    }
+    let pad = Vector3::repeat(2.0 * config.association_margin_m.max(0.0));
+    let overlap = box_overlap(
+        config,
+        a.position_m,
+        a.extent_m + pad,
+        b.position_m,
+        b.extent_m + pad,
+    );
+    if overlap < rule.min_overlap {
+        return false;
+    }
+    let lo = a.min_corner().coords.inf(&b.min_corner().coords);
+    let hi = a.max_corner().coords.sup(&b.max_corner().coords);
+    (hi - lo).max() <= rule.max_side_m
+}
+
+/// `keep` with `absorb` folded in (see [`SceneGraph::merge_parts`]).
+fn absorb_node(config: &GraphConfig, keep: &SceneNode, absorb: &SceneNode) -> SceneNode {
+    let mut node = keep.clone();
+    let lo = keep.min_corner().coords.inf(&absorb.min_corner().coords);
+    let hi = keep.max_corner().coords.sup(&absorb.max_corner().coords);
+    node.position_m = Point3::from((lo + hi) * 0.5);
+    node.extent_m = hi - lo;
+    for (label, votes) in &absorb.category_votes {
+        *node.category_votes.entry(label.clone()).or_insert(0.0) += votes;
+    }
+    if let Some((label, _)) =
+        node.category_votes
+            .iter()
+            .fold(None::<(&String, f32)>, |best, (label, &v)| match best {
+                Some((_, bv)) if bv >= v => best,
+                _ => Some((label, v)),
+            })
+    {
+        node.category = label.clone();
+    }
+    if keep.feature.len() == absorb.feature.len() && !keep.feature.is_empty() {
+        let (wa, wb) = (
+            keep.observation_count.max(1) as f32,
+            absorb.observation_count.max(1) as f32,
+        );
+        let mut feature: Vec<f32> = keep
+            .feature
+            .iter()
+            .zip(&absorb.feature)
+            .map(|(a, b)| a * wa + b * wb)
+            .collect();
+        if normalize(&mut feature) {
+            node.feature = feature;
+        }
+    } else if keep.feature.is_empty() {
+        node.feature = absorb.feature.clone();
+    }
+    node.attributes.extend(absorb.attributes.iter().cloned());
+    node.attributes.sort();
+    node.attributes.dedup();
+    node.attributes.truncate(config.max_attributes);
+    node.views.extend(absorb.views.iter().cloned());
+    node.views.sort_by(|a, b| {
+        b.quality
+            .total_cmp(&a.quality)
+            .then(b.frame_seq.cmp(&a.frame_seq))
+    });
+    node.views.truncate(config.max_views);
+    node.observation_count = keep
+        .observation_count
+        .saturating_add(absorb.observation_count);
+    node.first_seen_seq = keep.first_seen_seq.min(absorb.first_seen_seq);
+    node.last_seen_seq = keep.last_seen_seq.max(absorb.last_seen_seq);
+    node
 }
 
 fn new_node(id: NodeId, det: &Detection, frame_seq: u64) -> SceneNode {
@@ -768,6 +948,176 @@ mod tests {
                 crop: None,
             },
         }
+    }
+
+    #[test]
+    fn parts_of_one_object_merge_and_separate_objects_do_not() {
+        let cfg = GraphConfig {
+            part_merge: Some(PartMerge::default()),
+            ..GraphConfig::default()
+        };
+        let mut g = SceneGraph::new();
+        // Two faces of one desk seen in two frames: boxes 0.6 m apart in x: they overlap
+        // by a quarter, but their features disagree, so association keeps them apart, each 0.8 m wide.
+        let a = g.integrate(
+            &cfg,
+            1,
+            &[det("desk", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1)],
+        );
+        let b = g.integrate(
+            &cfg,
+            2,
+            &[det("desk", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
+        );
+        assert_eq!(g.node_count(), 2, "features disagree: two nodes at first");
+        // A third view sees more of the first part: that node now has two observations.
+        g.integrate(
+            &cfg,
+            3,
+            &[det("desk", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 3)],
+        );
+        let (first, second) = (a.created[0], b.created[0]);
+        let report = g.merge_parts(&cfg, &[second]);
+        assert_eq!(
+            report.absorbed,
+            vec![(second, first)],
+            "the better observed survives"
+        );
+        assert_eq!(report.resolve(second), first);
+        assert_eq!(report.resolve(first), first);
+        assert_eq!(g.node_count(), 1);
+        let n = g.node(first).unwrap();
+        assert_eq!(n.observation_count, 3);
+        // The union box: x from 0.6 to 2.0.
+        assert!((n.extent_m.x - 1.4).abs() < 1e-9 && (n.position_m.x - 1.3).abs() < 1e-9);
+        assert!(matches!(report.deltas[0], GraphDelta::RemoveNode(id) if id == second));
+        assert!(matches!(&report.deltas[1], GraphDelta::UpsertNode(n) if n.id == first));
+        // Another label, or a union longer than max_side_m, or disjoint boxes: no merge.
+        let mut h = SceneGraph::new();
+        h.integrate(
+            &cfg,
+            1,
+            &[det("chair", 1.0, 1.0, 0.4, 0.5, vec![1.0, 0.0], 1)],
+        );
+        let t = h.integrate(
+            &cfg,
+            2,
+            &[det("desk", 1.3, 1.0, 0.4, 0.5, vec![0.0, 1.0], 2)],
+        );
+        assert!(h.merge_parts(&cfg, &t.assigned).absorbed.is_empty());
+        let long = GraphConfig {
+            part_merge: Some(PartMerge {
+                max_side_m: 1.0,
+                ..PartMerge::default()
+            }),
+            ..cfg.clone()
+        };
+        let mut k = SceneGraph::new();
+        k.integrate(
+            &long,
+            1,
+            &[det("sofa", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1)],
+        );
+        let t = k.integrate(
+            &long,
+            2,
+            &[det("sofa", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
+        );
+        assert!(k.merge_parts(&long, &t.assigned).absorbed.is_empty());
+        let t = k.integrate(
+            &long,
+            3,
+            &[det("sofa", 5.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 3)],
+        );
+        assert!(k.merge_parts(&long, &t.assigned).absorbed.is_empty());
+        // Off by default.
+        let mut off = SceneGraph::new();
+        off.integrate(
+            &GraphConfig::default(),
+            1,
+            &[det("desk", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1)],
+        );
+        let t = off.integrate(
+            &GraphConfig::default(),
+            2,
+            &[det("desk", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
+        );
+        assert_eq!(
+            off.merge_parts(&GraphConfig::default(), &t.assigned),
+            PartMergeReport::default()
+        );
+    }
+
+    #[test]
+    fn a_verified_part_survives_and_two_verified_parts_stay_apart() {
+        let cfg = GraphConfig {
+            part_merge: Some(PartMerge::default()),
+            ..GraphConfig::default()
+        };
+        let feedback = |outcome| ViewFeedback {
+            pose_m_rad: [0.0, 0.0, 0.0],
+            outcome,
+            note: String::new(),
+        };
+        let mut g = SceneGraph::new();
+        let a = g.integrate(
+            &cfg,
+            1,
+            &[det("bed", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1)],
+        );
+        g.integrate(
+            &cfg,
+            2,
+            &[det("bed", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 2)],
+        );
+        let b = g.integrate(
+            &cfg,
+            3,
+            &[det("bed", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 3)],
+        );
+        let (seen_twice, verified) = (a.created[0], b.created[0]);
+        g.record_verification(
+            &cfg,
+            verified,
+            GoalId(1),
+            feedback(VerificationOutcome::NoUncertain),
+        )
+        .unwrap();
+        let report = g.merge_parts(&cfg, &[seen_twice]);
+        assert_eq!(
+            report.absorbed,
+            vec![(seen_twice, verified)],
+            "the verified one keeps its id"
+        );
+        assert!(
+            g.node(verified)
+                .unwrap()
+                .verification
+                .contains_key(&GoalId(1))
+        );
+        // Both verified: neither is absorbed.
+        let mut h = SceneGraph::new();
+        let a = h.integrate(
+            &cfg,
+            1,
+            &[det("bed", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1)],
+        );
+        let b = h.integrate(
+            &cfg,
+            2,
+            &[det("bed", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
+        );
+        for id in [a.created[0], b.created[0]] {
+            h.record_verification(
+                &cfg,
+                id,
+                GoalId(1),
+                feedback(VerificationOutcome::NoConfirmed),
+            )
+            .unwrap();
+        }
+        assert!(h.merge_parts(&cfg, &b.assigned).absorbed.is_empty());
+        assert_eq!(h.node_count(), 2);
     }
 
     #[test]

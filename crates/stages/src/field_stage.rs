@@ -144,6 +144,7 @@ impl FieldStage {
                 goal: GoalId(u64::from(goal.subtask_index)),
                 feature: f.feature,
                 baseline: f.baseline,
+                rooms: f.rooms,
             }));
             self.active = Some(key);
         }
