@@ -3,7 +3,7 @@
 
 use cgfm_core::field::FieldConfig;
 use cgfm_core::frontier::FrontierConfig;
-use cgfm_core::graph::{GeometricMerge, GraphConfig};
+use cgfm_core::graph::{GeometricMerge, GraphConfig, PartMerge};
 use cgfm_core::mapping::DepthMapConfig;
 use cgfm_core::planner::FollowerConfig;
 use cgfm_core::scoring::ScoringConfig;
@@ -96,9 +96,15 @@ impl Default for AgentConfig {
             graph: GraphConfig {
                 geometric_merge: Some(GeometricMerge::default()),
                 association_margin_m: 0.1,
+                part_merge: Some(PartMerge::default()),
                 ..GraphConfig::default()
             },
-            field: FieldConfig::default(),
+            // Nodes radiate by room context too (w_c = 1): direct MiniLM similarity
+            // barely tells a goal's room apart (docs/agent.md, tuning).
+            field: FieldConfig {
+                context_weight: 1.0,
+                ..FieldConfig::default()
+            },
             frontier: FrontierConfig::default(),
             // Frontiers by information gain with the field as a bonus (κ = 2): the
             // paper's U(f|q) with a nearest-frontier fallback explored worse than the
@@ -132,7 +138,9 @@ impl Default for AgentConfig {
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
             facts: Some(FactWeights::default()),
-            prune: None,
+            // With part merge, misses and single sightings the graph holds about one
+            // node per object (docs/agent.md).
+            prune: Some(PruneConfig::default()),
         }
     }
 }
@@ -154,6 +162,10 @@ impl AgentConfig {
         (
             "prune-min-px",
             "a node in view covers at least this many pixels",
+        ),
+        (
+            "prune-single-frames",
+            "N|off: a node detected once goes after N frames without a second detection",
         ),
         (
             "facts",
@@ -257,6 +269,13 @@ impl AgentConfig {
             "part-merge" => {
                 self.graph.part_merge = on_off(value)?.then(cgfm_core::graph::PartMerge::default)
             }
+            "prune-single-frames" => {
+                let prune = self.prune.get_or_insert_with(PruneConfig::default);
+                prune.single_sighting_frames = match value {
+                    "off" => None,
+                    v => Some(u64::from(count(v)?)),
+                }
+            }
             "prune-min-misses" | "prune-ratio" | "prune-min-px" => {
                 let prune = self.prune.get_or_insert_with(PruneConfig::default);
                 match key {
@@ -338,7 +357,11 @@ mod tests {
                 "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" | "prune"
                 | "part-merge" => "on",
                 "weak-field" => "gain",
-                "idle-turns" | "redecide-every" | "top-k" | "prune-min-misses" => "3",
+                "idle-turns"
+                | "redecide-every"
+                | "top-k"
+                | "prune-min-misses"
+                | "prune-single-frames" => "3",
                 _ => "0.5",
             };
             config.set(key, value).expect(key);

@@ -210,7 +210,10 @@ impl MapBuilder {
                 intrinsics: obs.intrinsics,
                 depth_m: obs.depth_m,
             };
-            for id in self.misses.observe(&self.graph, &view, &detected, prune) {
+            for id in self
+                .misses
+                .observe(&self.graph, &view, obs.frame_seq, &detected, prune)
+            {
                 match self.graph.remove_node(id) {
                     Ok(delta) => {
                         update.deltas.push(delta);

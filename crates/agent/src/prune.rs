@@ -38,6 +38,11 @@ pub struct PruneConfig {
     pub min_misses: u32,
     /// …and more than this many misses per observation.
     pub misses_per_observation: f64,
+    /// A node detected only once goes when this many frames have passed without a
+    /// second detection, in view or not (a false positive or a confused label is rarely
+    /// repeated; a real object is detected again when the robot comes near). `None`:
+    /// only misses remove nodes.
+    pub single_sighting_frames: Option<u64>,
 }
 
 impl Default for PruneConfig {
@@ -51,6 +56,7 @@ impl Default for PruneConfig {
             occlusion_tolerance_m: 0.3,
             min_misses: 3,
             misses_per_observation: 2.0,
+            single_sighting_frames: Some(30),
         }
     }
 }
@@ -103,22 +109,30 @@ pub struct MissCounter {
 }
 
 impl MissCounter {
-    /// Counts one frame; returns the nodes to remove (in id order). `detected` are the
-    /// nodes this frame's detections went to.
+    /// Counts frame `frame_seq`; returns the nodes to remove (in id order). `detected`
+    /// are the nodes this frame's detections went to.
     pub fn observe(
         &mut self,
         graph: &SceneGraph,
         view: &FrameView<'_>,
+        frame_seq: u64,
         detected: &BTreeSet<NodeId>,
         config: &PruneConfig,
     ) -> Vec<NodeId> {
         self.misses.retain(|id, _| graph.node(*id).is_some());
         let mut remove = Vec::new();
         for node in graph.nodes() {
-            if detected.contains(&node.id)
-                || !node.verification.is_empty()
-                || !view.shows(node, config)
-            {
+            if detected.contains(&node.id) || !node.verification.is_empty() {
+                continue;
+            }
+            let stale_single = config.single_sighting_frames.is_some_and(|frames| {
+                node.observation_count <= 1 && frame_seq.saturating_sub(node.last_seen_seq) > frames
+            });
+            if stale_single {
+                remove.push(node.id);
+                continue;
+            }
+            if !view.shows(node, config) {
                 continue;
             }
             let misses = self.misses.entry(node.id).or_insert(0);
@@ -206,10 +220,10 @@ mod tests {
         assert!(view.shows(graph.node(id).unwrap(), &config));
         let mut counter = MissCounter::default();
         let none = BTreeSet::new();
-        assert!(counter.observe(&graph, &view, &none, &config).is_empty());
-        assert!(counter.observe(&graph, &view, &none, &config).is_empty());
+        assert!(counter.observe(&graph, &view, 0, &none, &config).is_empty());
+        assert!(counter.observe(&graph, &view, 0, &none, &config).is_empty());
         assert_eq!(counter.misses(id), 2);
-        assert_eq!(counter.observe(&graph, &view, &none, &config), vec![id]);
+        assert_eq!(counter.observe(&graph, &view, 0, &none, &config), vec![id]);
     }
 
     #[test]
@@ -243,7 +257,7 @@ mod tests {
         for _ in 0..5 {
             assert!(
                 counter
-                    .observe(&graph, &view, &detected, &config)
+                    .observe(&graph, &view, 0, &detected, &config)
                     .is_empty()
             );
         }
@@ -288,11 +302,53 @@ mod tests {
         for _ in 0..10 {
             assert!(
                 counter
-                    .observe(&graph, &view, &BTreeSet::new(), &config)
+                    .observe(&graph, &view, 0, &BTreeSet::new(), &config)
                     .is_empty()
             );
         }
         assert_eq!(counter.misses(id), 0);
+    }
+
+    #[test]
+    fn a_single_sighting_expires_out_of_view_and_a_second_one_keeps_the_node() {
+        let (cam, k) = camera();
+        let config = PruneConfig {
+            single_sighting_frames: Some(20),
+            ..PruneConfig::default()
+        };
+        // Out of view (behind the camera): misses never count, but age does.
+        let (mut graph, id) = graph_with(Point3::new(-3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8));
+        let d = depth(5.0);
+        let view = FrameView {
+            t_world_camera: &cam,
+            intrinsics: &k,
+            depth_m: &d,
+        };
+        let mut counter = MissCounter::default();
+        let none = BTreeSet::new();
+        assert!(
+            counter
+                .observe(&graph, &view, 20, &none, &config)
+                .is_empty()
+        );
+        assert_eq!(counter.observe(&graph, &view, 21, &none, &config), vec![id]);
+        // Seen a second time: it stays however old.
+        let again = graph.node(id).map(|n| Detection {
+            category: n.category.clone(),
+            attributes: vec![],
+            score: 0.9,
+            centroid_world: n.position_m,
+            extent_world_m: n.extent_m,
+            feature: n.feature.clone(),
+            view: n.views[0].clone(),
+        });
+        graph.integrate(&GraphConfig::default(), 1, &[again.unwrap()]);
+        assert_eq!(graph.node(id).unwrap().observation_count, 2);
+        assert!(
+            counter
+                .observe(&graph, &view, 500, &none, &config)
+                .is_empty()
+        );
     }
 
     #[test]
@@ -329,9 +385,9 @@ mod tests {
         let mut counter = MissCounter::default();
         let none = BTreeSet::new();
         for _ in 0..8 {
-            assert!(counter.observe(&graph, &view, &none, &config).is_empty());
+            assert!(counter.observe(&graph, &view, 0, &none, &config).is_empty());
         }
         // The ninth miss is more than two per observation.
-        assert_eq!(counter.observe(&graph, &view, &none, &config), vec![id]);
+        assert_eq!(counter.observe(&graph, &view, 0, &none, &config), vec![id]);
     }
 }
