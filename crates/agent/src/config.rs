@@ -185,6 +185,22 @@ impl AgentConfig {
             "κ: frontiers by information gain × (1 + κ S̄/max S̄); 0 off",
         ),
         (
+            "gain-reference",
+            "S̄ at which the gain bonus is full (κ·min(1, S̄/ref)); 0: relative to the best",
+        ),
+        (
+            "stop-vfov-margin-deg",
+            "stop cells: sample points count in view this far inside the vertical FOV",
+        ),
+        (
+            "stop-min-samples",
+            "stop cells: sample points (of nine) in view",
+        ),
+        (
+            "stop-max-gap-m",
+            "stop cells: at most this far from the footprint",
+        ),
+        (
             "facts-image",
             "on|off: image goals matched by facts too (with facts on)",
         ),
@@ -292,6 +308,15 @@ impl AgentConfig {
             "association-margin-m" => self.graph.association_margin_m = number(value)?,
             "min-overlap" => self.graph.min_overlap = number(value)?,
             "gain-bonus" => self.scoring.gain_bonus = number(value)? as f32,
+            "gain-reference" => self.scoring.gain_reference = number(value)? as f32,
+            "stop-vfov-margin-deg" | "stop-min-samples" | "stop-max-gap-m" => {
+                let stop = self.stop.get_or_insert_with(StopCellConfig::default);
+                match key {
+                    "stop-vfov-margin-deg" => stop.vfov_margin_rad = number(value)?.to_radians(),
+                    "stop-min-samples" => stop.min_visible_samples = count(value)? as usize,
+                    _ => stop.max_gap_m = number(value)?,
+                }
+            }
             "facts-image" => {
                 let on = on_off(value)?;
                 if let Some(f) = self.facts.as_mut() {
@@ -361,7 +386,8 @@ mod tests {
                 | "redecide-every"
                 | "top-k"
                 | "prune-min-misses"
-                | "prune-single-frames" => "3",
+                | "prune-single-frames"
+                | "stop-min-samples" => "3",
                 _ => "0.5",
             };
             config.set(key, value).expect(key);

@@ -119,6 +119,40 @@ impl SceneNode {
             .any(VerificationRecord::is_rejected)
     }
 
+    /// The category is the label with the largest summed vote; ties go to the
+    /// lexicographically first label (BTreeMap order).
+    fn elect_category(&mut self) {
+        if let Some((label, _)) = self.category_votes.iter().fold(
+            None::<(&String, f32)>,
+            |best, (label, &v)| match best {
+                Some((_, bv)) if bv >= v => best,
+                _ => Some((label, v)),
+            },
+        ) {
+            self.category = label.clone();
+        }
+    }
+
+    /// Adds attributes (sorted, deduplicated, bounded) and views (best first, bounded).
+    fn add_evidence(
+        &mut self,
+        config: &GraphConfig,
+        attributes: &[String],
+        views: impl IntoIterator<Item = ObservationView>,
+    ) {
+        self.attributes.extend(attributes.iter().cloned());
+        self.attributes.sort();
+        self.attributes.dedup();
+        self.attributes.truncate(config.max_attributes);
+        self.views.extend(views);
+        self.views.sort_by(|a, b| {
+            b.quality
+                .total_cmp(&a.quality)
+                .then(b.frame_seq.cmp(&a.frame_seq))
+        });
+        self.views.truncate(config.max_views);
+    }
+
     fn min_corner(&self) -> Point3<f64> {
         self.position_m - self.extent_m * 0.5
     }
@@ -648,16 +682,7 @@ fn absorb_node(config: &GraphConfig, keep: &SceneNode, absorb: &SceneNode) -> Sc
     for (label, votes) in &absorb.category_votes {
         *node.category_votes.entry(label.clone()).or_insert(0.0) += votes;
     }
-    if let Some((label, _)) =
-        node.category_votes
-            .iter()
-            .fold(None::<(&String, f32)>, |best, (label, &v)| match best {
-                Some((_, bv)) if bv >= v => best,
-                _ => Some((label, v)),
-            })
-    {
-        node.category = label.clone();
-    }
+    node.elect_category();
     if keep.feature.len() == absorb.feature.len() && !keep.feature.is_empty() {
         let (wa, wb) = (
             keep.observation_count.max(1) as f32,
@@ -675,17 +700,7 @@ fn absorb_node(config: &GraphConfig, keep: &SceneNode, absorb: &SceneNode) -> Sc
     } else if keep.feature.is_empty() {
         node.feature = absorb.feature.clone();
     }
-    node.attributes.extend(absorb.attributes.iter().cloned());
-    node.attributes.sort();
-    node.attributes.dedup();
-    node.attributes.truncate(config.max_attributes);
-    node.views.extend(absorb.views.iter().cloned());
-    node.views.sort_by(|a, b| {
-        b.quality
-            .total_cmp(&a.quality)
-            .then(b.frame_seq.cmp(&a.frame_seq))
-    });
-    node.views.truncate(config.max_views);
+    node.add_evidence(config, &absorb.attributes, absorb.views.iter().cloned());
     node.observation_count = keep
         .observation_count
         .saturating_add(absorb.observation_count);
@@ -829,17 +844,7 @@ fn merge_detection(
         .category_votes
         .entry(det.category.clone())
         .or_insert(0.0) += det.score.max(0.0);
-    // Largest vote wins; ties go to the lexicographically first label (BTreeMap order).
-    if let Some((label, _)) =
-        node.category_votes
-            .iter()
-            .fold(None::<(&String, f32)>, |best, (label, &v)| match best {
-                Some((_, bv)) if bv >= v => best,
-                _ => Some((label, v)),
-            })
-    {
-        node.category = label.clone();
-    }
+    node.elect_category();
     if !agrees && node.category != previous_category && node.category == det.category {
         // The votes now name the detection's label: take its feature.
         let mut feature = det.feature.clone();
@@ -847,17 +852,7 @@ fn merge_detection(
             node.feature = feature;
         }
     }
-    node.attributes.extend(det.attributes.iter().cloned());
-    node.attributes.sort();
-    node.attributes.dedup();
-    node.attributes.truncate(config.max_attributes);
-    node.views.push(det.view.clone());
-    node.views.sort_by(|a, b| {
-        b.quality
-            .total_cmp(&a.quality)
-            .then(b.frame_seq.cmp(&a.frame_seq))
-    });
-    node.views.truncate(config.max_views);
+    node.add_evidence(config, &det.attributes, std::iter::once(det.view.clone()));
     node.observation_count = node.observation_count.saturating_add(1);
     node.first_seen_seq = node.first_seen_seq.min(frame_seq);
     node.last_seen_seq = node.last_seen_seq.max(frame_seq);

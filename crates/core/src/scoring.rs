@@ -48,6 +48,11 @@ pub struct ScoringConfig {
     /// field is flat this is the information-gain ranking; where it peaks, the frontiers
     /// near the peak win unless much smaller or farther. 0: off.
     pub gain_bonus: f32,
+    /// > 0: the bonus is κ · min(1, S̄(f) / this) instead of κ · S̄(f) / max S̄, so a
+    /// weak field (every S̄ small) leaves the information-gain ranking nearly as it is
+    /// instead of tripling its best frontier. 0: relative to the best frontier.
+    #[serde(default)]
+    pub gain_reference: f32,
 }
 
 /// The exploration choice when the field does not tell frontiers apart.
@@ -75,6 +80,7 @@ impl Default for ScoringConfig {
             weak_field: WeakFieldChoice::Nearest,
             gain_distance_scale_m: 5.0,
             gain_bonus: 0.0,
+            gain_reference: 0.0,
         }
     }
 }
@@ -247,7 +253,11 @@ fn gain_bonus_target(
     let scale = config.gain_distance_scale_m.max(1e-6);
     let utility = |s: &FrontierScore| {
         let gain = frontiers[s.index].size_m / (1.0 + s.travel_distance_m / scale);
-        let bonus = if best_semantic > 0.0 {
+        let bonus = if config.gain_reference > 0.0 {
+            f64::from(
+                config.gain_bonus * (s.semantic_mean.max(0.0) / config.gain_reference).min(1.0),
+            )
+        } else if best_semantic > 0.0 {
             f64::from(config.gain_bonus * s.semantic_mean.max(0.0) / best_semantic)
         } else {
             0.0
