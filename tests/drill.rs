@@ -1,7 +1,8 @@
 //! `cgfm drill` on the demo graph (config/sim.toml): two kill -9s of non-simulator stages
-//! during a short episode. Every killed stage comes back, the scene graph's node count
-//! never drops, the episode completes and no iceoryx2 node or service of the domain is
-//! left after shutdown.
+//! during a short episode. Every killed stage comes back within the 1 s target, the scene
+//! graph's node count never drops, the episode completes and no iceoryx2 node or service
+//! of the domain is left after shutdown. A missed target is also a non-zero exit of the
+//! drill itself (`drill_exits_non_zero_on_a_missed_target`).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -55,9 +56,8 @@ fn two_kills_during_an_episode() {
             "the simulator is not a default victim"
         );
         let respawn_ms = kill["respawn_ms"].as_f64().expect("the stage came back");
-        // The target is 1 s (reported by the drill); the bound here leaves room for a
-        // loaded CI machine while still catching a respawn that waits out a timeout.
-        assert!(respawn_ms < 5000.0, "respawn took {respawn_ms} ms: {kill}");
+        // The drill's own target (docs/drills.md); the drill exits non-zero past it too.
+        assert!(respawn_ms <= 1000.0, "respawn took {respawn_ms} ms: {kill}");
         assert_ne!(kill["new_pid"], kill["killed_pid"]);
     }
     assert_eq!(report["node_count_dropped"], false, "{report}");
@@ -69,4 +69,32 @@ fn two_kills_during_an_episode() {
             .any(|k| k["nodes_before"].as_u64().is_some_and(|n| n > 0)),
         "the graph had nodes when a stage was killed: {report}"
     );
+}
+
+#[test]
+fn drill_exits_non_zero_on_a_missed_target() {
+    // An episode that cannot complete in 1 s: the drill misses "episode completed" and
+    // must say so in its exit code, not only in its table.
+    let scratch = Scratch::new(&unique_domain("drill-missed"));
+    let json = scratch.path("drill.json");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
+    let output = Command::new(binary("cgfm"))
+        .args(["drill", "--kills", "0", "--episode-timeout-s", "1"])
+        .args(["--min-subtasks", "3", "--max-subtasks", "3"])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(scratch.path("run"))
+        .arg("--json")
+        .arg(&json)
+        .env("CGFM_LOG", "warn")
+        .output()
+        .expect("run cgfm drill");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(stderr.contains("drill targets missed"), "{stderr}");
+    assert!(stderr.contains("the episode did not complete"), "{stderr}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).expect("drill.json")).expect("JSON");
+    assert_eq!(report["episode_completed"], false, "{report}");
 }

@@ -131,6 +131,22 @@ fn print_table(domain: &str, stages: &[StageStatus]) {
             stage.last_exit.as_deref().unwrap_or("-"),
         );
     }
+    // What needs attention, under the table.
+    for stage in stages {
+        if stage.metrics.gauge("checkpoint_failing") == Some(1.0) {
+            println!(
+                "{}: checkpointing is failing ({} failed writes; see its log)",
+                stage.name,
+                stage.metrics.gauge("checkpoint_failures").unwrap_or(0.0)
+            );
+        }
+        if !stage.last_stderr.is_empty() {
+            println!("{} ({}), its last stderr lines:", stage.name, stage.state);
+            for line in &stage.last_stderr {
+                println!("    {line}");
+            }
+        }
+    }
 }
 
 /// One channel as `ctl topics` shows it, gathered from every stage's heartbeat.

@@ -4,11 +4,12 @@
 //! of the running graph into the run folder, and prints the table.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use cgfm_eval::report::{PolicySummary, markdown_table};
+use cgfm_launch::LineTail;
 use cgfm_launch::control::{Request, Response};
 use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
@@ -47,14 +48,23 @@ pub struct Args {
     timeout_s: f64,
 }
 
-/// Stops the launcher (SIGTERM: it shuts its stages down) when dropped.
-struct Launcher(Child);
+/// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
+/// it the same SIGTERM if this process dies first. Its stderr passes through `stderr`,
+/// which keeps the last lines to quote if it ends early.
+struct Launcher {
+    child: Child,
+    stderr: LineTail,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Launcher stderr lines quoted when it ends before the episode.
+const LAUNCHER_TAIL_LINES: usize = 20;
 
 impl Drop for Launcher {
     fn drop(&mut self) {
-        if matches!(self.0.try_wait(), Ok(None)) {
-            let _ = kill(Pid::from_raw(self.0.id() as i32), Signal::SIGTERM);
-            let _ = self.0.wait();
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
+            let _ = self.child.wait();
         }
     }
 }
@@ -104,17 +114,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.display()
     );
-    let mut launcher = Launcher(
-        command
-            .spawn()
-            .with_context(|| format!("launching {}", args.config.display()))?,
-    );
+    command.arg("--exit-on-failure").stderr(Stdio::piped());
+    cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
+    let mut child = command
+        .spawn()
+        .with_context(|| format!("launching {}", args.config.display()))?;
+    let stderr = LineTail::new(LAUNCHER_TAIL_LINES);
+    let reader = match child.stderr.take() {
+        Some(pipe) => Some(
+            stderr
+                .follow("launcher", pipe, std::io::stderr())
+                .context("reading the launcher's stderr")?,
+        ),
+        None => None,
+    };
+    let mut launcher = Launcher {
+        child,
+        stderr,
+        reader,
+    };
     let timeout = Duration::try_from_secs_f64(args.timeout_s).context("--timeout-s")?;
     let mut status_text: Option<String> = None;
     let result: EpisodeResult = loop {
-        std::thread::sleep(Duration::from_millis(200));
-        if let Some(exit) = launcher.0.try_wait().context("waiting for the launcher")? {
-            anyhow::bail!("the launcher ended ({exit}) before the episode finished");
+        std::thread::sleep(Duration::from_millis(100));
+        if let Some(exit) = launcher
+            .child
+            .try_wait()
+            .context("waiting for the launcher")?
+        {
+            cgfm_launch::tail::settle(launcher.reader.take(), Duration::from_secs(1));
+            anyhow::bail!(
+                "the launcher ended ({exit}) before the episode finished; its last lines:\n{}",
+                launcher.stderr.lines().join("\n")
+            );
         }
         if status_text.is_none() && started.elapsed() > Duration::from_secs(2) {
             status_text = graph_status(&domain);

@@ -103,14 +103,40 @@ pub struct DrillReport {
     pub per_kill: Vec<KillRecord>,
 }
 
+/// The drill's respawn target: a killed stage heartbeats again within this.
+pub const RESPAWN_TARGET_MS: f64 = 1000.0;
+
 impl DrillReport {
     /// Respawn ≤ 1 s, node count never drops, the episode completed, nothing stale.
     pub fn targets_met(&self) -> bool {
-        !self.respawn_missing
-            && self.max_respawn_ms.is_some_and(|ms| ms <= 1000.0)
-            && !self.node_count_dropped
-            && self.episode_completed
-            && self.stale_resources == 0
+        self.missed_targets().is_empty()
+    }
+
+    /// Each target missed, said in words; empty when every target was met.
+    pub fn missed_targets(&self) -> Vec<String> {
+        let mut missed = Vec::new();
+        if self.respawn_missing {
+            missed.push("a killed stage did not come back".to_owned());
+        }
+        // No kill, no respawn to miss; a kill without a respawn is `respawn_missing`.
+        if let Some(ms) = self.max_respawn_ms.filter(|ms| *ms > RESPAWN_TARGET_MS) {
+            missed.push(format!(
+                "respawn took {ms:.0} ms (target ≤ {RESPAWN_TARGET_MS:.0} ms)"
+            ));
+        }
+        if self.node_count_dropped {
+            missed.push("the scene graph's node count dropped after a kill".to_owned());
+        }
+        if !self.episode_completed {
+            missed.push("the episode did not complete".to_owned());
+        }
+        if self.stale_resources > 0 {
+            missed.push(format!(
+                "{} stale iceoryx2 resources left",
+                self.stale_resources
+            ));
+        }
+        missed
     }
 }
 
@@ -123,7 +149,8 @@ pub(crate) struct EpisodeEnv {
 }
 
 /// A `cgfm launch` of a graph in a fresh domain, stopped (SIGTERM, then SIGKILL) on drop.
-/// The launcher dies with this process, and its stages die with the launcher.
+/// The launcher gets SIGTERM when this process dies (it then stops its stages), and it
+/// ends the graph with a non-zero exit as soon as a stage gives up (`--exit-on-failure`).
 pub(crate) struct GraphRun {
     pub domain: String,
     pub run_dir: PathBuf,
@@ -153,7 +180,7 @@ impl GraphRun {
         command
             .arg("launch")
             .arg(config)
-            .args(["--domain", domain])
+            .args(["--domain", domain, "--exit-on-failure"])
             .env("CGFM_DEMO_SEED", episode.seed.to_string())
             .env("CGFM_DEMO_MIN_SUBTASKS", episode.min_subtasks.to_string())
             .env("CGFM_DEMO_MAX_SUBTASKS", episode.max_subtasks.to_string())
@@ -163,7 +190,7 @@ impl GraphRun {
             .stdin(Stdio::null())
             .stdout(log.try_clone().context("launcher log")?)
             .stderr(log);
-        cgfm_bus::die_with_parent(&mut command);
+        cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
         let child = command
             .spawn()
             .with_context(|| format!("launching {}", config.display()))?;
@@ -192,15 +219,28 @@ impl GraphRun {
         value.get("stages").is_some().then_some(value)
     }
 
-    /// Fails if the launcher already ended.
+    /// Fails if the launcher already ended, quoting the end of its log (which names the
+    /// failed stage and its last stderr lines).
     pub fn ensure_alive(&mut self) -> anyhow::Result<()> {
-        if let Some(exit) = self.child.try_wait().context("waiting for the launcher")? {
-            anyhow::bail!(
-                "the launcher ended ({exit}); see {}",
-                self.run_dir.join("launcher.log").display()
-            );
+        match self.ended()? {
+            Some(exit) => Err(self.ended_error(exit)),
+            None => Ok(()),
         }
-        Ok(())
+    }
+
+    /// The launcher's exit status, once it ended.
+    pub fn ended(&mut self) -> anyhow::Result<Option<std::process::ExitStatus>> {
+        self.child.try_wait().context("waiting for the launcher")
+    }
+
+    /// Why the run cannot go on after the launcher ended with `exit`.
+    pub fn ended_error(&self, exit: std::process::ExitStatus) -> anyhow::Error {
+        let log = self.run_dir.join("launcher.log");
+        anyhow::anyhow!(
+            "the launcher ended ({exit}); the end of {}:\n{}",
+            log.display(),
+            log_tail(&log, LOG_TAIL_LINES).join("\n")
+        )
     }
 
     /// Polls until every stage is `running`.
@@ -248,6 +288,33 @@ impl Drop for GraphRun {
     fn drop(&mut self) {
         let _ = self.stop(Duration::from_secs(10));
     }
+}
+
+/// Lines of the launcher log quoted when the launcher ended early.
+const LOG_TAIL_LINES: usize = 20;
+
+/// The last `lines` non-empty lines of a log file (its last 64 KiB at most), without
+/// colour codes.
+pub(crate) fn log_tail(path: &Path, lines: usize) -> Vec<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    const WINDOW: u64 = 64 * 1024;
+    let Ok(mut file) = std::fs::File::open(path) else {
+        return vec![format!("({} is missing)", path.display())];
+    };
+    let len = file.metadata().map_or(0, |m| m.len());
+    let mut bytes = Vec::new();
+    if file
+        .seek(SeekFrom::Start(len.saturating_sub(WINDOW)))
+        .is_err()
+        || file.read_to_end(&mut bytes).is_err()
+    {
+        return vec![format!("({} is unreadable)", path.display())];
+    }
+    let tail = cgfm_launch::LineTail::new(lines);
+    for line in String::from_utf8_lossy(&bytes).lines() {
+        tail.push(line);
+    }
+    tail.lines()
 }
 
 /// The `stages` array of a status answer.
@@ -442,6 +509,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         crate::scene::write_text(path, &serde_json::to_string_pretty(&report)?)?;
     }
+    let missed = report.missed_targets();
+    anyhow::ensure!(
+        missed.is_empty(),
+        "drill targets missed: {}",
+        missed.join("; ")
+    );
     Ok(())
 }
 

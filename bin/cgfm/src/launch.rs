@@ -16,6 +16,10 @@ pub struct Args {
     /// Prefix of every iceoryx2 service and node name [default: the file's `domain`, else cgfm].
     #[arg(long)]
     domain: Option<String>,
+    /// Stop the graph and exit non-zero as soon as a stage has failed (gave up after
+    /// max_restarts); implied by --for.
+    #[arg(long)]
+    exit_on_failure: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -37,6 +41,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cgfm_launch::launch(LaunchOptions {
         graph,
         domain: domain.clone(),
+        exit_on_failure: args.exit_on_failure || run_for.is_some(),
         run_for,
     })
     .with_context(|| format!("launcher of domain `{domain}`"))

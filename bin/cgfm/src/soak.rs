@@ -253,7 +253,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         {
             sim_progress = (out, Instant::now());
         }
-        let launcher_ended = graph.ensure_alive().is_err();
+        // A launcher that failed (a stage gave up) ends the soak; one that ended cleanly
+        // (its graph ran out of episodes) is launched again.
+        let launcher_ended = match graph.ended()? {
+            Some(exit) if !exit.success() => return Err(graph.ended_error(exit)),
+            Some(_) => true,
+            None => false,
+        };
         let episode_over =
             result_stamp.is_some() && sim_progress.1.elapsed() > every.max(Duration::from_secs(5));
         if launcher_ended || episode_over {

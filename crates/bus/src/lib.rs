@@ -26,6 +26,7 @@ mod clock;
 mod fixed;
 mod looping;
 mod message;
+mod permissions;
 mod process;
 mod request;
 
@@ -41,7 +42,8 @@ pub use clock::monotonic_now_ns;
 pub use fixed::{FramePublisher, FrameSample, FrameSubscriber, Shm};
 pub use looping::{LoopExit, Wake, Wakeable, event_loop};
 pub use message::{BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber};
-pub use process::die_with_parent;
+pub use permissions::{Restricted, restrict_own_files};
+pub use process::{die_with_parent, die_with_parent_by};
 pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};
 
 /// The default domain: the first element of every service and node name.
@@ -145,6 +147,7 @@ impl Bus {
             .config(config())
             .create::<ipc::Service>()
             .map_err(|e| BusError::iceoryx("node creation", &full_name, e))?;
+        restrict_files_after_open();
         Ok(Self {
             node,
             domain: domain.to_owned(),
@@ -186,6 +189,23 @@ impl Bus {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(|e| BusError::iceoryx("event service", name.as_str(), e))
+    }
+}
+
+/// [`restrict_own_files`] after a node opened (which creates its folder and, on the first
+/// node of the machine, the global management segment); warns once per process about
+/// iceoryx2 files of other users that stay open to others.
+fn restrict_files_after_open() {
+    static WARNED: OnceLock<()> = OnceLock::new();
+    let restricted = restrict_own_files();
+    if !restricted.narrowed.is_empty() {
+        tracing::debug!(files = ?restricted.narrowed, "made iceoryx2 files owner-only");
+    }
+    if !restricted.foreign_open.is_empty() && WARNED.set(()).is_ok() {
+        tracing::warn!(
+            files = ?restricted.foreign_open,
+            "iceoryx2 files of another user are open to others (only their owner can change that)"
+        );
     }
 }
 

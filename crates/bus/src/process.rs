@@ -3,7 +3,8 @@
 //! A stage is spawned by the launcher; if the launcher is SIGKILLed (or crashes) it has
 //! no chance to stop its stages, and they would keep publishing into a domain nobody
 //! supervises. [`die_with_parent`] makes the kernel send SIGKILL to the child the moment
-//! its parent dies (`prctl(PR_SET_PDEATHSIG)`).
+//! its parent dies (`prctl(PR_SET_PDEATHSIG)`); [`die_with_parent_by`] sends another
+//! signal, e.g. SIGTERM to a launcher, which then stops its stages cleanly.
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;
@@ -19,19 +20,26 @@ use nix::unistd::{Pid, getpid, getppid};
 /// so spawn from a thread that lives as long as the supervisor (the launcher spawns from
 /// its supervision loop, which runs until shutdown).
 pub fn die_with_parent(command: &mut Command) {
+    die_with_parent_by(command, Signal::SIGKILL);
+}
+
+/// [`die_with_parent`] with `signal` instead of SIGKILL. A child that handles the signal
+/// (a launcher handles SIGTERM by stopping its graph) gets to clean up; one that does not
+/// is ended by it all the same.
+pub fn die_with_parent_by(command: &mut Command, signal: Signal) {
     // Taken before the fork: after it, the child compares its parent with this pid.
     let parent: Pid = getpid();
     // SAFETY: the closure runs in the forked child before exec, where only
     // async-signal-safe functions may be called (another thread of the parent may have
     // held the allocator's lock at the fork). It calls exactly two system calls, prctl(2)
     // and getppid(2), both async-signal-safe; it allocates nothing, takes no lock and
-    // touches no shared state: `parent` is a copied integer, and the error values are
+    // touches no shared state: `parent` and `signal` are copied integers, and the error values are
     // built from an errno integer or a static kind without allocating
     // (`io::Error::from_raw_os_error`, `io::ErrorKind::into`).
     #[allow(unsafe_code)]
     unsafe {
         command.pre_exec(move || {
-            prctl::set_pdeathsig(Signal::SIGKILL)
+            prctl::set_pdeathsig(signal)
                 .map_err(|errno| std::io::Error::from_raw_os_error(errno as i32))?;
             // The parent may have died between fork and prctl: then the signal will never
             // come (the child was already re-parented), so refuse to exec at all.

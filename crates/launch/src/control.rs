@@ -1,5 +1,7 @@
 //! The control protocol between `cgfm ctl` and a running launcher: one JSON request line,
-//! one JSON response line, over the Unix socket `/tmp/cgfm/<domain>/launcher.sock`.
+//! one JSON response line, over the Unix socket `<runtime>/<domain>/launcher.sock`, where
+//! `<runtime>` is `$XDG_RUNTIME_DIR/cgfm` or `/tmp/cgfm-<uid>` ([`crate::access`]: both
+//! ends accept only their own uid).
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -9,9 +11,9 @@ use std::time::Duration;
 use cgfm_wire::status::{ChannelActivity, Heartbeat, StageCounters};
 use serde::{Deserialize, Serialize};
 
-/// Folder of a domain's launcher files.
+/// Folder of a domain's launcher files (owner-only, [`crate::access`]).
 pub fn domain_dir(domain: &str) -> PathBuf {
-    PathBuf::from("/tmp/cgfm").join(domain)
+    crate::access::runtime_base().join(domain)
 }
 
 /// The launcher's control socket for `domain`.
@@ -98,6 +100,9 @@ pub struct StageStatus {
     pub command: String,
     /// How the last process ended, e.g. `exit status: 1` or `killed: no heartbeat for 500 ms`.
     pub last_exit: Option<String>,
+    /// The last lines the stage wrote to stderr, once it is down (`failed` or `exited`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub last_stderr: Vec<String>,
     /// From the newest heartbeat: counters, rates, latencies, channels, gauges.
     pub metrics: StageMetrics,
 }
@@ -134,6 +139,11 @@ pub enum ControlError {
     },
     #[error("the launcher sent an unreadable answer: {0}")]
     Protocol(String),
+    #[error("launcher of `{domain}`: {source}")]
+    Access {
+        domain: String,
+        source: crate::access::AccessError,
+    },
 }
 
 /// Sends one request to the launcher of `domain` and waits up to `timeout` for its answer.
@@ -147,10 +157,19 @@ pub fn request(
         path: path.clone(),
         source,
     };
+    let access = |source| ControlError::Access {
+        domain: domain.to_owned(),
+        source,
+    };
+    // Only a folder of our own: another user's folder may hold a socket posing as ours.
+    for dir in [crate::access::runtime_base(), domain_dir(domain)] {
+        crate::access::check_private_dir(&dir).map_err(access)?;
+    }
     let mut stream = UnixStream::connect(&path).map_err(|source| ControlError::Connect {
         path: path.clone(),
         source,
     })?;
+    crate::access::check_peer(&stream).map_err(access)?;
     stream.set_read_timeout(Some(timeout)).map_err(io)?;
     let mut line =
         serde_json::to_string(request).map_err(|e| ControlError::Protocol(e.to_string()))?;

@@ -2,17 +2,22 @@
 //! (restart policy, health timeout, stale-resource cleanup) and answers control requests.
 //! It must not know what any stage does: stages are commands, names and policies.
 //!
+//! - [`access`]: the owner-only launcher folder and the peer check on its socket.
 //! - [`config`]: the graph file (TOML), refused before anything starts when a key is
 //!   unknown, a value is bad, a name repeats or a binary is missing.
 //! - [`supervisor`]: the supervision loop ([`supervisor::launch`]).
 //! - [`control`]: the JSON-lines protocol on the launcher's Unix socket, used by
 //!   `cgfm ctl` ([`control::request`]).
+//! - [`tail`]: the last stderr lines of a child, quoted when it fails.
 
+pub mod access;
 pub mod config;
 pub mod control;
 mod resolve;
 pub mod supervisor;
+pub mod tail;
 
 pub use config::{ConfigError, GraphConfig, RestartPolicy, StageConfig};
 pub use resolve::resolve_command;
-pub use supervisor::{LaunchError, LaunchOptions, launch};
+pub use supervisor::{LaunchError, LaunchOptions, StageFailure, launch};
+pub use tail::LineTail;

@@ -19,6 +19,7 @@ use nix::unistd::Pid;
 use crate::config::{GraphConfig, RestartPolicy, StageConfig};
 use crate::control::{Request, Response, StageMetrics, StageStatus, domain_dir, socket_path};
 use crate::resolve_command;
+use crate::tail::{self, LineTail};
 
 const SUPERVISION_PERIOD: Duration = Duration::from_millis(20);
 
@@ -28,6 +29,48 @@ pub struct LaunchOptions {
     pub domain: String,
     /// Stop everything cleanly after this long.
     pub run_for: Option<Duration>,
+    /// Stop the whole graph (and fail) as soon as a stage is `failed`, e.g. gave up after
+    /// `max_restarts`, instead of running on without it. `--for`, `cgfm demo`, `drill`
+    /// and `soak` runs do; a plain `cgfm launch` keeps the rest running for `ctl restart`.
+    pub exit_on_failure: bool,
+}
+
+/// How many stderr lines of each stage the launcher keeps to quote when it fails.
+const STDERR_LINES: usize = 12;
+/// How long to wait for a dead stage's last stderr lines before reporting without them.
+const STDERR_SETTLE: Duration = Duration::from_millis(300);
+
+/// A stage that ended in the `failed` state: why, and what it last wrote to stderr.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StageFailure {
+    pub stage: String,
+    pub last_exit: Option<String>,
+    pub last_stderr: Vec<String>,
+}
+
+impl std::fmt::Display for StageFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}`", self.stage)?;
+        if let Some(last_exit) = &self.last_exit {
+            write!(f, " ({last_exit})")?;
+        }
+        if self.last_stderr.is_empty() {
+            return write!(f, "; it wrote nothing to stderr");
+        }
+        write!(f, "; its last stderr lines:")?;
+        for line in &self.last_stderr {
+            write!(f, "\n    {}: {line}", self.stage)?;
+        }
+        Ok(())
+    }
+}
+
+fn join_failures(failures: &[StageFailure]) -> String {
+    failures
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("\n  ")
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -36,13 +79,15 @@ pub enum LaunchError {
     Bus(#[from] BusError),
     #[error("a launcher already answers on {path} (domain `{domain}`); use another --domain")]
     AlreadyRunning { domain: String, path: PathBuf },
+    #[error("launcher folder: {0}")]
+    Access(#[from] crate::access::AccessError),
     #[error("control socket {path}: {source}")]
     Socket {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("stages ended in the failed state: {}", .stages.join(", "))]
-    StagesFailed { stages: Vec<String> },
+    #[error("stages ended in the failed state:\n  {}", join_failures(.failures))]
+    StagesFailed { failures: Vec<StageFailure> },
 }
 
 /// What the launcher wants from a process it signalled.
@@ -67,6 +112,8 @@ struct Process {
     term_sent: Option<Instant>,
     /// Set when the launcher SIGKILLed it for missing heartbeats.
     health_kill: Option<String>,
+    /// The thread passing its stderr on into the stage's [`LineTail`].
+    stderr_reader: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Process {
@@ -114,6 +161,8 @@ struct Supervised {
     /// Why the stage is down for good: `exited`, `failed` or `stopped`.
     down: Option<&'static str>,
     last_exit: Option<String>,
+    /// The last lines its processes wrote to stderr.
+    stderr: LineTail,
 }
 
 impl Supervised {
@@ -141,8 +190,21 @@ impl Supervised {
                 .map(|t| now.duration_since(t).as_millis() as u64),
             command: self.config.command.clone(),
             last_exit: self.last_exit.clone(),
+            last_stderr: if matches!(self.down, Some("failed" | "exited")) && process.is_none() {
+                self.stderr.lines()
+            } else {
+                Vec::new()
+            },
             metrics: process.map(|p| p.metrics.clone()).unwrap_or_default(),
         }
+    }
+
+    fn failure(&self) -> Option<StageFailure> {
+        (self.down == Some("failed")).then(|| StageFailure {
+            stage: self.config.name.clone(),
+            last_exit: self.last_exit.clone(),
+            last_stderr: self.stderr.lines(),
+        })
     }
 }
 
@@ -158,6 +220,7 @@ impl Launcher {
     fn spawn(
         &self,
         config: &StageConfig,
+        stderr: &LineTail,
         program: &PathBuf,
         args: &[String],
     ) -> std::io::Result<Process> {
@@ -167,13 +230,26 @@ impl Launcher {
             .envs(&config.env)
             .env("CGFM_DOMAIN", &self.domain)
             .env("CGFM_STAGE", &config.name)
-            .stdin(Stdio::null());
+            .stdin(Stdio::null())
+            .stderr(Stdio::piped());
         if let Some(rate_hz) = config.rate_hz {
             command.env("CGFM_RATE_HZ", rate_hz.to_string());
         }
         // A SIGKILLed launcher must not leave its stages running unsupervised.
         cgfm_bus::die_with_parent(&mut command);
-        let child = command.spawn()?;
+        let mut child = command.spawn()?;
+        let stderr_reader = match child.stderr.take() {
+            Some(pipe) => match stderr.follow(&config.name, pipe, std::io::stderr()) {
+                Ok(reader) => Some(reader),
+                Err(error) => {
+                    // Without a reader the stage would block once the pipe is full.
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    return Err(error);
+                }
+            },
+            None => None,
+        };
         Ok(Process {
             pid: child.id(),
             child,
@@ -183,6 +259,7 @@ impl Launcher {
             intent: Intent::Run,
             term_sent: None,
             health_kill: None,
+            stderr_reader,
         })
     }
 
@@ -212,7 +289,12 @@ impl Launcher {
         // A dead predecessor's slots, ports and shared memory go before its successor comes.
         self.clean_stale_resources();
         let stage = &self.stages[index];
-        let spawned = self.spawn(&stage.config, &stage.config.program, &stage.config.args);
+        let spawned = self.spawn(
+            &stage.config,
+            &stage.stderr,
+            &stage.config.program,
+            &stage.config.args,
+        );
         let stage = &mut self.stages[index];
         stage.next_start = None;
         match spawned {
@@ -238,7 +320,7 @@ impl Launcher {
     }
 
     /// Decides what happens after the current process of stage `index` ended.
-    fn on_exit(&mut self, index: usize, process: Process, status: ExitStatus, now: Instant) {
+    fn on_exit(&mut self, index: usize, mut process: Process, status: ExitStatus, now: Instant) {
         let stage = &mut self.stages[index];
         let description = process
             .health_kill
@@ -262,6 +344,8 @@ impl Launcher {
         };
         if !restart {
             stage.down = Some(if failed { "failed" } else { "exited" });
+            // Its last words are about to be reported: let them arrive first.
+            tail::settle(process.stderr_reader.take(), STDERR_SETTLE);
             return;
         }
         let window = stage.config.restart_window;
@@ -279,6 +363,7 @@ impl Launcher {
                 "gave up: {recent} restarts within {} s", window.as_secs()
             );
             stage.down = Some("failed");
+            tail::settle(process.stderr_reader.take(), STDERR_SETTLE);
             if let Some(last) = &mut stage.last_exit {
                 last.push_str(&format!(
                     "; gave up after {recent} restarts within {} s",
@@ -536,8 +621,9 @@ impl Launcher {
                     .join(", ")
             )
         })?;
+        let supervised = &self.stages[index];
         let process = self
-            .spawn(&self.stages[index].config, &program, &args)
+            .spawn(&supervised.config, &supervised.stderr, &program, &args)
             .map_err(|error| format!("cannot start `{command}`: {error}"))?;
         tracing::info!(stage, pid = process.pid, "replacement starting: {command}");
         Ok((
@@ -553,7 +639,7 @@ impl Launcher {
 
     fn serve_control(&mut self, listener: &UnixListener, now: Instant) {
         loop {
-            let stream = match listener.accept() {
+            let mut stream = match listener.accept() {
                 Ok((stream, _)) => stream,
                 Err(error) if error.kind() == ErrorKind::WouldBlock => return,
                 Err(error) => {
@@ -561,6 +647,18 @@ impl Launcher {
                     return;
                 }
             };
+            // The folder keeps other users out; this holds even if someone opened it up.
+            if let Err(refusal) = crate::access::check_peer(&stream) {
+                tracing::warn!("{refusal}");
+                let _ = stream.set_write_timeout(Some(Duration::from_millis(100)));
+                reply(
+                    &mut stream,
+                    &Response::Error {
+                        message: refusal.to_string(),
+                    },
+                );
+                continue;
+            }
             let _ = stream.set_nonblocking(false);
             let _ = stream.set_read_timeout(Some(Duration::from_millis(500)));
             let _ = stream.set_write_timeout(Some(Duration::from_millis(500)));
@@ -645,6 +743,12 @@ impl Launcher {
     }
 }
 
+impl Launcher {
+    fn first_failure(&self) -> Option<StageFailure> {
+        self.stages.iter().find_map(Supervised::failure)
+    }
+}
+
 impl Process {
     fn child_status(mut self) -> Option<String> {
         self.child.try_wait().ok().flatten().map(|s| s.to_string())
@@ -667,7 +771,9 @@ fn bind_control_socket(domain: &str) -> Result<UnixListener, LaunchError> {
         path: path.clone(),
         source,
     };
-    std::fs::create_dir_all(domain_dir(domain)).map_err(socket_error)?;
+    // Owner-only folders, refused when another user made them first or opened them up.
+    crate::access::ensure_private_dir(&crate::access::runtime_base())?;
+    crate::access::ensure_private_dir(&domain_dir(domain))?;
     if UnixStream::connect(&path).is_ok() {
         return Err(LaunchError::AlreadyRunning {
             domain: domain.to_owned(),
@@ -677,6 +783,8 @@ fn bind_control_socket(domain: &str) -> Result<UnixListener, LaunchError> {
     // Nobody answers: a leftover of a launcher that was killed.
     let _ = std::fs::remove_file(&path);
     let listener = UnixListener::bind(&path).map_err(socket_error)?;
+    std::fs::set_permissions(&path, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+        .map_err(socket_error)?;
     listener.set_nonblocking(true).map_err(socket_error)?;
     Ok(listener)
 }
@@ -688,6 +796,7 @@ pub fn launch(options: LaunchOptions) -> Result<(), LaunchError> {
         graph,
         domain,
         run_for,
+        exit_on_failure,
     } = options;
     let listener = bind_control_socket(&domain)?;
     let bus = Bus::open(&domain, "launcher")?;
@@ -717,6 +826,7 @@ pub fn launch(options: LaunchOptions) -> Result<(), LaunchError> {
                 next_start: None,
                 down: None,
                 last_exit: None,
+                stderr: LineTail::new(STDERR_LINES),
             })
             .collect(),
         events,
@@ -747,6 +857,10 @@ pub fn launch(options: LaunchOptions) -> Result<(), LaunchError> {
             Wake::Timer(_) => {
                 launcher.serve_control(&listener, now);
                 launcher.supervise(now);
+                if exit_on_failure && let Some(failure) = launcher.first_failure() {
+                    tracing::error!(stage = %failure.stage, "stage failed; stopping the graph");
+                    return ControlFlow::Break(());
+                }
                 if run_for.is_some_and(|limit| now.duration_since(started) >= limit) {
                     tracing::info!("--for elapsed; stopping the graph");
                     return ControlFlow::Break(());
@@ -765,15 +879,14 @@ pub fn launch(options: LaunchOptions) -> Result<(), LaunchError> {
     if let Some(error) = bus_error {
         return Err(error.into());
     }
-    let failed: Vec<String> = launcher
+    let failures: Vec<StageFailure> = launcher
         .stages
         .iter()
-        .filter(|s| s.down == Some("failed"))
-        .map(|s| s.config.name.clone())
+        .filter_map(Supervised::failure)
         .collect();
-    if failed.is_empty() {
+    if failures.is_empty() {
         Ok(())
     } else {
-        Err(LaunchError::StagesFailed { stages: failed })
+        Err(LaunchError::StagesFailed { failures })
     }
 }

@@ -94,6 +94,9 @@ pub trait Stage {
         Ok(())
     }
     /// Called at the stage's rate; `now` is the time since the stage started.
+    /// [`StageError::BadInput`] (e.g. a queued input found unusable only now) is logged and
+    /// counted like one from [`Stage::handle`], and the next tick comes; any other error
+    /// stops the stage.
     fn tick(&mut self, _now: Duration, _out: &mut dyn Outbox) -> Result<(), StageError> {
         Ok(())
     }
@@ -310,8 +313,10 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
             },
             Wake::Timer(0) => {
                 outbox.counters.totals.ticks += 1;
-                stage
-                    .tick(started.elapsed(), &mut outbox)
+                let ticked = stage.tick(started.elapsed(), &mut outbox);
+                outbox
+                    .counters
+                    .absorb_bad_input(&options.name, ticked)
                     .map(|()| ControlFlow::Continue(()))
             }
             Wake::Timer(_) => heartbeat

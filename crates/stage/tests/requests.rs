@@ -1,6 +1,6 @@
 //! The stage runtime in a real process: it answers requests through `Stage::serve`,
-//! survives inputs the stage rejects as `BadInput`, calls services through
-//! `Outbox::request`, and still stops on any other stage error.
+//! survives inputs the stage rejects as `BadInput` (from `handle` and from `tick`), calls
+//! services through `Outbox::request`, and still stops on any other stage error.
 //!
 //! The stage process is this test binary, re-run with an environment variable that makes
 //! the ignored `stage_process` test run the `Tally` stage.
@@ -37,6 +37,8 @@ struct Tally {
     rejected_requests: u64,
     /// Requests to the serverless `test/absent` that came back `None`.
     unanswered: u64,
+    /// Ticks so far; every odd one ends in `BadInput`.
+    ticks: u64,
 }
 
 impl Stage for Tally {
@@ -72,6 +74,14 @@ impl Stage for Tally {
         Ok(())
     }
 
+    fn tick(&mut self, _now: Duration, _out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.ticks += 1;
+        if self.ticks % 2 == 1 {
+            return Err(StageError::bad_input("test/tick", "odd tick"));
+        }
+        Ok(())
+    }
+
     fn serve(&mut self, service: &str, request: &[u8]) -> Result<Vec<u8>, StageError> {
         if request != b"tally" {
             self.rejected_requests += 1;
@@ -82,6 +92,7 @@ impl Stage for Tally {
             self.accepted,
             self.rejected_requests,
             self.unanswered,
+            self.ticks,
         ];
         Ok(fields.iter().flat_map(|v| v.to_le_bytes()).collect())
     }
@@ -110,11 +121,11 @@ impl Drop for StageProcess {
     }
 }
 
-fn tally(client: &cgfm_bus::RequestClient) -> Option<[u64; 4]> {
+fn tally(client: &cgfm_bus::RequestClient) -> Option<[u64; 5]> {
     let bytes = client
         .request(b"tally", Duration::from_millis(500))
         .expect("request")?;
-    let mut fields = [0; 4];
+    let mut fields = [0; 5];
     for (field, chunk) in fields.iter_mut().zip(bytes.chunks_exact(8)) {
         *field = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
     }
@@ -134,6 +145,9 @@ fn runtime_serves_requests_and_survives_rejected_inputs() {
     let bus = Bus::open(&domain, "driver").expect("node");
     let numbers = bus.bytes_publisher(NUMBERS).expect("publisher");
     let client = bus.request_client(TALLY).expect("client");
+    let heartbeats = bus
+        .subscriber::<cgfm_wire::status::Heartbeat>()
+        .expect("heartbeat subscriber");
 
     let started = Instant::now();
     while tally(&client).is_none() {
@@ -167,8 +181,45 @@ fn runtime_serves_requests_and_survives_rejected_inputs() {
     }
     // Sum 12 over 3 accepted numbers: both garbage inputs were skipped, not fatal; one
     // declined request; the serverless `test/absent` call came back `None`.
-    assert_eq!(last, Some([12, 3, 1, 1]));
+    assert_eq!(last.map(|f| [f[0], f[1], f[2], f[3]]), Some([12, 3, 1, 1]));
     assert!(stage.0.try_wait().expect("status").is_none(), "stage died");
+
+    // Ticks that end in `BadInput` are survived: more ticks follow (10 Hz), and each one
+    // is counted in the heartbeat's `rejected_inputs` with the two bad messages and the
+    // declined request.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let ticks = loop {
+        let ticks = tally(&client).map_or(0, |f| f[4]);
+        if ticks >= 5 {
+            break ticks;
+        }
+        assert!(Instant::now() < deadline, "only {ticks} ticks in 10 s");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(stage.0.try_wait().expect("status").is_none(), "stage died");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let rejected = loop {
+        let mut newest = None;
+        heartbeats
+            .receive_all(|beat| {
+                if let Ok(beat) = beat
+                    && beat.stage == "tally"
+                {
+                    newest = Some(beat.counters.rejected_inputs);
+                }
+            })
+            .expect("heartbeats");
+        // 2 bad messages + 1 declined request + at least 3 odd ticks of the first 5.
+        if let Some(rejected) = newest.filter(|&r| r >= 6) {
+            break rejected;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "heartbeat rejected_inputs {newest:?} after {ticks} ticks"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    eprintln!("{ticks} ticks, {rejected} rejected inputs");
 
     numbers.publish(&FATAL.to_le_bytes()).expect("publish");
     let deadline = Instant::now() + Duration::from_secs(5);

@@ -30,7 +30,9 @@ mod planner_stage;
 mod reasoning_stage;
 pub mod replica;
 
-pub use checkpoint::{read_checkpoint, write_checkpoint};
+pub use checkpoint::{
+    CheckpointError, Checkpointed, MAX_CHECKPOINT_BYTES, read_checkpoint, write_checkpoint,
+};
 pub use field_stage::FieldStage;
 pub use mapping_stage::{MappingCheckpoint, MappingStage, MappingStageConfig};
 pub use perception_stage::{PerceptionStage, PerceptionStatus};
@@ -51,6 +53,8 @@ pub enum StagesError {
         what: String,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
 }
 
 impl From<StagesError> for cgfm_stage::StageError {

@@ -5,7 +5,11 @@
 //! Per frame (once its depth, detections and odometry are there — and in lock-step the
 //! verdicts of the previous frame) it runs [`MapBuilder::observe`] and publishes the grid
 //! and one delta batch. The graph, the grid and the batch sequence are checkpointed, so a
-//! restarted mapping continues the same sequence with nothing lost.
+//! restarted mapping continues the same sequence with nothing lost. An unusable
+//! checkpoint (truncated, corrupt, other version: [`crate::CheckpointError`]) is logged
+//! by name, moved aside to `<file>.rejected`, and the stage starts empty — its peers
+//! resync from the snapshot; a checkpoint that cannot be written (a full disk) is
+//! counted and shown in the gauges (`checkpoint_failing`) while the stage keeps mapping.
 
 use std::path::PathBuf;
 
@@ -24,7 +28,7 @@ use cgfm_wire::{Channel, decode, encode};
 use serde::{Deserialize, Serialize};
 
 use crate::StagesError;
-use crate::checkpoint::{read_checkpoint, write_checkpoint};
+use crate::checkpoint::{CheckpointError, Checkpointed, read_checkpoint, write_checkpoint};
 use crate::frames::{FrameQueue, HeldFrame, decode_input};
 use crate::latency::LatencyWindow;
 
@@ -50,11 +54,28 @@ pub struct MappingCheckpoint {
     pub grid: Option<OccupancyGrid>,
 }
 
+impl Checkpointed for MappingCheckpoint {
+    const SCHEMA_ID: u16 = 0x8001;
+    const VERSION: u16 = 1;
+}
+
 impl MappingCheckpoint {
-    pub fn read(path: &std::path::Path) -> Result<Option<Self>, StagesError> {
+    pub fn read(path: &std::path::Path) -> Result<Option<Self>, CheckpointError> {
         read_checkpoint(path)
     }
 }
+
+/// Writes of the checkpoint that failed, and whether the last one did.
+#[derive(Debug, Default)]
+struct CheckpointHealth {
+    failures: u64,
+    failing: bool,
+    /// The checkpoint found at start was unusable (and moved aside).
+    rejected_at_start: bool,
+}
+
+/// Log the first failed write of a run of failures, then every this many.
+const CHECKPOINT_FAILURE_LOG_EVERY: u64 = 100;
 
 /// The mapping stage.
 pub struct MappingStage {
@@ -77,6 +98,30 @@ pub struct MappingStage {
     /// Frames superseded before they could be integrated (free-running).
     skipped_frames: u64,
     latency: LatencyWindow,
+    checkpoint_health: CheckpointHealth,
+}
+
+/// The checkpoint at `path` to restore from, if there is a usable one; an unusable one is
+/// logged and moved aside to `<path>.rejected`, so the stage starts empty.
+fn restorable_checkpoint(
+    path: &std::path::Path,
+    health: &mut CheckpointHealth,
+) -> Option<MappingCheckpoint> {
+    match MappingCheckpoint::read(path) {
+        Ok(checkpoint) => checkpoint,
+        Err(error) => {
+            health.rejected_at_start = true;
+            let mut aside = path.as_os_str().to_owned();
+            aside.push(".rejected");
+            let moved = std::fs::rename(path, &aside);
+            tracing::error!(
+                moved_to = %std::path::Path::new(&aside).display(),
+                moved = moved.is_ok(),
+                "{error}; starting with an empty graph and grid (the other stages resync from the snapshot)"
+            );
+            None
+        }
+    }
 }
 
 impl MappingStage {
@@ -85,8 +130,9 @@ impl MappingStage {
         let mut episode_id = None;
         let mut last_batch = None;
         let mut verdicts_through = None;
+        let mut checkpoint_health = CheckpointHealth::default();
         if let Some(path) = &config.checkpoint_path
-            && let Some(checkpoint) = MappingCheckpoint::read(path)?
+            && let Some(checkpoint) = restorable_checkpoint(path, &mut checkpoint_health)
         {
             tracing::info!(
                 nodes = checkpoint.graph.node_count(),
@@ -116,6 +162,7 @@ impl MappingStage {
             rejected_detections: 0,
             skipped_frames: 0,
             latency: LatencyWindow::default(),
+            checkpoint_health,
         })
     }
 
@@ -152,7 +199,36 @@ impl MappingStage {
                 graph: self.builder.graph().clone(),
                 grid: self.builder.grid().cloned(),
             },
-        )
+        )?;
+        Ok(())
+    }
+
+    /// [`MappingStage::checkpoint`], with a failure (a full disk, a read-only folder)
+    /// counted and logged instead of stopping the stage: mapping goes on, and the gauges
+    /// show `checkpoint_failing` until a write succeeds again.
+    fn checkpoint_or_report(&mut self) {
+        match self.checkpoint() {
+            Ok(()) => {
+                if self.checkpoint_health.failing {
+                    tracing::info!(
+                        failures = self.checkpoint_health.failures,
+                        "checkpointing works again"
+                    );
+                }
+                self.checkpoint_health.failing = false;
+            }
+            Err(error) => {
+                let health = &mut self.checkpoint_health;
+                if !health.failing || health.failures % CHECKPOINT_FAILURE_LOG_EVERY == 0 {
+                    tracing::error!(
+                        failures = health.failures + 1,
+                        "{error}; mapping goes on without a checkpoint"
+                    );
+                }
+                health.failures += 1;
+                health.failing = true;
+            }
+        }
     }
 
     fn snapshot(&self) -> GraphSnapshot {
@@ -282,7 +358,7 @@ impl MappingStage {
         // Checkpoint before publishing: whatever a consumer has seen, a restarted mapping
         // has too (no batch sequence number is ever issued twice for different content).
         if every > 0 && self.frames_since_checkpoint >= every {
-            self.checkpoint()?;
+            self.checkpoint_or_report();
         }
         self.publish(&batch, out)?;
         self.latency.record(batch.stamp_ns);
@@ -341,6 +417,18 @@ impl Stage for MappingStage {
             ("non_finite_depth_px", self.non_finite_depth_px as f64),
             ("rejected_detections", self.rejected_detections as f64),
             ("skipped_frames", self.skipped_frames as f64),
+            (
+                "checkpoint_failing",
+                f64::from(u8::from(self.checkpoint_health.failing)),
+            ),
+            (
+                "checkpoint_failures",
+                self.checkpoint_health.failures as f64,
+            ),
+            (
+                "checkpoint_rejected",
+                f64::from(u8::from(self.checkpoint_health.rejected_at_start)),
+            ),
         ]
         .into_iter()
         .chain(self.latency.gauges())

@@ -159,3 +159,257 @@ impl GraphReplica {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgfm_core::camera::t_world_camera;
+    use cgfm_core::detection::{Detection, ObservationView};
+    use cgfm_core::graph::GraphConfig;
+    use cgfm_core::grid::CellRect;
+    use cgfm_wire::Channel;
+    use cgfm_wire::sensor::RgbdFrame;
+    use nalgebra::{Point3, Vector3};
+
+    /// Answers snapshot requests with `snapshot` (or not at all) and counts them.
+    struct SnapshotServer {
+        snapshot: Option<GraphSnapshot>,
+        requests: u32,
+    }
+
+    impl SnapshotServer {
+        fn answering(snapshot: Option<GraphSnapshot>) -> Self {
+            Self {
+                snapshot,
+                requests: 0,
+            }
+        }
+    }
+
+    impl Outbox for SnapshotServer {
+        fn frame(&mut self, _: &mut dyn FnMut(&mut RgbdFrame)) -> Result<(), StageError> {
+            Ok(())
+        }
+        fn grid(
+            &mut self,
+            _: &mut dyn FnMut(&mut cgfm_wire::map::OccupancyGrid),
+        ) -> Result<(), StageError> {
+            Ok(())
+        }
+        fn bytes(&mut self, _: Channel, _: &[u8]) -> Result<(), StageError> {
+            Ok(())
+        }
+        fn request(
+            &mut self,
+            service: &str,
+            _: &[u8],
+            _: Duration,
+        ) -> Result<Option<Vec<u8>>, StageError> {
+            assert_eq!(service, SNAPSHOT_SERVICE);
+            self.requests += 1;
+            Ok(self
+                .snapshot
+                .as_ref()
+                .map(|s| cgfm_wire::encode(s).expect("encode snapshot")))
+        }
+    }
+
+    /// Mapping's side: a graph and the batches it publishes, one new chair per frame.
+    struct Mapping {
+        graph: SceneGraph,
+        seq: u64,
+    }
+
+    impl Mapping {
+        fn new() -> Self {
+            Self {
+                graph: SceneGraph::new(),
+                seq: 0,
+            }
+        }
+
+        fn next_batch(&mut self, reset: bool) -> GraphDeltaBatch {
+            if reset {
+                self.graph = SceneGraph::new();
+            }
+            self.seq += 1;
+            let chair = Detection {
+                category: "chair".into(),
+                attributes: vec![],
+                score: 0.9,
+                centroid_world: Point3::new(self.seq as f64 * 5.0, 0.0, 0.5),
+                extent_world_m: Vector3::new(0.5, 0.5, 0.5),
+                feature: vec![],
+                view: ObservationView {
+                    frame_seq: self.seq,
+                    t_world_camera: t_world_camera(0.0, 0.0, 0.0, 1.2),
+                    bbox_px: [0, 0, 10, 10],
+                    quality: 1.0,
+                    crop: None,
+                },
+            };
+            let report = self
+                .graph
+                .integrate(&GraphConfig::default(), self.seq, &[chair]);
+            GraphDeltaBatch {
+                seq: self.seq,
+                frame_seq: self.seq,
+                stamp_ns: 0,
+                subtask_index: 0,
+                reset,
+                deltas: report.deltas,
+                assignments: vec![],
+                image_width_px: 0,
+                image_height_px: 0,
+                changed: CellRect::default(),
+                grid_grew: false,
+                node_count: self.graph.node_count() as u64,
+            }
+        }
+
+        fn snapshot(&self) -> GraphSnapshot {
+            GraphSnapshot {
+                seq: self.seq,
+                frame_seq: Some(self.seq),
+                episode_id: None,
+                graph: self.graph.clone(),
+            }
+        }
+    }
+
+    #[test]
+    fn batches_in_order_apply_and_a_repeated_one_is_already_had() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        let mut server = SnapshotServer::answering(None);
+        let first = mapping.next_batch(false);
+        let second = mapping.next_batch(false);
+        for batch in [&first, &second] {
+            assert_eq!(
+                replica.receive(batch, &mut server, "t").unwrap(),
+                Received::Applied
+            );
+        }
+        assert_eq!(
+            replica.receive(&second, &mut server, "t").unwrap(),
+            Received::AlreadyHad
+        );
+        assert_eq!((replica.seq(), replica.resyncs, server.requests), (2, 0, 0));
+        assert_eq!(replica.graph(), &mapping.graph);
+    }
+
+    #[test]
+    fn a_gap_resyncs_from_the_snapshot_then_applies_the_batch() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        let first = mapping.next_batch(false);
+        replica
+            .receive(&first, &mut SnapshotServer::answering(None), "t")
+            .unwrap();
+        let _lost = mapping.next_batch(false);
+        // Mapping's snapshot is taken before batch 3 exists: it holds batch 2.
+        let mut server = SnapshotServer::answering(Some(mapping.snapshot()));
+        let third = mapping.next_batch(false);
+        assert_eq!(
+            replica.receive(&third, &mut server, "t").unwrap(),
+            Received::Applied
+        );
+        assert_eq!((replica.seq(), replica.resyncs, server.requests), (3, 1, 1));
+        assert_eq!(replica.graph(), &mapping.graph);
+        assert_eq!(replica.graph().node_count(), 3);
+    }
+
+    #[test]
+    fn a_snapshot_that_already_holds_the_batch_makes_it_already_had() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        mapping.next_batch(false);
+        let second = mapping.next_batch(false);
+        let mut server = SnapshotServer::answering(Some(mapping.snapshot()));
+        assert_eq!(
+            replica.receive(&second, &mut server, "t").unwrap(),
+            Received::AlreadyHad
+        );
+        assert_eq!((replica.seq(), replica.resyncs), (2, 1));
+        assert_eq!(replica.graph(), &mapping.graph);
+    }
+
+    #[test]
+    fn no_snapshot_leaves_it_out_of_sync_until_one_comes() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        mapping.next_batch(false);
+        let second = mapping.next_batch(false);
+        let mut silent = SnapshotServer::answering(None);
+        assert_eq!(
+            replica.receive(&second, &mut silent, "t").unwrap(),
+            Received::OutOfSync
+        );
+        assert_eq!((replica.seq(), replica.graph().node_count()), (0, 0));
+        let snapshot = mapping.snapshot();
+        let third = mapping.next_batch(false);
+        let mut server = SnapshotServer::answering(Some(snapshot));
+        assert_eq!(
+            replica.receive(&third, &mut server, "t").unwrap(),
+            Received::Applied
+        );
+        assert_eq!(replica.graph(), &mapping.graph);
+    }
+
+    #[test]
+    fn a_reset_batch_clears_the_replica() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        let mut server = SnapshotServer::answering(None);
+        for _ in 0..3 {
+            let batch = mapping.next_batch(false);
+            replica.receive(&batch, &mut server, "t").unwrap();
+        }
+        assert_eq!(replica.graph().node_count(), 3);
+        let new_building = mapping.next_batch(true);
+        assert_eq!(
+            replica.receive(&new_building, &mut server, "t").unwrap(),
+            Received::Applied
+        );
+        assert_eq!(replica.graph().node_count(), 1);
+        assert_eq!(replica.graph(), &mapping.graph);
+        assert_eq!(server.requests, 0);
+    }
+
+    #[test]
+    fn a_node_count_mismatch_resyncs_at_the_next_batch() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        let mut server = SnapshotServer::answering(None);
+        let mut first = mapping.next_batch(false);
+        // Mapping says it has more nodes than the deltas give the replica.
+        first.node_count += 1;
+        assert_eq!(
+            replica.receive(&first, &mut server, "t").unwrap(),
+            Received::Applied
+        );
+        assert_eq!(server.requests, 0);
+        let snapshot = mapping.snapshot();
+        let second = mapping.next_batch(false);
+        let mut server = SnapshotServer::answering(Some(snapshot));
+        assert_eq!(
+            replica.receive(&second, &mut server, "t").unwrap(),
+            Received::Applied
+        );
+        assert_eq!((server.requests, replica.resyncs), (1, 1));
+        assert_eq!(replica.graph(), &mapping.graph);
+    }
+
+    #[test]
+    fn invalidate_resyncs_at_the_next_batch_and_gauges_say_so() {
+        let (mut mapping, mut replica) = (Mapping::new(), GraphReplica::new());
+        let first = mapping.next_batch(false);
+        replica
+            .receive(&first, &mut SnapshotServer::answering(None), "t")
+            .unwrap();
+        replica.invalidate();
+        let snapshot = mapping.snapshot();
+        let second = mapping.next_batch(false);
+        let mut server = SnapshotServer::answering(Some(snapshot));
+        replica.receive(&second, &mut server, "t").unwrap();
+        assert_eq!(server.requests, 1);
+        assert_eq!(
+            replica.gauges(),
+            vec![("replica_nodes", 2.0), ("delta_seq", 2.0), ("resyncs", 1.0)]
+        );
+    }
+}

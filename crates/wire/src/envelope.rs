@@ -9,7 +9,9 @@
 //! | 12.. | bincode 2 body (`config::standard()`, at most [`MAX_BODY_BYTES`]) |
 //!
 //! The header lives inside the bytes (not in a transport header) so the same bytes are
-//! valid over shared memory, a socket, a file or an in-memory channel.
+//! valid over shared memory, a socket, a file or an in-memory channel. Files that are not
+//! messages (checkpoints) use the same envelope through [`encode_as`] / [`decode_as`]
+//! with schema ids from [`FILE_SCHEMA_IDS`], which no [`Message`] uses.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -77,9 +79,21 @@ pub enum EncodeError {
     TooLarge { len: usize },
 }
 
+/// Schema ids of files in the envelope (e.g. checkpoints), never of a [`Message`].
+pub const FILE_SCHEMA_IDS: std::ops::RangeInclusive<u16> = 0x8000..=0xffff;
+
 /// Header and body of `message` as one byte vector.
 pub fn encode<M: Message>(message: &M) -> Result<Vec<u8>, EncodeError> {
-    let body = bincode::serde::encode_to_vec(message, bincode_config()).map_err(|error| {
+    encode_as(M::SCHEMA_ID, M::VERSION, message)
+}
+
+/// [`encode`] for a value that is not a [`Message`] (a file), under `schema_id` and `version`.
+pub fn encode_as<T: Serialize>(
+    schema_id: u16,
+    version: u16,
+    value: &T,
+) -> Result<Vec<u8>, EncodeError> {
+    let body = bincode::serde::encode_to_vec(value, bincode_config()).map_err(|error| {
         EncodeError::Serialize {
             reason: error.to_string(),
         }
@@ -91,8 +105,8 @@ pub fn encode<M: Message>(message: &M) -> Result<Vec<u8>, EncodeError> {
         u32::try_from(body.len()).map_err(|_| EncodeError::TooLarge { len: body.len() })?;
     let mut bytes = Vec::with_capacity(HEADER_BYTES + body.len());
     bytes.extend_from_slice(&MAGIC);
-    bytes.extend_from_slice(&M::SCHEMA_ID.to_le_bytes());
-    bytes.extend_from_slice(&M::VERSION.to_le_bytes());
+    bytes.extend_from_slice(&schema_id.to_le_bytes());
+    bytes.extend_from_slice(&version.to_le_bytes());
     bytes.extend_from_slice(&body_len.to_le_bytes());
     bytes.extend_from_slice(&body);
     Ok(bytes)
@@ -135,22 +149,31 @@ pub fn peek_header(bytes: &[u8]) -> Result<EnvelopeHeader, DecodeError> {
 
 /// Decodes one message; total over all inputs.
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    decode_as(M::SCHEMA_ID, M::VERSION, bytes)
+}
+
+/// [`decode`] for a value that is not a [`Message`], expected under `schema_id` and `version`.
+pub fn decode_as<T: DeserializeOwned>(
+    schema_id: u16,
+    version: u16,
+    bytes: &[u8],
+) -> Result<T, DecodeError> {
     let header = peek_header(bytes)?;
-    if header.schema_id != M::SCHEMA_ID {
+    if header.schema_id != schema_id {
         return Err(DecodeError::WrongSchema {
-            expected: M::SCHEMA_ID,
+            expected: schema_id,
             found: header.schema_id,
         });
     }
-    if header.version != M::VERSION {
+    if header.version != version {
         return Err(DecodeError::WrongVersion {
-            schema_id: M::SCHEMA_ID,
-            expected: M::VERSION,
+            schema_id,
+            expected: version,
             found: header.version,
         });
     }
     let body = &bytes[HEADER_BYTES..];
-    let (message, used) = bincode::serde::decode_from_slice::<M, _>(body, bincode_config())
+    let (message, used) = bincode::serde::decode_from_slice::<T, _>(body, bincode_config())
         .map_err(|error| DecodeError::MalformedBody {
             reason: error.to_string(),
         })?;

@@ -22,4 +22,6 @@ pub mod status;
 pub mod task;
 
 pub use channel::{Channel, Delivery, FixedPayload};
-pub use envelope::{DecodeError, EncodeError, Message, decode, encode};
+pub use envelope::{
+    DecodeError, EncodeError, FILE_SCHEMA_IDS, Message, decode, decode_as, encode, encode_as,
+};
