@@ -117,10 +117,12 @@ fn attack(attack: &str) -> String {
         .output()
         .expect("run setpriv");
     let stdout = String::from_utf8_lossy(&output.stdout);
-    stdout
+    let verdict = stdout
         .lines()
         .find(|l| l.starts_with("ATTACK "))
-        .map(str::to_owned)
+        .map(str::to_owned);
+    eprintln!("uid {ATTACKER_UID}, {attack}: {verdict:?}");
+    verdict
         .unwrap_or_else(|| {
             panic!(
                 "the attacker gave no verdict ({}):\n{stdout}\n{}",

@@ -252,7 +252,8 @@ fn a_full_disk_is_reported_and_mapping_keeps_running() {
         "sim",
         &binary("cgfm-sim-stage"),
         &format!(
-            r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "200", "--result", "{}""#,
+            // Long enough that frames still come after the disk has space again.
+            r#""--seed", "1", "--min-subtasks", "8", "--max-subtasks", "8", "--max-steps", "500", "--result", "{}""#,
             scratch.path("result.json").display()
         ),
         20,
@@ -269,9 +270,9 @@ fn a_full_disk_is_reported_and_mapping_keeps_running() {
     let graph = scratch.write("graph.toml", &graph);
     let log = scratch.path("launcher.log");
     let file = std::fs::File::create(&log).expect("log");
-    // A 256 KiB tmpfs over `full`, filled to the last byte, seen only by the launcher and
+    // A 16 MiB tmpfs over `full`, filled to the last byte, seen only by the launcher and
     // its stages.
-    let script = r#"mount -t tmpfs -o size=256k tmpfs "$1" || exit 97
+    let script = r#"mount -t tmpfs -o size=16m tmpfs "$1" || exit 97
 dd if=/dev/zero of="$1/filler" bs=4k >/dev/null 2>&1
 exec "$2" launch "$3" --domain "$4""#;
     let child = Command::new("unshare")
