@@ -122,14 +122,13 @@ fn attack(attack: &str) -> String {
         .find(|l| l.starts_with("ATTACK "))
         .map(str::to_owned);
     eprintln!("uid {ATTACKER_UID}, {attack}: {verdict:?}");
-    verdict
-        .unwrap_or_else(|| {
-            panic!(
-                "the attacker gave no verdict ({}):\n{stdout}\n{}",
-                output.status,
-                String::from_utf8_lossy(&output.stderr)
-            )
-        })
+    verdict.unwrap_or_else(|| {
+        panic!(
+            "the attacker gave no verdict ({}):\n{stdout}\n{}",
+            output.status,
+            String::from_utf8_lossy(&output.stderr)
+        )
+    })
 }
 
 /// Runs `command` as uid 65534 (e.g. `mkdir`).

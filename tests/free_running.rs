@@ -69,7 +69,14 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
             "{name}: e2e p50 {p50:.1} ms, {:?} outputs",
             s.metrics.gauge("e2e_samples")
         );
-        assert!(p50.is_finite() && p50 >= 0.0, "{name} reports a latency");
+        // An output cannot come before its frame was stamped, the quantiles are ordered,
+        // and nothing waits for a minute in a graph that runs at the camera's rate.
+        let q = |g: &str| s.metrics.gauge(g).unwrap_or(f64::NAN);
+        let (p90, p99, max) = (q("e2e_p90_ms"), q("e2e_p99_ms"), q("e2e_max_ms"));
+        assert!(
+            p50 > 0.0 && p50 <= p90 && p90 <= p99 && p99 <= max && max < 60_000.0,
+            "{name}: e2e p50 {p50} p90 {p90} p99 {p99} max {max} ms"
+        );
     }
     let result: EpisodeResult =
         wait_until(Duration::from_secs(120), "the episode's result", || {

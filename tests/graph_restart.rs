@@ -5,7 +5,9 @@
 //! (written every frame); field and reasoning rebuild their replicas from mapping's
 //! snapshot; the simulator re-sends the waiting frame. The episode runs to the end with
 //! valid results, and the graph's node count (mapping's checkpoint and its `graph_nodes`
-//! gauge) never drops.
+//! gauge) never drops. After each step the stages holding a replica show that they
+//! resynchronised (`resyncs` ≥ 1) and hold mapping's graph (`replica_nodes` equals
+//! mapping's `graph_nodes`). The episode is long enough that all three steps happen.
 
 use std::time::{Duration, Instant};
 
@@ -15,6 +17,34 @@ use cgfm_stages::MappingCheckpoint;
 use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 200;
+const SUBTASKS: usize = 5;
+
+/// Waits until each of `stages` has resynchronised its replica since its process started
+/// (`resyncs` ≥ 1) and holds as many nodes as mapping's graph.
+fn assert_resynced(launcher: &Launcher, stages: &[&str], when: &str) {
+    let gauge = |s: &StageStatus, name: &str| s.metrics.gauge(name);
+    launcher.wait_for(
+        Duration::from_secs(30),
+        &format!("{when}: {stages:?} resynced to mapping's graph"),
+        |all| {
+            let Some(mapping_nodes) = all
+                .iter()
+                .find(|s| s.name == "mapping" && s.state == "running")
+                .and_then(|m| gauge(m, "graph_nodes"))
+            else {
+                return false;
+            };
+            stages.iter().all(|name| {
+                all.iter().any(|s| {
+                    s.name == *name
+                        && s.state == "running"
+                        && gauge(s, "resyncs").is_some_and(|r| r >= 1.0)
+                        && gauge(s, "replica_nodes") == Some(mapping_nodes)
+                })
+            })
+        },
+    );
+}
 
 #[test]
 fn episode_completes_through_restart_replace_and_kill() {
@@ -38,7 +68,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         "sim",
         &binary("cgfm-sim-stage"),
         &format!(
-            r#""--seed", "1", "--min-subtasks", "3", "--max-subtasks", "3", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
+            r#""--seed", "1", "--min-subtasks", "{SUBTASKS}", "--max-subtasks", "{SUBTASKS}", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
             result_path.display()
         ),
         20,
@@ -103,6 +133,12 @@ fn episode_completes_through_restart_replace_and_kill() {
     );
     check_gauge(&stages, "after restarting mapping");
     check_nodes("after restarting mapping");
+    // Told that mapping restarted, both replica holders fetched its snapshot.
+    assert_resynced(
+        &launcher,
+        &["field", "reasoning"],
+        "after restarting mapping",
+    );
 
     // 2. ctl replace field -- <same binary>.
     let old = launcher.stage("field").pid.expect("field pid");
@@ -126,9 +162,15 @@ fn episode_completes_through_restart_replace_and_kill() {
     );
     check_gauge(&stages, "after replacing field");
     check_nodes("after replacing field");
+    // The new field process joined late: its replica came from the snapshot.
+    assert_resynced(&launcher, &["field"], "after replacing field");
 
-    // 3. kill -9 reasoning.
-    if !result_path.exists() {
+    // 3. kill -9 reasoning. The episode must still be running: this step is not optional.
+    assert!(
+        !result_path.exists(),
+        "the episode ended before the kill step; lengthen it (SUBTASKS)"
+    );
+    {
         let old = launcher.stage("reasoning").pid.expect("reasoning pid");
         let acted = planner_out(&launcher.status());
         let t = Instant::now();
@@ -151,6 +193,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         );
         check_gauge(&stages, "after killing reasoning");
         check_nodes("after killing reasoning");
+        assert_resynced(&launcher, &["reasoning"], "after killing reasoning");
     }
 
     let result: EpisodeResult =
@@ -159,7 +202,7 @@ fn episode_completes_through_restart_replace_and_kill() {
                 .ok()
                 .and_then(|text| serde_json::from_str(&text).ok())
         });
-    assert_eq!(result.outcomes.len(), 3, "every subtask was scored");
+    assert_eq!(result.outcomes.len(), SUBTASKS, "every subtask was scored");
     for o in &result.outcomes {
         assert!(o.actions >= 1 && o.actions <= MAX_STEPS, "{o:?}");
         assert!((0.0..=1.0).contains(&o.spl), "{o:?}");

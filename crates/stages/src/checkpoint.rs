@@ -296,7 +296,8 @@ mod tests {
         huge[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
         let old_bincode = bincode::serde::encode_to_vec(checkpoint(), bincode::config::standard())
             .expect("bincode");
-        let cases: [(&str, Vec<u8>, fn(&CheckpointError) -> bool); 6] = [
+        type Expected = fn(&CheckpointError) -> bool;
+        let cases: [(&str, Vec<u8>, Expected); 6] = [
             ("truncated", good[..good.len() / 2].to_vec(), |e| {
                 matches!(e, CheckpointError::Truncated { .. })
             }),

@@ -219,7 +219,7 @@ impl MappingStage {
             }
             Err(error) => {
                 let health = &mut self.checkpoint_health;
-                if !health.failing || health.failures % CHECKPOINT_FAILURE_LOG_EVERY == 0 {
+                if !health.failing || health.failures.is_multiple_of(CHECKPOINT_FAILURE_LOG_EVERY) {
                     tracing::error!(
                         failures = health.failures + 1,
                         "{error}; mapping goes on without a checkpoint"
