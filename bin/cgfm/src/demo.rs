@@ -9,7 +9,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use cgfm_eval::report::{PolicySummary, markdown_table};
-use cgfm_launch::LineTail;
 use cgfm_launch::control::{Request, Response};
 use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
@@ -49,12 +48,11 @@ pub struct Args {
 }
 
 /// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
-/// it the same SIGTERM if this process dies first. Its stderr passes through `stderr`,
-/// which keeps the last lines to quote if it ends early.
+/// it the same SIGTERM if this process dies first. Its output goes to `launcher.log` in
+/// the run folder, not through a pipe to this process: a launcher writing into the pipe
+/// of a dead parent would die of SIGPIPE before it stopped its stages cleanly.
 struct Launcher {
     child: Child,
-    stderr: LineTail,
-    reader: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Launcher stderr lines quoted when it ends before the episode.
@@ -114,24 +112,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.display()
     );
-    command.arg("--exit-on-failure").stderr(Stdio::piped());
+    let log_path = out.join("launcher.log");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    eprintln!("demo: the launcher's log is {}", log_path.display());
+    command
+        .arg("--exit-on-failure")
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().context("launcher log")?)
+        .stderr(log);
     cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
-    let mut child = command
-        .spawn()
-        .with_context(|| format!("launching {}", args.config.display()))?;
-    let stderr = LineTail::new(LAUNCHER_TAIL_LINES);
-    let reader = match child.stderr.take() {
-        Some(pipe) => Some(
-            stderr
-                .follow("launcher", pipe, std::io::stderr())
-                .context("reading the launcher's stderr")?,
-        ),
-        None => None,
-    };
     let mut launcher = Launcher {
-        child,
-        stderr,
-        reader,
+        child: command
+            .spawn()
+            .with_context(|| format!("launching {}", args.config.display()))?,
     };
     let timeout = Duration::try_from_secs_f64(args.timeout_s).context("--timeout-s")?;
     let mut status_text: Option<String> = None;
@@ -142,10 +136,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .try_wait()
             .context("waiting for the launcher")?
         {
-            cgfm_launch::tail::settle(launcher.reader.take(), Duration::from_secs(1));
             anyhow::bail!(
-                "the launcher ended ({exit}) before the episode finished; its last lines:\n{}",
-                launcher.stderr.lines().join("\n")
+                "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
+                log_path.display(),
+                crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
             );
         }
         if status_text.is_none() && started.elapsed() > Duration::from_secs(2) {
