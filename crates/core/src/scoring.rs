@@ -48,7 +48,7 @@ pub struct ScoringConfig {
     /// field is flat this is the information-gain ranking; where it peaks, the frontiers
     /// near the peak win unless much smaller or farther. 0: off.
     pub gain_bonus: f32,
-    /// > 0: the bonus is κ · min(1, S̄(f) / this) instead of κ · S̄(f) / max S̄, so a
+    /// Above 0, the bonus is κ · min(1, S̄(f) / this) instead of κ · S̄(f) / max S̄, so a
     /// weak field (every S̄ small) leaves the information-gain ranking nearly as it is
     /// instead of tripling its best frontier. 0: relative to the best frontier.
     #[serde(default)]
