@@ -61,6 +61,9 @@ pub struct Args {
     /// Wait this long for the episode's result after the last kill.
     #[arg(long, default_value_t = 900.0)]
     episode_timeout_s: f64,
+    /// The respawn target (docs/drills.md: 1 s); a slower respawn is a missed target.
+    #[arg(long, default_value_t = RESPAWN_TARGET_MS)]
+    respawn_target_ms: f64,
 }
 
 /// One kill and what followed.
@@ -101,6 +104,8 @@ pub struct DrillReport {
     /// after it: machine-wide, so other iceoryx2 users running at the same time add to it.
     pub new_files_left: usize,
     pub per_kill: Vec<KillRecord>,
+    /// The respawn target this drill was held to.
+    pub respawn_target_ms: f64,
 }
 
 /// The drill's respawn target: a killed stage heartbeats again within this.
@@ -119,10 +124,9 @@ impl DrillReport {
             missed.push("a killed stage did not come back".to_owned());
         }
         // No kill, no respawn to miss; a kill without a respawn is `respawn_missing`.
-        if let Some(ms) = self.max_respawn_ms.filter(|ms| *ms > RESPAWN_TARGET_MS) {
-            missed.push(format!(
-                "respawn took {ms:.0} ms (target ≤ {RESPAWN_TARGET_MS:.0} ms)"
-            ));
+        let target = self.respawn_target_ms;
+        if let Some(ms) = self.max_respawn_ms.filter(|ms| *ms > target) {
+            missed.push(format!("respawn took {ms:.0} ms (target ≤ {target:.0} ms)"));
         }
         if self.node_count_dropped {
             missed.push("the scene graph's node count dropped after a kill".to_owned());
@@ -504,6 +508,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stale_services,
         new_files_left,
         per_kill,
+        respawn_target_ms: args.respawn_target_ms,
     };
     print_report(&report);
     if let Some(path) = &args.json {
