@@ -80,6 +80,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ),
     ("cgfm-frame-source", &["cgfm-stage"]),
     ("cgfm-frame-sink", &["cgfm-stage"]),
+    ("cgfm-bridge", &["cgfm-wire", "cgfm-stage"]),
 ];
 
 /// Crates that may use anything (the CLI and the process tests).
@@ -100,6 +101,7 @@ const ROBOT: &[&str] = &[
     "cgfm-perception",
     "cgfm-embed",
     "cgfm-picture",
+    "cgfm-bridge",
 ];
 const SIMULATOR: &[&str] = &["cgfm-sim", "cgfm-eval", "cgfm-sim-stage"];
 
@@ -206,4 +208,26 @@ fn nothing_on_the_robots_side_reaches_the_simulator() {
         let bad: Vec<&&str> = SIMULATOR.iter().filter(|s| reached.contains(**s)).collect();
         assert!(bad.is_empty(), "{robot} reaches {bad:?}");
     }
+}
+
+#[test]
+fn only_the_bridge_uses_zenoh() {
+    let root = workspace_root();
+    let mut users = Vec::new();
+    for folder in ["crates", "bin"] {
+        for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
+            let path = entry.expect("entry").path().join("Cargo.toml");
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue;
+            };
+            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
+            let uses = ["dependencies", "dev-dependencies"]
+                .iter()
+                .any(|section| value.get(section).and_then(|t| t.get("zenoh")).is_some());
+            if uses {
+                users.push(value["package"]["name"].as_str().unwrap_or("?").to_owned());
+            }
+        }
+    }
+    assert_eq!(users, ["cgfm-bridge"]);
 }

@@ -108,6 +108,18 @@ pub struct Launcher {
 
 impl Launcher {
     pub fn start(graph: &Path, domain: &str, extra_args: &[&str]) -> Self {
+        Self::start_with_env(graph, domain, extra_args, &[], Duration::from_secs(10))
+    }
+
+    /// As [`Self::start`], with extra environment for the launcher (and so its stages)
+    /// and a longer wait for every stage to run (stages that load models).
+    pub fn start_with_env(
+        graph: &Path,
+        domain: &str,
+        extra_args: &[&str],
+        env: &[(&str, &std::ffi::OsStr)],
+        running_within: Duration,
+    ) -> Self {
         let log = graph.with_extension("log");
         let log_file = std::fs::File::create(&log).expect("launcher log");
         let child = Command::new(binary("cgfm"))
@@ -116,6 +128,7 @@ impl Launcher {
             .args(["--domain", domain])
             .args(extra_args)
             .env("CGFM_LOG", "info")
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(log_file.try_clone().expect("log file"))
             .stderr(log_file)
@@ -127,7 +140,7 @@ impl Launcher {
             child: Some(child),
             log,
         };
-        launcher.wait_for(Duration::from_secs(10), "every stage running", |stages| {
+        launcher.wait_for(running_within, "every stage running", |stages| {
             stages.iter().all(|s| s.state == "running")
         });
         launcher

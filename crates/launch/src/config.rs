@@ -17,7 +17,12 @@
 //! max_restart_delay_ms = 5000     # ... up to this
 //! health_timeout_ms = 2000        # no heartbeat for this long → kill and respawn
 //! startup_timeout_ms = 5000       # first heartbeat must come within this
+//!
+//! [stage.bridge]                  # optional; the bridge stage's own table (cgfm-bridge)
 //! ```
+//!
+//! A stage's `bridge` table is not read here: it reaches the process as TOML text in
+//! `CGFM_BRIDGE_CONFIG`, and `cgfm-bridge` checks it (docs/multi-host.md).
 //!
 //! Keys are checked by hand (not only by serde) so that every refusal names the file,
 //! the stage and the key.
@@ -44,10 +49,19 @@ const STAGE_KEYS: &[&str] = &[
     "max_restart_delay_ms",
     "health_timeout_ms",
     "startup_timeout_ms",
+    "bridge",
 ];
 
+/// Where a stage's `bridge` table goes (as TOML text).
+pub const BRIDGE_CONFIG_ENV: &str = "CGFM_BRIDGE_CONFIG";
+
 /// Environment variables the launcher sets itself; a stage's `env` may not override them.
-const RESERVED_ENV: &[&str] = &["CGFM_DOMAIN", "CGFM_STAGE", "CGFM_RATE_HZ"];
+const RESERVED_ENV: &[&str] = &[
+    "CGFM_DOMAIN",
+    "CGFM_STAGE",
+    "CGFM_RATE_HZ",
+    BRIDGE_CONFIG_ENV,
+];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -337,7 +351,7 @@ impl Reader {
                 ));
             }
         };
-        let env = match table.get("env") {
+        let mut env = match table.get("env") {
             None => BTreeMap::new(),
             Some(Value::Table(vars)) => vars
                 .iter()
@@ -360,6 +374,23 @@ impl Reader {
                 ));
             }
         };
+        match table.get("bridge") {
+            None => {}
+            Some(Value::Table(bridge)) => {
+                let text = toml::to_string(bridge)
+                    .map_err(|e| self.bad("bridge", format!("cannot pass on: {e}")))?;
+                env.insert(BRIDGE_CONFIG_ENV.to_owned(), text);
+            }
+            Some(other) => {
+                return Err(self.bad(
+                    "bridge",
+                    format!(
+                        "expected a table ([stage.bridge]), found {}",
+                        other.type_str()
+                    ),
+                ));
+            }
+        }
         let rate_hz = self.opt_f64(table, "rate_hz")?;
         if let Some(rate_hz) = rate_hz
             && !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 10_000.0)
@@ -459,6 +490,22 @@ mod tests {
         assert_eq!(stage.rate_hz, Some(2.5));
         assert_eq!(stage.max_restarts, 5);
         assert_eq!(stage.health_timeout, Duration::from_millis(2000));
+    }
+
+    #[test]
+    fn a_bridge_table_reaches_the_stage_as_toml_text() {
+        let text = format!(
+            "{GOOD}\n[stage.bridge]\nrobot = \"r1\"\n[[stage.bridge.out]]\nchannel = \"graph/delta\"\n"
+        );
+        let graph = parse(&text).expect("valid");
+        let passed = &graph.stages[0].env[BRIDGE_CONFIG_ENV];
+        let table: Table = passed.parse().expect("TOML text");
+        assert_eq!(table["robot"].as_str(), Some("r1"));
+        assert_eq!(table["out"][0]["channel"].as_str(), Some("graph/delta"));
+        let error = parse(&GOOD.replace("rate_hz = 2.5", "rate_hz = 2.5\nbridge = 3"))
+            .expect_err("not a table")
+            .to_string();
+        assert!(error.contains("stage `a`: key `bridge`"), "{error}");
     }
 
     #[test]

@@ -1,0 +1,619 @@
+//! The bridge as a [`Stage`]: local channels listed under `out` are its inputs (put on
+//! Zenoh as they arrive), channels under `in` its outputs (arrivals from Zenoh are
+//! checked and published on every tick), and the snapshot service crosses as a Zenoh
+//! query.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::time::Duration;
+
+use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
+use cgfm_wire::nav::NavAction;
+use cgfm_wire::task::{Goal, GoalSpec};
+use cgfm_wire::{Channel, Message};
+use zenoh::Wait;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+use zenoh::sample::Sample;
+
+use crate::channels::{Carried, Payload};
+use crate::config::{BridgeConfig, RosMessage, RosRoute, Route, ServiceRoute};
+use crate::link::{
+    Arrival, Attachment, Refusal, SeqTracker, check_envelope, decode_frame, decode_grid,
+    encode_frame, encode_grid,
+};
+use crate::ros2;
+
+/// Arrivals waiting for the next tick; a lossless route blocks Zenoh's delivery thread
+/// when it is full (backpressure), a latest-only one drops and counts.
+const QUEUE_LEN: usize = 1024;
+/// How long the bridge waits for the local service when answering a Zenoh query.
+const LOCAL_SERVICE_TIMEOUT: Duration = Duration::from_millis(2000);
+/// How long a local request waits for an answer from across the link; below the
+/// replicas' own 3 s so that their request does not time out first.
+const REMOTE_QUERY_TIMEOUT: Duration = Duration::from_millis(2500);
+
+/// What the bridge has done, for the heartbeat's gauges and for tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BridgeCounters {
+    /// Samples put on Zenoh.
+    pub sent: u64,
+    /// Arrivals published on the local bus.
+    pub published: u64,
+    /// Arrivals refused (bad attachment, wrong schema or version, truncated or lying
+    /// bytes); never published.
+    pub refused: u64,
+    /// Lossless messages missing in a route's sequence (lost across the link).
+    pub gaps: u64,
+    /// Latest-only samples skipped: missing in the sequence, superseded by a newer one
+    /// before the tick, or dropped because the queue was full.
+    pub dropped: u64,
+    /// Arrivals older than one already published (duplicates); dropped.
+    pub stale: u64,
+    /// Zenoh queries answered from the local service.
+    pub queries_answered: u64,
+    /// Local requests answered from across the link.
+    pub requests_forwarded: u64,
+    /// Queries or requests that got no (valid) answer.
+    pub unanswered: u64,
+}
+
+enum Arrived {
+    Sample {
+        route: usize,
+        payload: Vec<u8>,
+        attachment: Option<Vec<u8>>,
+    },
+    Query {
+        service: usize,
+        query: Query,
+    },
+    Ros {
+        route: usize,
+        payload: Vec<u8>,
+    },
+}
+
+struct OutPort {
+    carried: Carried,
+    key: String,
+    publisher: Publisher<'static>,
+    next_seq: u64,
+}
+
+/// The bridge stage. Dropping it closes the Zenoh session.
+pub struct BridgeStage {
+    session: zenoh::Session,
+    epoch: u64,
+    out: Vec<OutPort>,
+    in_: Vec<Route>,
+    trackers: Vec<SeqTracker>,
+    service_out: Vec<ServiceRoute>,
+    service_in: Vec<ServiceRoute>,
+    arrivals: Receiver<Arrived>,
+    _subscribers: Vec<Subscriber<()>>,
+    _queryables: Vec<Queryable<()>>,
+    ros_out: Vec<(RosRoute, Publisher<'static>)>,
+    ros_in: Vec<RosRoute>,
+    /// Subtask index of the next goal that arrives from ROS 2.
+    ros_goals: u32,
+    action_period_s: f64,
+    queue_drops: Arc<AtomicU64>,
+    counters: BridgeCounters,
+}
+
+fn failed(what: impl std::fmt::Display, error: impl std::fmt::Display) -> StageError {
+    StageError::Failed {
+        stage: "bridge".into(),
+        reason: format!("{what}: {error}"),
+    }
+}
+
+/// A number that differs between two runs of a bridge (pid and wall clock): a receiver
+/// that sees a new epoch knows the sender restarted and its sequence started over.
+fn new_epoch() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    nanos ^ (u64::from(std::process::id()) << 40)
+}
+
+impl BridgeStage {
+    /// Opens the Zenoh session (peer mode, the configured endpoints, no multicast
+    /// scouting) and declares every publisher, subscriber and queryable.
+    pub fn open(config: BridgeConfig) -> Result<Self, StageError> {
+        let zenoh_config = zenoh::Config::from_json5(&config.zenoh_json5())
+            .map_err(|e| failed("zenoh configuration", e))?;
+        let session = zenoh::open(zenoh_config).wait().map_err(|e| {
+            failed(
+                format!(
+                    "opening the Zenoh session (listen {:?}, connect {:?})",
+                    config.listen, config.connect
+                ),
+                e,
+            )
+        })?;
+        let (sender, arrivals) = sync_channel(QUEUE_LEN);
+        let queue_drops = Arc::new(AtomicU64::new(0));
+
+        let mut out = Vec::new();
+        for route in &config.out {
+            let congestion = if route.carried.lossless() {
+                CongestionControl::Block
+            } else {
+                CongestionControl::Drop
+            };
+            let publisher = session
+                .declare_publisher(route.key.clone())
+                .congestion_control(congestion)
+                .express(true)
+                .wait()
+                .map_err(|e| failed(format!("declaring publisher `{}`", route.key), e))?;
+            out.push(OutPort {
+                carried: route.carried,
+                key: route.key.clone(),
+                publisher,
+                next_seq: 0,
+            });
+        }
+
+        let mut subscribers = Vec::new();
+        for (index, route) in config.in_.iter().enumerate() {
+            let sender: SyncSender<Arrived> = sender.clone();
+            let lossless = route.carried.lossless();
+            let drops = Arc::clone(&queue_drops);
+            let subscriber = session
+                .declare_subscriber(route.key.clone())
+                .callback(move |sample: Sample| {
+                    let arrived = Arrived::Sample {
+                        route: index,
+                        payload: sample.payload().to_bytes().into_owned(),
+                        attachment: sample.attachment().map(|a| a.to_bytes().into_owned()),
+                    };
+                    if lossless {
+                        // Blocks Zenoh's delivery until the tick drains: backpressure.
+                        let _ = sender.send(arrived);
+                    } else if let Err(TrySendError::Full(_)) = sender.try_send(arrived) {
+                        drops.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+                .wait()
+                .map_err(|e| failed(format!("declaring subscriber `{}`", route.key), e))?;
+            subscribers.push(subscriber);
+        }
+
+        let mut queryables = Vec::new();
+        for (index, service) in config.service_out.iter().enumerate() {
+            let sender = sender.clone();
+            let queryable = session
+                .declare_queryable(service.key.clone())
+                .callback(move |query: Query| {
+                    let _ = sender.send(Arrived::Query {
+                        service: index,
+                        query,
+                    });
+                })
+                .wait()
+                .map_err(|e| failed(format!("declaring queryable `{}`", service.key), e))?;
+            queryables.push(queryable);
+        }
+
+        let mut ros_out = Vec::new();
+        for route in &config.ros2_out {
+            let congestion = if route.carried.lossless() {
+                CongestionControl::Block
+            } else {
+                CongestionControl::Drop
+            };
+            let publisher = session
+                .declare_publisher(route.key.clone())
+                .congestion_control(congestion)
+                .express(true)
+                .wait()
+                .map_err(|e| failed(format!("declaring ROS 2 publisher `{}`", route.key), e))?;
+            ros_out.push((route.clone(), publisher));
+        }
+        for (index, route) in config.ros2_in.iter().enumerate() {
+            let sender = sender.clone();
+            let subscriber = session
+                .declare_subscriber(route.key.clone())
+                .callback(move |sample: Sample| {
+                    let _ = sender.send(Arrived::Ros {
+                        route: index,
+                        payload: sample.payload().to_bytes().into_owned(),
+                    });
+                })
+                .wait()
+                .map_err(|e| failed(format!("declaring ROS 2 subscriber `{}`", route.key), e))?;
+            subscribers.push(subscriber);
+        }
+
+        tracing::info!(
+            robot = %config.robot,
+            listen = ?config.listen,
+            connect = ?config.connect,
+            outbound = config.out.len(),
+            inbound = config.in_.len(),
+            "bridge session open (multicast scouting off)"
+        );
+        Ok(Self {
+            session,
+            epoch: new_epoch(),
+            trackers: vec![SeqTracker::default(); config.in_.len()],
+            out,
+            in_: config.in_,
+            service_out: config.service_out,
+            service_in: config.service_in,
+            arrivals,
+            _subscribers: subscribers,
+            _queryables: queryables,
+            ros_out,
+            ros_in: config.ros2_in,
+            ros_goals: 0,
+            action_period_s: config.ros2_action_period_s,
+            queue_drops,
+            counters: BridgeCounters::default(),
+        })
+    }
+
+    pub fn counters(&self) -> BridgeCounters {
+        let mut counters = self.counters;
+        counters.dropped += self.queue_drops.load(Ordering::Relaxed);
+        counters
+    }
+
+    /// Puts one local input on Zenoh as ROS 2 messages, for every `ros2_out` of its
+    /// channel. Bytes that do not decode are refused (counted), as bad input.
+    fn send_ros(&mut self, input: &Input<'_>) -> Result<(), StageError> {
+        for (route, publisher) in &self.ros_out {
+            let cdr = match (route.message, input) {
+                (RosMessage::Twist, Input::Message { channel, bytes })
+                    if *channel == route.carried.channel =>
+                {
+                    match cgfm_wire::decode::<NavAction>(bytes) {
+                        Ok(action) => {
+                            ros2::Twist::from_action(&action, self.action_period_s).encode()
+                        }
+                        Err(error) => {
+                            self.counters.refused += 1;
+                            tracing::warn!(key = %route.key, "not sent to ROS 2: {error}");
+                            continue;
+                        }
+                    }
+                }
+                (RosMessage::OccupancyGrid, Input::Grid(grid)) => {
+                    ros2::encode_occupancy_grid(grid, "map")
+                }
+                _ => continue,
+            };
+            publisher
+                .put(cdr)
+                .wait()
+                .map_err(|e| failed(format!("putting on `{}`", route.key), e))?;
+            self.counters.sent += 1;
+        }
+        Ok(())
+    }
+
+    /// One ROS 2 message from Zenoh, translated and published here.
+    fn deliver_ros(
+        &mut self,
+        route: usize,
+        payload: &[u8],
+        out: &mut dyn Outbox,
+    ) -> Result<(), StageError> {
+        let Some(route) = self.ros_in.get(route).cloned() else {
+            return Ok(());
+        };
+        match route.message {
+            RosMessage::GoalString => match ros2::decode_string(payload) {
+                Ok(text) if !text.trim().is_empty() => {
+                    let goal = Goal {
+                        episode_id: "ros2".into(),
+                        subtask_index: self.ros_goals,
+                        spec: GoalSpec::Language(text),
+                    };
+                    self.ros_goals += 1;
+                    let bytes =
+                        cgfm_wire::encode(&goal).map_err(|e| failed("encoding a goal", e))?;
+                    out.bytes(route.carried.channel, &bytes)?;
+                    self.counters.published += 1;
+                }
+                Ok(_) => {
+                    self.counters.refused += 1;
+                    tracing::warn!(key = %route.key, "refused an empty goal");
+                }
+                Err(error) => {
+                    self.counters.refused += 1;
+                    tracing::warn!(key = %route.key, "refused from ROS 2: {error}");
+                }
+            },
+            RosMessage::Twist | RosMessage::OccupancyGrid => {}
+        }
+        Ok(())
+    }
+
+    /// Puts one payload of an `out` route on Zenoh.
+    fn send(&mut self, channel: Channel, payload: Vec<u8>) -> Result<(), StageError> {
+        let Some(port) = self.out.iter_mut().find(|p| p.carried.channel == channel) else {
+            return Ok(());
+        };
+        let attachment = Attachment::new(port.carried.payload, self.epoch, port.next_seq);
+        port.next_seq += 1;
+        port.publisher
+            .put(payload)
+            .attachment(attachment.encode().to_vec())
+            .wait()
+            .map_err(|e| failed(format!("putting on `{}`", port.key), e))?;
+        self.counters.sent += 1;
+        Ok(())
+    }
+
+    fn refuse(&mut self, key: &str, refusal: &Refusal) {
+        self.counters.refused += 1;
+        tracing::warn!(key, "refused from the Zenoh link: {refusal}");
+    }
+
+    /// Checks one arrival and publishes it on the local bus.
+    fn deliver(
+        &mut self,
+        route: usize,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+        out: &mut dyn Outbox,
+    ) -> Result<(), StageError> {
+        let Some(Route { carried, key }) = self.in_.get(route).cloned() else {
+            return Ok(());
+        };
+        let attachment = match attachment
+            .ok_or(Refusal::NoAttachment)
+            .and_then(Attachment::decode)
+            .and_then(|a| a.expect_kind(carried.payload).map(|()| a))
+        {
+            Ok(attachment) => attachment,
+            Err(refusal) => {
+                self.refuse(&key, &refusal);
+                return Ok(());
+            }
+        };
+        // The sequence is the sender's: a refused payload below still used its number.
+        match self.trackers[route].observe(&attachment) {
+            Arrival::InOrder => {}
+            Arrival::NewEpoch => tracing::info!(key, "the remote bridge restarted"),
+            Arrival::Stale => {
+                self.counters.stale += 1;
+                return Ok(());
+            }
+            Arrival::Gap { missing } if carried.lossless() => {
+                self.counters.gaps += missing;
+                tracing::warn!(key, missing, "lossless messages lost across the link");
+            }
+            Arrival::Gap { missing } => self.counters.dropped += missing,
+        }
+        let published = match carried.payload {
+            Payload::Envelope { schema_id, version } => check_envelope(payload, schema_id, version)
+                .map(|()| out.bytes(carried.channel, payload)),
+            Payload::Grid => decode_grid(payload).map(|grid| out.grid(&mut |g| grid.write_into(g))),
+            Payload::Frame => {
+                decode_frame(payload).map(|frame| out.frame(&mut |f| frame.write_into(f)))
+            }
+        };
+        match published {
+            Ok(result) => {
+                result?;
+                self.counters.published += 1;
+            }
+            Err(refusal) => self.refuse(&key, &refusal),
+        }
+        Ok(())
+    }
+
+    /// Answers one Zenoh query from the local service.
+    fn answer(
+        &mut self,
+        service: usize,
+        query: Query,
+        out: &mut dyn Outbox,
+    ) -> Result<(), StageError> {
+        let Some(route) = self.service_out.get(service).cloned() else {
+            return Ok(());
+        };
+        let request = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        if let Err(refusal) = check_envelope(
+            &request,
+            SnapshotRequest::SCHEMA_ID,
+            SnapshotRequest::VERSION,
+        ) {
+            self.refuse(&route.key, &refusal);
+            return Ok(()); // dropping the query ends it without an answer
+        }
+        let answer = out.request(route.service, &request, LOCAL_SERVICE_TIMEOUT)?;
+        let Some(answer) = answer else {
+            self.counters.unanswered += 1;
+            tracing::warn!(
+                service = route.service,
+                "no local answer to a query from the link"
+            );
+            return Ok(());
+        };
+        if let Err(refusal) =
+            check_envelope(&answer, GraphSnapshot::SCHEMA_ID, GraphSnapshot::VERSION)
+        {
+            self.refuse(route.service, &refusal);
+            return Ok(());
+        }
+        query
+            .reply(route.key.clone(), answer)
+            .wait()
+            .map_err(|e| failed(format!("replying on `{}`", route.key), e))?;
+        self.counters.queries_answered += 1;
+        Ok(())
+    }
+
+    /// Everything that arrived since the last call: samples in order, queries answered.
+    /// Of several samples of one latest-only route only the newest is published.
+    pub fn drain(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let batch: Vec<Arrived> = self.arrivals.try_iter().collect();
+        let mut newest: Vec<Option<usize>> = vec![None; self.in_.len()];
+        for (position, arrived) in batch.iter().enumerate() {
+            if let Arrived::Sample { route, .. } = arrived
+                && let Some(slot) = newest.get_mut(*route)
+            {
+                *slot = Some(position);
+            }
+        }
+        for (position, arrived) in batch.into_iter().enumerate() {
+            match arrived {
+                Arrived::Sample {
+                    route,
+                    payload,
+                    attachment,
+                } => {
+                    let superseded = self.in_.get(route).is_some_and(|r| !r.carried.lossless())
+                        && newest.get(route).copied().flatten() != Some(position);
+                    if superseded {
+                        // Still advance the sequence so the newer one is not a gap.
+                        if let Some(a) = attachment
+                            .as_deref()
+                            .and_then(|a| Attachment::decode(a).ok())
+                        {
+                            self.trackers[route].observe(&a);
+                        }
+                        self.counters.dropped += 1;
+                        continue;
+                    }
+                    self.deliver(route, &payload, attachment.as_deref(), out)?;
+                }
+                Arrived::Query { service, query } => self.answer(service, query, out)?,
+                Arrived::Ros { route, payload } => self.deliver_ros(route, &payload, out)?,
+            }
+        }
+        Ok(())
+    }
+
+    /// Asks across the link for the answer to a local request of `service`.
+    fn ask_remote(&mut self, service: &str, request: &[u8]) -> Result<Vec<u8>, StageError> {
+        let Some(route) = self
+            .service_in
+            .iter()
+            .find(|s| s.service == service)
+            .cloned()
+        else {
+            return Err(StageError::bad_input(
+                service,
+                "not a service this bridge carries",
+            ));
+        };
+        check_envelope(
+            request,
+            SnapshotRequest::SCHEMA_ID,
+            SnapshotRequest::VERSION,
+        )
+        .map_err(|e| StageError::bad_input(service, e))?;
+        let replies = self
+            .session
+            .get(route.key.as_str())
+            .payload(request.to_vec())
+            .timeout(REMOTE_QUERY_TIMEOUT)
+            .wait()
+            .map_err(|e| failed(format!("querying `{}`", route.key), e))?;
+        while let Ok(reply) = replies.recv() {
+            let Ok(sample) = reply.result() else {
+                continue;
+            };
+            let answer = sample.payload().to_bytes().into_owned();
+            match check_envelope(&answer, GraphSnapshot::SCHEMA_ID, GraphSnapshot::VERSION) {
+                Ok(()) => {
+                    self.counters.requests_forwarded += 1;
+                    return Ok(answer);
+                }
+                Err(refusal) => self.refuse(&route.key, &refusal),
+            }
+        }
+        self.counters.unanswered += 1;
+        Err(StageError::bad_input(
+            service,
+            format!(
+                "no answer on Zenoh key `{}` within {REMOTE_QUERY_TIMEOUT:?}",
+                route.key
+            ),
+        ))
+    }
+}
+
+impl Stage for BridgeStage {
+    fn inputs(&self) -> Vec<Channel> {
+        let cgfm = self.out.iter().map(|p| p.carried.channel);
+        unique(cgfm.chain(self.ros_out.iter().map(|(r, _)| r.carried.channel)))
+    }
+
+    fn outputs(&self) -> Vec<Channel> {
+        let cgfm = self.in_.iter().map(|r| r.carried.channel);
+        unique(cgfm.chain(self.ros_in.iter().map(|r| r.carried.channel)))
+    }
+
+    fn services(&self) -> Vec<&'static str> {
+        self.service_in.iter().map(|s| s.service).collect()
+    }
+
+    fn clients(&self) -> Vec<&'static str> {
+        self.service_out.iter().map(|s| s.service).collect()
+    }
+
+    fn serve(&mut self, service: &str, request: &[u8]) -> Result<Vec<u8>, StageError> {
+        self.ask_remote(service, request)
+    }
+
+    fn handle(&mut self, input: Input<'_>, _out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.send_ros(&input)?;
+        match input {
+            Input::Message { channel, bytes } => self.send(channel, bytes.to_vec()),
+            Input::Grid(grid) => self.send(grid_channel(), encode_grid(grid)),
+            Input::Frame(frame) => self.send(frame_channel(), encode_frame(frame)),
+        }
+    }
+
+    fn tick(&mut self, _now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
+        self.drain(out)
+    }
+
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        let c = self.counters();
+        vec![
+            ("bridge_sent", c.sent as f64),
+            ("bridge_published", c.published as f64),
+            ("bridge_refused", c.refused as f64),
+            ("bridge_gaps", c.gaps as f64),
+            ("bridge_dropped", c.dropped as f64),
+            ("bridge_stale", c.stale as f64),
+            ("bridge_queries_answered", c.queries_answered as f64),
+            ("bridge_requests_forwarded", c.requests_forwarded as f64),
+            ("bridge_unanswered", c.unanswered as f64),
+        ]
+    }
+}
+
+fn unique(channels: impl Iterator<Item = Channel>) -> Vec<Channel> {
+    let mut list: Vec<Channel> = Vec::new();
+    for channel in channels {
+        if !list.contains(&channel) {
+            list.push(channel);
+        }
+    }
+    list
+}
+
+fn grid_channel() -> Channel {
+    cgfm_wire::map::OCCUPANCY
+}
+
+fn frame_channel() -> Channel {
+    cgfm_wire::sensor::RGBD
+}

@@ -1,0 +1,539 @@
+//! The bridge's section of a graph file, checked before anything opens.
+//!
+//! ```toml
+//! [[stage]]
+//! name = "bridge"
+//! command = "cgfm-bridge"
+//! rate_hz = 500                     # how often arrivals from Zenoh are published here
+//!
+//! [stage.bridge]
+//! robot = "robot1"                  # default keys are cgfm/<robot>/<channel>
+//! listen = ["tcp/127.0.0.1:7447"]   # explicit endpoints; no multicast scouting
+//! connect = []
+//!
+//! [[stage.bridge.out]]              # leaves this host
+//! channel = "graph/delta"
+//! key = "cgfm/robot1/graph/delta"   # optional; `{robot}` is replaced
+//!
+//! [[stage.bridge.in]]               # comes in from Zenoh and is published here
+//! channel = "nav/action"
+//!
+//! [[stage.bridge.service_out]]      # this host's service, offered as a Zenoh queryable
+//! service = "graph/snapshot"
+//!
+//! [[stage.bridge.service_in]]       # a remote service, answered here by a Zenoh query
+//! service = "graph/snapshot"
+//! ```
+//!
+//! The launcher hands the `[stage.bridge]` table to the process as TOML text in
+//! `CGFM_BRIDGE_CONFIG`.
+
+use std::net::{IpAddr, Ipv4Addr};
+
+use serde::Deserialize;
+
+use crate::channels::{self, Carried};
+
+/// Where the launcher puts the stage's `bridge` table.
+pub const CONFIG_ENV: &str = "CGFM_BRIDGE_CONFIG";
+
+/// Why a bridge configuration was refused; every message names the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("bridge config: invalid TOML or unknown key: {0}")]
+    Syntax(String),
+    #[error("bridge config: `{key}`: {reason}")]
+    BadValue { key: String, reason: String },
+}
+
+fn bad(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+    ConfigError::BadValue {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    robot: String,
+    #[serde(default)]
+    listen: Vec<String>,
+    #[serde(default)]
+    connect: Vec<String>,
+    /// Plain TCP to a non-loopback address; off unless said (docs/multi-host.md).
+    #[serde(default)]
+    allow_remote_tcp: bool,
+    #[serde(default)]
+    out: Vec<RawRoute>,
+    #[serde(default, rename = "in")]
+    in_: Vec<RawRoute>,
+    #[serde(default)]
+    service_out: Vec<RawService>,
+    #[serde(default)]
+    service_in: Vec<RawService>,
+    /// Prefix of the ROS 2 keys (`<namespace>/<topic>`); none by default.
+    ros2_namespace: Option<String>,
+    /// Seconds one discrete action takes when sent as a `Twist` (velocity = step / period).
+    ros2_action_period_s: Option<f64>,
+    #[serde(default)]
+    ros2_out: Vec<RawRos>,
+    #[serde(default)]
+    ros2_in: Vec<RawRos>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRos {
+    channel: String,
+    topic: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRoute {
+    channel: String,
+    key: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawService {
+    service: String,
+    key: Option<String>,
+}
+
+/// One channel crossing the link, one way.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Route {
+    pub carried: Carried,
+    /// The Zenoh key expression (no wildcards).
+    pub key: String,
+}
+
+/// One request-response service crossing the link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServiceRoute {
+    pub service: &'static str,
+    pub key: String,
+}
+
+/// The ROS 2 message a cgfm channel is translated to or from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RosMessage {
+    /// `nav/action` → `geometry_msgs/msg/Twist`.
+    Twist,
+    /// `map/occupancy` → `nav_msgs/msg/OccupancyGrid`.
+    OccupancyGrid,
+    /// `std_msgs/msg/String` → `task/goal` (a language goal).
+    GoalString,
+}
+
+impl RosMessage {
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            RosMessage::Twist => "geometry_msgs/msg/Twist",
+            RosMessage::OccupancyGrid => "nav_msgs/msg/OccupancyGrid",
+            RosMessage::GoalString => "std_msgs/msg/String",
+        }
+    }
+}
+
+/// One ROS 2 topic, in the `ros2dds` key format (the topic without its leading slash,
+/// as `zenoh-bridge-ros2dds` maps it).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RosRoute {
+    pub carried: Carried,
+    pub message: RosMessage,
+    pub key: String,
+}
+
+/// A checked bridge configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BridgeConfig {
+    pub robot: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub out: Vec<Route>,
+    pub in_: Vec<Route>,
+    pub service_out: Vec<ServiceRoute>,
+    pub service_in: Vec<ServiceRoute>,
+    pub ros2_out: Vec<RosRoute>,
+    pub ros2_in: Vec<RosRoute>,
+    pub ros2_action_period_s: f64,
+}
+
+impl BridgeConfig {
+    /// Parses and checks the `[stage.bridge]` table given as TOML text.
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let raw: RawConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Syntax(e.to_string().trim().into()))?;
+        if raw.robot.is_empty()
+            || !raw
+                .robot
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(bad(
+                "robot",
+                format!(
+                    "`{}` must be non-empty ASCII letters, digits, '-' or '_'",
+                    raw.robot
+                ),
+            ));
+        }
+        if raw.listen.is_empty() && raw.connect.is_empty() {
+            return Err(bad(
+                "listen",
+                "give at least one `listen` or `connect` endpoint (scouting is off)",
+            ));
+        }
+        for (key, endpoints) in [("listen", &raw.listen), ("connect", &raw.connect)] {
+            for endpoint in endpoints {
+                check_endpoint(endpoint, raw.allow_remote_tcp)
+                    .map_err(|reason| bad(key, format!("`{endpoint}`: {reason}")))?;
+            }
+        }
+        let out = routes(&raw.robot, "out", &raw.out)?;
+        let in_ = routes(&raw.robot, "in", &raw.in_)?;
+        if let Some(route) = out.iter().find(|o| in_.iter().any(|i| i.key == o.key)) {
+            return Err(bad(
+                "in",
+                format!(
+                    "key `{}` is both sent and received: the bridge would echo it",
+                    route.key
+                ),
+            ));
+        }
+        let service_out = services(&raw.robot, "service_out", &raw.service_out)?;
+        let service_in = services(&raw.robot, "service_in", &raw.service_in)?;
+        let namespace = raw.ros2_namespace.as_deref().unwrap_or("");
+        let ros2_out = ros_routes(namespace, "ros2_out", &raw.ros2_out)?;
+        let ros2_in = ros_routes(namespace, "ros2_in", &raw.ros2_in)?;
+        let ros2_action_period_s = raw.ros2_action_period_s.unwrap_or(1.0);
+        if !(ros2_action_period_s.is_finite() && ros2_action_period_s > 0.0) {
+            return Err(bad(
+                "ros2_action_period_s",
+                format!("{ros2_action_period_s} must be a positive number of seconds"),
+            ));
+        }
+        if out.is_empty()
+            && in_.is_empty()
+            && service_out.is_empty()
+            && service_in.is_empty()
+            && ros2_out.is_empty()
+            && ros2_in.is_empty()
+        {
+            return Err(bad(
+                "out",
+                "the bridge carries nothing: add `out` or `in` entries",
+            ));
+        }
+        Ok(Self {
+            robot: raw.robot,
+            listen: raw.listen,
+            connect: raw.connect,
+            out,
+            in_,
+            service_out,
+            service_in,
+            ros2_out,
+            ros2_in,
+            ros2_action_period_s,
+        })
+    }
+
+    /// The Zenoh configuration: peer mode, the explicit endpoints, multicast scouting off.
+    pub fn zenoh_json5(&self) -> String {
+        let list = |items: &[String]| {
+            items
+                .iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        format!(
+            r#"{{ mode: "peer",
+  listen: {{ endpoints: [{}] }},
+  connect: {{ endpoints: [{}] }},
+  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#,
+            list(&self.listen),
+            list(&self.connect)
+        )
+    }
+}
+
+fn key_for(robot: &str, key: Option<&str>, name: &str) -> String {
+    match key {
+        Some(key) => key.replace("{robot}", robot),
+        None => format!("cgfm/{robot}/{name}"),
+    }
+}
+
+fn check_key(section: &str, key: &str) -> Result<(), ConfigError> {
+    let ok = !key.is_empty()
+        && !key.starts_with('/')
+        && !key.ends_with('/')
+        && !key.contains("//")
+        && !key.contains(['*', '$', '?', '#', ' '])
+        && key.is_ascii();
+    if ok {
+        Ok(())
+    } else {
+        Err(bad(
+            if section.contains('.') {
+                section.to_owned()
+            } else {
+                format!("{section}.key")
+            },
+            format!(
+                "`{key}` is not a plain Zenoh key (no wildcards, no leading/trailing '/', ASCII)"
+            ),
+        ))
+    }
+}
+
+fn routes(robot: &str, section: &str, raw: &[RawRoute]) -> Result<Vec<Route>, ConfigError> {
+    let mut routes: Vec<Route> = Vec::new();
+    for entry in raw {
+        let carried = channels::carried(&entry.channel).ok_or_else(|| {
+            bad(
+                format!("{section}.channel"),
+                format!(
+                    "`{}` is not a channel the bridge can carry (one of: {})",
+                    entry.channel,
+                    channels::names().join(", ")
+                ),
+            )
+        })?;
+        let key = key_for(robot, entry.key.as_deref(), &entry.channel);
+        check_key(section, &key)?;
+        if routes.iter().any(|r| r.carried.channel == carried.channel) {
+            return Err(bad(
+                format!("{section}.channel"),
+                format!("`{}` is listed twice", entry.channel),
+            ));
+        }
+        routes.push(Route { carried, key });
+    }
+    Ok(routes)
+}
+
+fn services(
+    robot: &str,
+    section: &str,
+    raw: &[RawService],
+) -> Result<Vec<ServiceRoute>, ConfigError> {
+    let mut list: Vec<ServiceRoute> = Vec::new();
+    for entry in raw {
+        let service = channels::service(&entry.service).ok_or_else(|| {
+            bad(
+                format!("{section}.service"),
+                format!(
+                    "`{}` is not a service the bridge can carry (only {})",
+                    entry.service,
+                    cgfm_wire::graph::SNAPSHOT_SERVICE
+                ),
+            )
+        })?;
+        let key = key_for(robot, entry.key.as_deref(), &entry.service);
+        check_key(section, &key)?;
+        if list.iter().any(|s| s.service == service) {
+            return Err(bad(
+                format!("{section}.service"),
+                format!("`{service}` is listed twice"),
+            ));
+        }
+        list.push(ServiceRoute { service, key });
+    }
+    Ok(list)
+}
+
+fn ros_routes(
+    namespace: &str,
+    section: &str,
+    raw: &[RawRos],
+) -> Result<Vec<RosRoute>, ConfigError> {
+    let outbound = section == "ros2_out";
+    let mut list: Vec<RosRoute> = Vec::new();
+    for entry in raw {
+        let message = match (outbound, entry.channel.as_str()) {
+            (true, "nav/action") => RosMessage::Twist,
+            (true, "map/occupancy") => RosMessage::OccupancyGrid,
+            (false, "task/goal") => RosMessage::GoalString,
+            _ => {
+                let supported = if outbound {
+                    "nav/action (Twist), map/occupancy (OccupancyGrid)"
+                } else {
+                    "task/goal (String)"
+                };
+                return Err(bad(
+                    format!("{section}.channel"),
+                    format!(
+                        "`{}` has no ROS 2 translation here (supported: {supported})",
+                        entry.channel
+                    ),
+                ));
+            }
+        };
+        let carried = channels::carried(&entry.channel)
+            .ok_or_else(|| bad(format!("{section}.channel"), "unknown channel"))?;
+        let topic = entry.topic.trim_start_matches('/');
+        let namespace = namespace.trim_matches('/');
+        let key = if namespace.is_empty() {
+            topic.to_owned()
+        } else {
+            format!("{namespace}/{topic}")
+        };
+        check_key(&format!("{section}.topic"), &key)?;
+        if list.iter().any(|r| r.key == key) {
+            return Err(bad(
+                format!("{section}.topic"),
+                format!("`{key}` is listed twice"),
+            ));
+        }
+        list.push(RosRoute {
+            carried,
+            message,
+            key,
+        });
+    }
+    Ok(list)
+}
+
+/// `tcp/HOST:PORT` with an IP literal; loopback unless `allow_remote_tcp`.
+fn check_endpoint(endpoint: &str, allow_remote_tcp: bool) -> Result<(), String> {
+    let Some(address) = endpoint.strip_prefix("tcp/") else {
+        return Err(
+            "only `tcp/HOST:PORT` endpoints are supported (this build has TCP only)".into(),
+        );
+    };
+    let (host, port) = address
+        .rsplit_once(':')
+        .ok_or_else(|| "missing `:PORT`".to_owned())?;
+    port.parse::<u16>()
+        .map_err(|_| format!("port `{port}` is not a number in 0..=65535"))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    let ip: IpAddr = if host == "localhost" {
+        IpAddr::V4(Ipv4Addr::LOCALHOST)
+    } else {
+        host.parse()
+            .map_err(|_| format!("host `{host}` is not an IP address or `localhost`"))?
+    };
+    if ip.is_loopback() || allow_remote_tcp {
+        Ok(())
+    } else {
+        Err(format!(
+            "{ip} is not a loopback address: plain TCP leaves this host unencrypted \
+             (set `allow_remote_tcp = true` only on a trusted network; docs/multi-host.md)"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+robot = "robot1"
+listen = ["tcp/127.0.0.1:7447"]
+[[out]]
+channel = "graph/delta"
+key = "cgfm/{robot}/graph/delta"
+[[out]]
+channel = "map/occupancy"
+[[in]]
+channel = "nav/action"
+[[service_in]]
+service = "graph/snapshot"
+"#;
+
+    #[test]
+    fn a_good_section_parses_with_default_and_templated_keys() {
+        let config = BridgeConfig::parse(GOOD).unwrap();
+        assert_eq!(config.robot, "robot1");
+        assert_eq!(config.out[0].key, "cgfm/robot1/graph/delta");
+        assert_eq!(config.out[1].key, "cgfm/robot1/map/occupancy");
+        assert_eq!(config.in_[0].key, "cgfm/robot1/nav/action");
+        assert_eq!(config.service_in[0].key, "cgfm/robot1/graph/snapshot");
+        let json = config.zenoh_json5();
+        assert!(json.contains("multicast: { enabled: false }"), "{json}");
+        assert!(json.contains("\"tcp/127.0.0.1:7447\""), "{json}");
+    }
+
+    fn refusal(text: &str) -> String {
+        BridgeConfig::parse(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn ros2_topics_use_the_ros2dds_key_format() {
+        let config = BridgeConfig::parse(
+            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\nros2_namespace = \"/robot1\"\n\
+             [[ros2_out]]\nchannel = \"nav/action\"\ntopic = \"/cmd_vel\"\n\
+             [[ros2_in]]\nchannel = \"task/goal\"\ntopic = \"goal\"\n",
+        )
+        .unwrap();
+        assert_eq!(config.ros2_out[0].key, "robot1/cmd_vel");
+        assert_eq!(config.ros2_out[0].message, RosMessage::Twist);
+        assert_eq!(config.ros2_in[0].key, "robot1/goal");
+        let message = refusal(
+            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"graph/delta\"\ntopic = \"g\"\n",
+        );
+        assert!(message.contains("ros2_out.channel"), "{message}");
+    }
+
+    #[test]
+    fn refusals_name_the_key() {
+        let base = "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:7447\"]\n";
+        let cases = [
+            (format!("{base}[[out]]\nchannel = \"no/such\"\n"), "out.channel"),
+            (format!("{base}[[out]]\nchannel = \"graph/delta\"\nkey = \"a/*\"\n"), "out.key"),
+            (
+                format!("{base}[[out]]\nchannel = \"graph/delta\"\n[[out]]\nchannel = \"graph/delta\"\n"),
+                "listed twice",
+            ),
+            (
+                format!("{base}[[out]]\nchannel = \"graph/delta\"\n[[in]]\nchannel = \"graph/delta\"\n"),
+                "echo",
+            ),
+            (format!("{base}colour = 1\n"), "unknown field"),
+            (format!("{base}[[service_in]]\nservice = \"x\"\n"), "service_in.service"),
+            (base.to_owned(), "carries nothing"),
+            (
+                "robot = \"r\"\n[[out]]\nchannel = \"graph/delta\"\n".to_owned(),
+                "at least one",
+            ),
+            (
+                "robot = \"r/1\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[out]]\nchannel = \"graph/delta\"\n"
+                    .to_owned(),
+                "`robot`",
+            ),
+        ];
+        for (text, expected) in cases {
+            let message = refusal(&text);
+            assert!(message.contains(expected), "{message:?} lacks {expected:?}");
+        }
+    }
+
+    #[test]
+    fn endpoints_are_loopback_tcp_unless_remote_tcp_is_allowed() {
+        assert!(check_endpoint("tcp/127.0.0.1:7447", false).is_ok());
+        assert!(check_endpoint("tcp/127.5.0.1:7447", false).is_ok());
+        assert!(check_endpoint("tcp/[::1]:7447", false).is_ok());
+        assert!(check_endpoint("tcp/localhost:7447", false).is_ok());
+        assert!(
+            check_endpoint("tcp/10.0.0.2:7447", false)
+                .unwrap_err()
+                .contains("loopback")
+        );
+        assert!(check_endpoint("tcp/10.0.0.2:7447", true).is_ok());
+        assert!(check_endpoint("udp/127.0.0.1:7447", false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1", false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1:99999", false).is_err());
+        assert!(check_endpoint("tcp/example.org:7447", false).is_err());
+        let message = refusal(
+            "robot = \"r\"\nconnect = [\"tcp/192.168.1.5:7447\"]\n[[out]]\nchannel = \"graph/delta\"\n",
+        );
+        assert!(message.contains("`connect`"), "{message}");
+    }
+}
