@@ -311,6 +311,7 @@ service = "graph/snapshot"
             Err(other) => panic!("{other}"),
         }
     };
+    let first_answer = started.elapsed();
     assert_eq!(answer, snapshot_bytes());
     // A request that is not a SnapshotRequest is declined without asking anyone.
     assert!(matches!(
@@ -320,12 +321,18 @@ service = "graph/snapshot"
 
     let mut out_b = Recorder::default();
     let sent: Vec<Vec<u8>> = (0..50).map(action).collect();
+    let sending = Instant::now();
     for bytes in &sent {
         sent_tx.send(bytes.clone()).unwrap();
     }
     drain_until(&mut bridge_b, &mut out_b, "50 actions", |c, _| {
         c.published >= 50
     });
+    // For the record only (debug build, loaded machine); nothing is asserted on time.
+    eprintln!(
+        "50 actions across the link in {:?}; first snapshot answer {first_answer:?} after opening",
+        sending.elapsed()
+    );
     stop.store(true, Ordering::Relaxed);
     let counters_a = a_thread.join().unwrap();
     let received: Vec<Vec<u8>> = out_b.messages.iter().map(|(_, b)| b.clone()).collect();
