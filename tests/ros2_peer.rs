@@ -137,9 +137,15 @@ topic = "/goal"
     assert_eq!(map["origin"], serde_json::json!([-1.5, 2.0]));
     assert_eq!(map["data"], serde_json::json!([-1, 0, 100, 0, 100, 0]));
 
-    // Our String encoding is byte for byte rosbags' own.
+    // rosbags' String is the CDR layout the bridge reads (and
+    // `cgfm_bridge::ros2::encode_string` writes): encapsulation, u32 length with the
+    // NUL, the text, the NUL.
     let rosbags_goal: Vec<u8> = serde_json::from_value(report["goal_cdr"].clone()).unwrap();
-    assert_eq!(cgfm_bridge::ros2::encode_string(goal_text), rosbags_goal);
+    let mut expected = vec![0u8, 1, 0, 0];
+    expected.extend_from_slice(&(goal_text.len() as u32 + 1).to_le_bytes());
+    expected.extend_from_slice(goal_text.as_bytes());
+    expected.push(0);
+    assert_eq!(rosbags_goal, expected);
 
     // The goal arrived as a language goal; the bad bytes did not.
     let deadline = Instant::now() + Duration::from_secs(5);

@@ -179,10 +179,16 @@ fn two_domains_joined_by_zenoh_bridges_match_the_in_process_run_bit_for_bit() {
     let run_dir = scratch.path("run");
     std::fs::create_dir_all(&run_dir).unwrap();
     let hosts = start_two_hosts(&scratch, "eq", seed, &run_dir);
+    let episode_started = Instant::now();
     let graph = wait_for_result(
         &hosts,
         &run_dir.join("result.json"),
         Duration::from_secs(300),
+    );
+    // For the record (debug build): nothing is asserted on time.
+    eprintln!(
+        "two hosts: result.json {:.1} s after host A's stages were running",
+        episode_started.elapsed().as_secs_f64()
     );
 
     // Only the bridges joined the hosts, and nothing was lost or refused on the link.

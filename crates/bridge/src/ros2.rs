@@ -364,7 +364,10 @@ mod tests {
     #[test]
     fn strings_are_length_prefixed_nul_terminated_and_checked() {
         let bytes = encode_string("find the bed");
-        assert_eq!(&bytes[4..8], &13u32.to_le_bytes());
+        // What rosbags 0.11.9 serialises for std_msgs/msg/String("find the bed").
+        let mut rosbags = vec![0u8, 1, 0, 0, 13, 0, 0, 0];
+        rosbags.extend_from_slice(b"find the bed\0");
+        assert_eq!(bytes, rosbags);
         assert_eq!(decode_string(&bytes).unwrap(), "find the bed");
         let mut lying = bytes.clone();
         lying[4..8].copy_from_slice(&200u32.to_le_bytes());
