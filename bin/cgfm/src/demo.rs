@@ -4,7 +4,7 @@
 //! of the running graph into the run folder, and prints the table.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -47,14 +47,22 @@ pub struct Args {
     timeout_s: f64,
 }
 
-/// Stops the launcher (SIGTERM: it shuts its stages down) when dropped.
-struct Launcher(Child);
+/// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
+/// it the same SIGTERM if this process dies first. Its output goes to `launcher.log` in
+/// the run folder, not through a pipe to this process: a launcher writing into the pipe
+/// of a dead parent would die of SIGPIPE before it stopped its stages cleanly.
+struct Launcher {
+    child: Child,
+}
+
+/// Launcher stderr lines quoted when it ends before the episode.
+const LAUNCHER_TAIL_LINES: usize = 20;
 
 impl Drop for Launcher {
     fn drop(&mut self) {
-        if matches!(self.0.try_wait(), Ok(None)) {
-            let _ = kill(Pid::from_raw(self.0.id() as i32), Signal::SIGTERM);
-            let _ = self.0.wait();
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
+            let _ = self.child.wait();
         }
     }
 }
@@ -104,17 +112,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.display()
     );
-    let mut launcher = Launcher(
-        command
+    let log_path = out.join("launcher.log");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    eprintln!("demo: the launcher's log is {}", log_path.display());
+    command
+        .arg("--exit-on-failure")
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().context("launcher log")?)
+        .stderr(log);
+    cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
+    let mut launcher = Launcher {
+        child: command
             .spawn()
             .with_context(|| format!("launching {}", args.config.display()))?,
-    );
+    };
     let timeout = Duration::try_from_secs_f64(args.timeout_s).context("--timeout-s")?;
     let mut status_text: Option<String> = None;
     let result: EpisodeResult = loop {
-        std::thread::sleep(Duration::from_millis(200));
-        if let Some(exit) = launcher.0.try_wait().context("waiting for the launcher")? {
-            anyhow::bail!("the launcher ended ({exit}) before the episode finished");
+        std::thread::sleep(Duration::from_millis(100));
+        if let Some(exit) = launcher
+            .child
+            .try_wait()
+            .context("waiting for the launcher")?
+        {
+            anyhow::bail!(
+                "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
+                log_path.display(),
+                crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
+            );
         }
         if status_text.is_none() && started.elapsed() > Duration::from_secs(2) {
             status_text = graph_status(&domain);

@@ -3,13 +3,14 @@
 
 use cgfm_core::field::FieldConfig;
 use cgfm_core::frontier::FrontierConfig;
-use cgfm_core::graph::{GeometricMerge, GraphConfig};
+use cgfm_core::graph::{GeometricMerge, GraphConfig, PartMerge};
 use cgfm_core::mapping::DepthMapConfig;
 use cgfm_core::planner::FollowerConfig;
 use cgfm_core::scoring::ScoringConfig;
 
 use crate::approach::StopCellConfig;
 use crate::facts::FactWeights;
+use crate::prune::PruneConfig;
 
 /// Everything tunable in the loop.
 #[derive(Clone, Debug, PartialEq)]
@@ -72,6 +73,9 @@ pub struct AgentConfig {
     /// Language and image goals match nodes by structured facts (category, attributes,
     /// support, neighbours); `None`: by the text embedding of the node in context.
     pub facts: Option<FactWeights>,
+    /// Nodes in plain view and not detected count misses; enough misses remove them
+    /// (false positives, starved duplicates; `crate::prune`). `None`: nodes stay.
+    pub prune: Option<PruneConfig>,
 }
 
 impl Default for AgentConfig {
@@ -92,9 +96,15 @@ impl Default for AgentConfig {
             graph: GraphConfig {
                 geometric_merge: Some(GeometricMerge::default()),
                 association_margin_m: 0.1,
+                part_merge: Some(PartMerge::default()),
                 ..GraphConfig::default()
             },
-            field: FieldConfig::default(),
+            // Nodes radiate by room context too (w_c = 1): direct MiniLM similarity
+            // barely tells a goal's room apart (docs/agent.md, tuning).
+            field: FieldConfig {
+                context_weight: 1.0,
+                ..FieldConfig::default()
+            },
             frontier: FrontierConfig::default(),
             // Frontiers by information gain with the field as a bonus (κ = 2): the
             // paper's U(f|q) with a nearest-frontier fallback explored worse than the
@@ -128,6 +138,9 @@ impl Default for AgentConfig {
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
             facts: Some(FactWeights::default()),
+            // With part merge, misses and single sightings the graph holds about one
+            // node per object (docs/agent.md).
+            prune: Some(PruneConfig::default()),
         }
     }
 }
@@ -136,6 +149,24 @@ impl AgentConfig {
     /// The tunables [`AgentConfig::set`] accepts, with what each takes.
     pub const TUNABLES: &'static [(&'static str, &'static str)] = &[
         ("stop", "on|off: stop cells by visibility"),
+        (
+            "prune",
+            "on|off: nodes in view and not detected are removed after enough misses",
+        ),
+        ("prune-min-misses", "misses before a node can go"),
+        (
+            "part-merge",
+            "on|off: nodes of one label whose boxes overlap merge into one",
+        ),
+        ("prune-ratio", "…and more misses than this per observation"),
+        (
+            "prune-min-px",
+            "a node in view covers at least this many pixels",
+        ),
+        (
+            "prune-single-frames",
+            "N|off: a node detected once goes after N frames without a second detection",
+        ),
         (
             "facts",
             "on|off: structured fact matching for language and image goals",
@@ -152,6 +183,22 @@ impl AgentConfig {
         (
             "gain-bonus",
             "κ: frontiers by information gain × (1 + κ S̄/max S̄); 0 off",
+        ),
+        (
+            "gain-reference",
+            "S̄ at which the gain bonus is full (κ·min(1, S̄/ref)); 0: relative to the best",
+        ),
+        (
+            "stop-vfov-margin-deg",
+            "stop cells: sample points count in view this far inside the vertical FOV",
+        ),
+        (
+            "stop-min-samples",
+            "stop cells: sample points (of nine) in view",
+        ),
+        (
+            "stop-max-gap-m",
+            "stop cells: at most this far from the footprint",
         ),
         (
             "facts-image",
@@ -203,6 +250,15 @@ impl AgentConfig {
         ("lambda-m", "the field's decay length"),
         ("cutoff-m", "the field's cutoff radius R"),
         ("top-k", "K_s"),
+        (
+            "context-weight",
+            "w_c: the field's room-context relevance; 0 off",
+        ),
+        ("context-temperature", "T of the softmax over room words"),
+        (
+            "context-floor",
+            "β: room-context similarity below this adds nothing",
+        ),
     ];
 
     /// Sets one tunable by name (see [`AgentConfig::TUNABLES`]), e.g. for tuning runs
@@ -225,6 +281,25 @@ impl AgentConfig {
         };
         match key {
             "stop" => self.stop = on_off(value)?.then(StopCellConfig::default),
+            "prune" => self.prune = on_off(value)?.then(PruneConfig::default),
+            "part-merge" => {
+                self.graph.part_merge = on_off(value)?.then(cgfm_core::graph::PartMerge::default)
+            }
+            "prune-single-frames" => {
+                let prune = self.prune.get_or_insert_with(PruneConfig::default);
+                prune.single_sighting_frames = match value {
+                    "off" => None,
+                    v => Some(u64::from(count(v)?)),
+                }
+            }
+            "prune-min-misses" | "prune-ratio" | "prune-min-px" => {
+                let prune = self.prune.get_or_insert_with(PruneConfig::default);
+                match key {
+                    "prune-min-misses" => prune.min_misses = count(value)?,
+                    "prune-ratio" => prune.misses_per_observation = number(value)?,
+                    _ => prune.min_expected_px = number(value)?,
+                }
+            }
             "facts" => self.facts = on_off(value)?.then(FactWeights::default),
             "geometric-merge" => {
                 self.graph.geometric_merge =
@@ -233,6 +308,15 @@ impl AgentConfig {
             "association-margin-m" => self.graph.association_margin_m = number(value)?,
             "min-overlap" => self.graph.min_overlap = number(value)?,
             "gain-bonus" => self.scoring.gain_bonus = number(value)? as f32,
+            "gain-reference" => self.scoring.gain_reference = number(value)? as f32,
+            "stop-vfov-margin-deg" | "stop-min-samples" | "stop-max-gap-m" => {
+                let stop = self.stop.get_or_insert_with(StopCellConfig::default);
+                match key {
+                    "stop-vfov-margin-deg" => stop.vfov_margin_rad = number(value)?.to_radians(),
+                    "stop-min-samples" => stop.min_visible_samples = count(value)? as usize,
+                    _ => stop.max_gap_m = number(value)?,
+                }
+            }
             "facts-image" => {
                 let on = on_off(value)?;
                 if let Some(f) = self.facts.as_mut() {
@@ -271,6 +355,9 @@ impl AgentConfig {
             "lambda-m" => self.field.decay_length_m = number(value)?,
             "cutoff-m" => self.field.cutoff_radius_m = number(value)?,
             "top-k" => self.field.top_k = count(value)? as usize,
+            "context-weight" => self.field.context_weight = number(value)? as f32,
+            "context-temperature" => self.field.context_temperature = number(value)? as f32,
+            "context-floor" => self.field.context_floor = number(value)? as f32,
             _ => {
                 let known: Vec<&str> = Self::TUNABLES.iter().map(|(k, _)| *k).collect();
                 return Err(format!(
@@ -292,9 +379,15 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" => "on",
+                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" | "prune"
+                | "part-merge" => "on",
                 "weak-field" => "gain",
-                "idle-turns" | "redecide-every" | "top-k" => "3",
+                "idle-turns"
+                | "redecide-every"
+                | "top-k"
+                | "prune-min-misses"
+                | "prune-single-frames"
+                | "stop-min-samples" => "3",
                 _ => "0.5",
             };
             config.set(key, value).expect(key);
