@@ -201,6 +201,33 @@ mod tests {
         (graph, r.assigned[0])
     }
 
+    fn view_of<'a>(
+        cam: &'a Isometry3<f64>,
+        k: &'a PinholeIntrinsics,
+        depth_m: &'a [f32],
+    ) -> FrameView<'a> {
+        FrameView {
+            t_world_camera: cam,
+            intrinsics: k,
+            depth_m,
+        }
+    }
+
+    /// A detection of `node` again, as in frame `seq`.
+    fn redetection(node: &SceneNode, seq: u64) -> Detection {
+        let mut view = node.views[0].clone();
+        view.frame_seq = seq;
+        Detection {
+            category: node.category.clone(),
+            attributes: vec![],
+            score: 0.9,
+            centroid_world: node.position_m,
+            extent_world_m: node.extent_m,
+            feature: node.feature.clone(),
+            view,
+        }
+    }
+
     fn depth(value: f32) -> Vec<f32> {
         vec![value; (W * H) as usize]
     }
@@ -211,11 +238,7 @@ mod tests {
         let (graph, id) = graph_with(Point3::new(3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8));
         // A wall 5 m away: the node at 3 m is not hidden.
         let d = depth(5.0);
-        let view = FrameView {
-            t_world_camera: &cam,
-            intrinsics: &k,
-            depth_m: &d,
-        };
+        let view = view_of(&cam, &k, &d);
         let config = PruneConfig::default();
         assert!(view.shows(graph.node(id).unwrap(), &config));
         let mut counter = MissCounter::default();
@@ -232,14 +255,7 @@ mod tests {
         let config = PruneConfig::default();
         let (graph, id) = graph_with(Point3::new(3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8));
         let node = graph.node(id).unwrap();
-        let show = |d: &[f32], n: &SceneNode| {
-            FrameView {
-                t_world_camera: &cam,
-                intrinsics: &k,
-                depth_m: d,
-            }
-            .shows(n, &config)
-        };
+        let show = |d: &[f32], n: &SceneNode| view_of(&cam, &k, d).shows(n, &config);
         // Behind a surface 1 m away: hidden.
         assert!(!show(&depth(1.0), node));
         // No depth reading at its pixel: no evidence.
@@ -247,11 +263,7 @@ mod tests {
         assert!(!show(&depth(f32::NAN), node));
         // Detected this frame: no miss.
         let d = depth(5.0);
-        let view = FrameView {
-            t_world_camera: &cam,
-            intrinsics: &k,
-            depth_m: &d,
-        };
+        let view = view_of(&cam, &k, &d);
         let mut counter = MissCounter::default();
         let detected = BTreeSet::from([id]);
         for _ in 0..5 {
@@ -293,11 +305,7 @@ mod tests {
             )
             .unwrap();
         let d = depth(5.0);
-        let view = FrameView {
-            t_world_camera: &cam,
-            intrinsics: &k,
-            depth_m: &d,
-        };
+        let view = view_of(&cam, &k, &d);
         let mut counter = MissCounter::default();
         for _ in 0..10 {
             assert!(
@@ -319,11 +327,7 @@ mod tests {
         // Out of view (behind the camera): misses never count, but age does.
         let (mut graph, id) = graph_with(Point3::new(-3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8));
         let d = depth(5.0);
-        let view = FrameView {
-            t_world_camera: &cam,
-            intrinsics: &k,
-            depth_m: &d,
-        };
+        let view = view_of(&cam, &k, &d);
         let mut counter = MissCounter::default();
         let none = BTreeSet::new();
         assert!(
@@ -333,16 +337,8 @@ mod tests {
         );
         assert_eq!(counter.observe(&graph, &view, 21, &none, &config), vec![id]);
         // Seen a second time: it stays however old.
-        let again = graph.node(id).map(|n| Detection {
-            category: n.category.clone(),
-            attributes: vec![],
-            score: 0.9,
-            centroid_world: n.position_m,
-            extent_world_m: n.extent_m,
-            feature: n.feature.clone(),
-            view: n.views[0].clone(),
-        });
-        graph.integrate(&GraphConfig::default(), 1, &[again.unwrap()]);
+        let again = redetection(graph.node(id).unwrap(), 1);
+        graph.integrate(&GraphConfig::default(), 1, &[again]);
         assert_eq!(graph.node(id).unwrap().observation_count, 2);
         assert!(
             counter
@@ -358,30 +354,13 @@ mod tests {
         let (mut graph, id) = graph_with(Point3::new(3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8));
         // Seen four times in all.
         for seq in 1..4 {
-            let mut det = graph_with(Point3::new(3.0, 0.0, 1.3), Vector3::new(0.6, 0.6, 0.8))
-                .0
-                .node(id)
-                .map(|n| Detection {
-                    category: n.category.clone(),
-                    attributes: vec![],
-                    score: 0.9,
-                    centroid_world: n.position_m,
-                    extent_world_m: n.extent_m,
-                    feature: n.feature.clone(),
-                    view: n.views[0].clone(),
-                })
-                .unwrap();
-            det.view.frame_seq = seq;
+            let det = redetection(graph.node(id).unwrap(), seq);
             let r = graph.integrate(&GraphConfig::default(), seq, &[det]);
             assert_eq!(r.assigned, vec![id]);
         }
         assert_eq!(graph.node(id).unwrap().observation_count, 4);
         let d = depth(5.0);
-        let view = FrameView {
-            t_world_camera: &cam,
-            intrinsics: &k,
-            depth_m: &d,
-        };
+        let view = view_of(&cam, &k, &d);
         let mut counter = MissCounter::default();
         let none = BTreeSet::new();
         for _ in 0..8 {
