@@ -112,6 +112,27 @@ fn failed(what: impl std::fmt::Display, error: impl std::fmt::Display) -> StageE
     }
 }
 
+/// An express publisher on `key`: blocking for a lossless channel (backpressure, never a
+/// silent loss), dropping for a latest-only one.
+fn declare_publisher(
+    session: &zenoh::Session,
+    key: &str,
+    carried: Carried,
+    what: &str,
+) -> Result<Publisher<'static>, StageError> {
+    let congestion = if carried.lossless() {
+        CongestionControl::Block
+    } else {
+        CongestionControl::Drop
+    };
+    session
+        .declare_publisher(key.to_owned())
+        .congestion_control(congestion)
+        .express(true)
+        .wait()
+        .map_err(|e| failed(format!("declaring {what} `{key}`"), e))
+}
+
 /// A number that differs between two runs of a bridge (pid and wall clock): a receiver
 /// that sees a new epoch knows the sender restarted and its sequence started over.
 fn new_epoch() -> u64 {
@@ -142,17 +163,7 @@ impl BridgeStage {
 
         let mut out = Vec::new();
         for route in &config.out {
-            let congestion = if route.carried.lossless() {
-                CongestionControl::Block
-            } else {
-                CongestionControl::Drop
-            };
-            let publisher = session
-                .declare_publisher(route.key.clone())
-                .congestion_control(congestion)
-                .express(true)
-                .wait()
-                .map_err(|e| failed(format!("declaring publisher `{}`", route.key), e))?;
+            let publisher = declare_publisher(&session, &route.key, route.carried, "publisher")?;
             out.push(OutPort {
                 carried: route.carried,
                 key: route.key.clone(),
@@ -204,17 +215,8 @@ impl BridgeStage {
 
         let mut ros_out = Vec::new();
         for route in &config.ros2_out {
-            let congestion = if route.carried.lossless() {
-                CongestionControl::Block
-            } else {
-                CongestionControl::Drop
-            };
-            let publisher = session
-                .declare_publisher(route.key.clone())
-                .congestion_control(congestion)
-                .express(true)
-                .wait()
-                .map_err(|e| failed(format!("declaring ROS 2 publisher `{}`", route.key), e))?;
+            let publisher =
+                declare_publisher(&session, &route.key, route.carried, "ROS 2 publisher")?;
             ros_out.push((route.clone(), publisher));
         }
         for (index, route) in config.ros2_in.iter().enumerate() {
