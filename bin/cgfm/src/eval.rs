@@ -14,8 +14,8 @@ use anyhow::Context;
 use cgfm_agent::Policy;
 use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::report::{
-    EpisodeQuality, PairedComparison, PolicySpread, PolicySummary, SeededOutcome,
-    graph_quality_lines, markdown_paired_table, markdown_spread_table, markdown_table,
+    EpisodeQuality, FailureBreakdown, PairedComparison, PolicySpread, PolicySummary, SeededOutcome,
+    StopMiss, graph_quality_lines, markdown_paired_table, markdown_spread_table, markdown_table,
 };
 use cgfm_eval::runner::{EpisodeRun, RunConfig, SubtaskResult, run_episode_full};
 use cgfm_eval::seeding;
@@ -234,6 +234,40 @@ struct SeedResults {
     seed: u64,
     episodes: usize,
     per_policy: Vec<(Policy, Vec<SubtaskResult>, Vec<EpisodeQuality>)>,
+}
+
+/// The report's "end" column: the end reason and, for a failed stop, where it was.
+fn end_text(o: &cgfm_eval::report::SubtaskOutcome) -> String {
+    let reason = o.end_reason.replace('|', "/");
+    match o.stop_miss {
+        Some(StopMiss::BesideGoal { viewpoint_m }) => {
+            format!("{reason} — beside the goal, {viewpoint_m:.2} m from a viewpoint")
+        }
+        Some(StopMiss::WrongObject { viewpoint_m }) => {
+            format!("{reason} — at another object, {viewpoint_m:.2} m from a viewpoint")
+        }
+        None => reason,
+    }
+}
+
+/// One line per policy: what its failures over every seed have in common.
+fn failure_lines(runs: &[SeedResults]) -> String {
+    let Some(first) = runs.first() else {
+        return String::new();
+    };
+    let mut lines = String::new();
+    for (k, (policy, _, _)) in first.per_policy.iter().enumerate() {
+        let breakdown = FailureBreakdown::of(
+            runs.iter()
+                .flat_map(|run| run.per_policy[k].1.iter().map(|r| &r.outcome)),
+        );
+        lines.push_str(&format!(
+            "failures — {}: {}\n",
+            policy.name(),
+            breakdown.line()
+        ));
+    }
+    lines
 }
 
 impl SeedResults {
@@ -599,6 +633,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         table
     };
     println!("{table}");
+    println!("{}", failure_lines(&runs));
     println!(
         "{} episodes, {} subtasks per policy, {} {}, {:.1} s",
         episode_count,
@@ -734,7 +769,7 @@ fn write_report(dir: &Path, args: &Args, table: &str, runs: &[SeedResults]) -> a
                     o.actions,
                     o.path_m,
                     o.shortest_m,
-                    o.end_reason.replace('|', "/"),
+                    end_text(o),
                     name
                 ));
             }

@@ -69,6 +69,8 @@ pub struct SubtaskLog {
     pub verifications: u32,
     pub rejections: u32,
     pub end_reason: Option<String>,
+    /// Actions by the mode that chose them and their kind, e.g. "explore turn": 40.
+    pub actions: std::collections::BTreeMap<String, u32>,
 }
 
 /// The CGFM-Nav agent in one process: the mapping, field, reasoning and planner stage

@@ -37,6 +37,13 @@ pub struct StopCellConfig {
     pub max_half_extent_m: f64,
     /// Obstacle cells this close to the node's footprint are the object itself.
     pub own_margin_m: f64,
+    /// The robot stops up to a step from its cell: prefer cells from which the object is
+    /// also in view at this distance around (the benchmark counts a stop within 0.25 m
+    /// of a viewpoint, so a cell at the edge of the viewing region is a near miss).
+    pub margin_m: f64,
+    /// Of the eight points at `margin_m` around a cell, this many must also see the
+    /// object (reachable, within the ring) for the cell to count as interior; 0: off.
+    pub min_visible_around: usize,
 }
 
 impl Default for StopCellConfig {
@@ -52,6 +59,9 @@ impl Default for StopCellConfig {
             min_visible_samples: 2,
             max_half_extent_m: 0.6,
             own_margin_m: 0.1,
+            margin_m: 0.25,
+            // Tried at 6 (docs/agent.md): it moved the stops, not the near misses.
+            min_visible_around: 0,
         }
     }
 }
@@ -59,7 +69,9 @@ impl Default for StopCellConfig {
 /// How a stop cell was found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StopKind {
-    /// The object is in view from the cell.
+    /// The object is in view from the cell and from most points a step around it.
+    Interior,
+    /// The object is in view from the cell (at the edge of the viewing region).
     Visible,
     /// No reachable cell sees it: the nearest reachable cell in the ring.
     Nearest,
@@ -243,17 +255,37 @@ pub fn stop_cell(
     // Cheapest first (row-major on ties, as the scan found them); the visibility test
     // is the expensive part, so it runs in that order and stops at the first success.
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let visible = candidates.iter().find(|(_, cell)| {
-        visible_samples(
-            grid,
-            &footprint,
-            &occluders,
-            config,
-            grid.cell_center_m(*cell),
-        ) >= config.min_visible_samples
-    });
-    match visible {
-        Some(&(_, cell)) => Some((cell, StopKind::Visible)),
+    let sees_from = |x: f64, y: f64| {
+        visible_samples(grid, &footprint, &occluders, config, (x, y)) >= config.min_visible_samples
+    };
+    let interior = |cell: CellIndex| {
+        let (x, y) = grid.cell_center_m(cell);
+        let around = (0..8).filter(|k| {
+            let a = f64::from(*k) * std::f64::consts::FRAC_PI_4;
+            let (px, py) = (x + config.margin_m * a.cos(), y + config.margin_m * a.sin());
+            grid.world_to_cell(px, py)
+                .is_some_and(|c| distance.distance_m(c).is_some())
+                && footprint.gap_m(px, py) <= config.max_gap_m + config.margin_m
+                && sees_from(px, py)
+        });
+        around.count() >= config.min_visible_around
+    };
+    let mut first_visible = None;
+    for &(_, cell) in &candidates {
+        let (x, y) = grid.cell_center_m(cell);
+        if !sees_from(x, y) {
+            continue;
+        }
+        if config.min_visible_around == 0 {
+            return Some((cell, StopKind::Visible));
+        }
+        if interior(cell) {
+            return Some((cell, StopKind::Interior));
+        }
+        first_visible.get_or_insert(cell);
+    }
+    match first_visible {
+        Some(cell) => Some((cell, StopKind::Visible)),
         None => candidates
             .first()
             .map(|&(_, cell)| (cell, StopKind::Nearest)),
@@ -300,19 +332,20 @@ mod tests {
         graph: &SceneGraph,
         node: &SceneNode,
     ) -> Option<((f64, f64), StopKind)> {
+        choose_with(grid, graph, node, &StopCellConfig::default())
+    }
+
+    fn choose_with(
+        grid: &OccupancyGrid,
+        graph: &SceneGraph,
+        node: &SceneNode,
+        config: &StopCellConfig,
+    ) -> Option<((f64, f64), StopKind)> {
         let mask = grid.traversable(0.18, UnknownCells::Blocked);
         let start = grid.world_to_cell(1.0, 1.0).expect("start");
         let distance = geodesic_from(&mask, start);
-        stop_cell(
-            grid,
-            graph,
-            &distance,
-            node,
-            &[],
-            0.0,
-            &StopCellConfig::default(),
-        )
-        .map(|(c, k)| (grid.cell_center_m(c), k))
+        stop_cell(grid, graph, &distance, node, &[], 0.0, config)
+            .map(|(c, k)| (grid.cell_center_m(c), k))
     }
 
     #[test]
@@ -335,6 +368,38 @@ mod tests {
         assert!(
             (0.6..=0.9).contains(&gap),
             "stop at ({x:.2}, {y:.2}), {gap:.2} m from the footprint"
+        );
+    }
+
+    #[test]
+    fn an_interior_stop_lies_a_step_inside_the_viewing_region() {
+        // The toilet of the test above: the cheapest cell that sees it lies on the inner
+        // edge of the ring it is visible from; a step closer it is below the field of
+        // view. Asking for the object in view a step around moves the stop outward.
+        let mut grid = room();
+        grid.fill_world_rect(3.8, 3.7, 4.2, 4.3, CellState::Obstacle);
+        let mut graph = SceneGraph::new();
+        let report = graph.integrate(
+            &GraphConfig::default(),
+            1,
+            &[detection("toilet", [4.0, 4.0, 0.375], [0.4, 0.6, 0.75])],
+        );
+        let node = graph.node(report.assigned[0]).expect("node").clone();
+        let footprint = Footprint::of(&node, &StopCellConfig::default());
+        let ((x, y), kind) = choose(&grid, &graph, &node).expect("a stop cell");
+        assert_eq!(kind, StopKind::Visible);
+        let edge = footprint.gap_m(x, y);
+        let config = StopCellConfig {
+            max_gap_m: 1.2,
+            min_visible_around: 8,
+            ..StopCellConfig::default()
+        };
+        let ((x, y), kind) = choose_with(&grid, &graph, &node, &config).expect("a stop cell");
+        assert_eq!(kind, StopKind::Interior);
+        let inside = footprint.gap_m(x, y);
+        assert!(
+            inside >= edge + 0.1,
+            "interior stop {inside:.2} m from the footprint, edge stop {edge:.2} m"
         );
     }
 

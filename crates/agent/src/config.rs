@@ -44,6 +44,9 @@ pub struct AgentConfig {
     pub verify_margin_m: Option<f64>,
     /// An exploration target counts as reached this close.
     pub waypoint_reached_m: f64,
+    /// A candidate's stop cell counts as reached this close (the benchmark's success
+    /// radius around a viewpoint is 0.25 m, so arriving 0.3 m off a good cell misses).
+    pub approach_reached_m: f64,
     /// While exploring, decide again after this many actions (new objects may be seen).
     pub redecide_every: u32,
     /// An approach that has not arrived after this many actions is given up (the node
@@ -126,6 +129,7 @@ impl Default for AgentConfig {
             max_viewpoints: 2,
             verify_margin_m: None,
             waypoint_reached_m: 0.3,
+            approach_reached_m: 0.3,
             redecide_every: 10,
             max_approach_actions: 150,
             max_face_turns: 6,
@@ -199,6 +203,26 @@ impl AgentConfig {
         (
             "stop-max-gap-m",
             "stop cells: at most this far from the footprint",
+        ),
+        (
+            "approach-reached-m",
+            "an approach ends this close to the candidate's stop cell",
+        ),
+        (
+            "goal-tolerance-m",
+            "a route ends this close to its destination",
+        ),
+        (
+            "heading-tolerance-deg",
+            "route following turns only past this heading error (15: half a turn step)",
+        ),
+        (
+            "stop-around",
+            "stop cells: of 8 points a step around, how many must see the object (0: off)",
+        ),
+        (
+            "facts-near-missing",
+            "facts: each named neighbour missing while others match scales the match by this",
         ),
         (
             "facts-image",
@@ -309,12 +333,19 @@ impl AgentConfig {
             "min-overlap" => self.graph.min_overlap = number(value)?,
             "gain-bonus" => self.scoring.gain_bonus = number(value)? as f32,
             "gain-reference" => self.scoring.gain_reference = number(value)? as f32,
-            "stop-vfov-margin-deg" | "stop-min-samples" | "stop-max-gap-m" => {
+            "stop-vfov-margin-deg" | "stop-min-samples" | "stop-max-gap-m" | "stop-around" => {
                 let stop = self.stop.get_or_insert_with(StopCellConfig::default);
                 match key {
                     "stop-vfov-margin-deg" => stop.vfov_margin_rad = number(value)?.to_radians(),
                     "stop-min-samples" => stop.min_visible_samples = count(value)? as usize,
+                    "stop-around" => stop.min_visible_around = count(value)? as usize,
                     _ => stop.max_gap_m = number(value)?,
+                }
+            }
+            "facts-near-missing" => {
+                let v = number(value)? as f32;
+                if let Some(f) = self.facts.as_mut() {
+                    f.near_missing = v;
                 }
             }
             "facts-image" => {
@@ -331,6 +362,11 @@ impl AgentConfig {
             }
             "union-extent" => self.graph.union_extent = on_off(value)?,
             "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
+            "goal-tolerance-m" => self.follower.goal_tolerance_m = number(value)?,
+            "approach-reached-m" => self.approach_reached_m = number(value)?,
+            "heading-tolerance-deg" => {
+                self.follower.heading_tolerance_rad = number(value)?.to_radians();
+            }
             "max-snap-m" => self.max_snap_radius_m = number(value)?,
             "idle-turns" => {
                 self.max_idle_turns = match value {
@@ -387,7 +423,8 @@ mod tests {
                 | "top-k"
                 | "prune-min-misses"
                 | "prune-single-frames"
-                | "stop-min-samples" => "3",
+                | "stop-min-samples"
+                | "stop-around" => "3",
                 _ => "0.5",
             };
             config.set(key, value).expect(key);

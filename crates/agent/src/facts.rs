@@ -268,6 +268,9 @@ pub struct FactWeights {
     pub near_conflict: f32,
     /// Named neighbours while the node has none.
     pub near_unknown: f32,
+    /// With some named neighbours among the node's, each named one that is not (an
+    /// image's context names several; another instance in another room may share one).
+    pub near_missing: f32,
     /// Two category phrases name the same thing at this similarity or above.
     pub same_category_similarity: f32,
     /// Image goals are matched by facts too (else by the text embedding in context).
@@ -283,6 +286,7 @@ impl Default for FactWeights {
             support_unknown: 0.97,
             near_conflict: 0.9,
             near_unknown: 0.98,
+            near_missing: 1.0,
             same_category_similarity: 0.8,
             for_image_goals: true,
         }
@@ -336,16 +340,17 @@ pub fn fact_match(
         };
     }
     if !goal.near.is_empty() {
-        score *= if node.near.is_empty() {
-            weights.near_unknown
-        } else if goal
+        let missing = goal
             .near
             .iter()
-            .any(|n| matches_any(n, &node.near, similar))
-        {
-            1.0
-        } else {
+            .filter(|n| !matches_any(n, &node.near, similar))
+            .count();
+        score *= if node.near.is_empty() {
+            weights.near_unknown
+        } else if missing == goal.near.len() {
             weights.near_conflict
+        } else {
+            weights.near_missing.powi(missing as i32)
         };
     }
     score
@@ -398,5 +403,39 @@ mod tests {
             ..node(&["red"], &["counter"])
         };
         assert!(score(&other_category) < 0.5);
+    }
+
+    #[test]
+    fn each_missing_neighbour_counts_once_others_match() {
+        // An image of a bed with a teddy bear, a nightstand and a laptop beside it.
+        let goal = GoalFacts {
+            category: "bed".into(),
+            near: vec!["teddy bear".into(), "nightstand".into(), "laptop".into()],
+            ..GoalFacts::default()
+        };
+        let node = |near: &[&str]| NodeFacts {
+            category: "bed".into(),
+            near: near.iter().map(|s| s.to_string()).collect(),
+            ..NodeFacts::default()
+        };
+        let w = FactWeights {
+            near_missing: 0.9,
+            ..FactWeights::default()
+        };
+        let score = |n: &NodeFacts| fact_match(&goal, n, &w, &mut exact);
+        let all = score(&node(&["laptop", "nightstand", "teddy bear"]));
+        let one = score(&node(&["nightstand", "lamp"]));
+        let none = score(&node(&["lamp"]));
+        assert_eq!(all, 1.0);
+        assert!((one - 0.81).abs() < 1e-6, "two of three missing: {one}");
+        assert!((none - w.near_conflict).abs() < 1e-6, "{none}");
+        // Off (the default): one shared neighbour is a full match, as before.
+        let off = fact_match(
+            &goal,
+            &node(&["nightstand"]),
+            &FactWeights::default(),
+            &mut exact,
+        );
+        assert_eq!(off, 1.0);
     }
 }

@@ -129,6 +129,19 @@ pub enum Mode {
 }
 
 impl Mode {
+    /// The mode's name in reports.
+    fn name(&self) -> &'static str {
+        match self {
+            Mode::Spin { .. } => "spin",
+            Mode::Decide => "decide",
+            Mode::Explore(_) => "explore",
+            Mode::LookAt { .. } => "look-at",
+            Mode::Approach(_) => "approach",
+            Mode::Verify(_) => "verify",
+            Mode::Finished => "finished",
+        }
+    }
+
     /// Modes that follow a route and so may receive the planner's answer.
     fn follows_route(&self) -> bool {
         matches!(self, Mode::Explore(_) | Mode::Approach(_))
@@ -170,6 +183,8 @@ struct FrameState {
     pose: Option<Pose2>,
     mode_changes_left: u32,
     verdicts: Vec<VerdictRecord>,
+    /// The mode whose handler chose this frame's command (for [`SubtaskLog::actions`]).
+    handler: &'static str,
 }
 
 /// The reasoning side of the CGFM-Nav loop.
@@ -313,6 +328,7 @@ impl Navigator {
             pose: Some(pose),
             mode_changes_left: self.config.mode_changes_per_frame,
             verdicts: Vec::new(),
+            handler: "",
         };
         Ok(())
     }
@@ -340,6 +356,16 @@ impl Navigator {
     pub fn end_frame(&mut self, action: AgentAction) -> Vec<VerdictRecord> {
         self.last_action = Some(action);
         self.last_pose = self.frame.pose;
+        let kind = match action {
+            AgentAction::MoveForward => "forward",
+            AgentAction::TurnLeft | AgentAction::TurnRight => "turn",
+            AgentAction::Stop => "stop",
+        };
+        *self
+            .log
+            .actions
+            .entry(format!("{} {kind}", self.frame.handler))
+            .or_default() += 1;
         if action == AgentAction::Stop {
             self.log.end_reason = self.subtask.as_ref().and_then(|s| s.end_reason.clone());
         }
@@ -362,6 +388,7 @@ impl Navigator {
             if followed.is_none() {
                 if self.frame.mode_changes_left == 0 {
                     // Too many mode changes in one frame: turn to get a new view.
+                    self.frame.handler = "mode-change limit";
                     return Ok(StepOutcome::Act(AgentAction::TurnLeft));
                 }
                 self.frame.mode_changes_left -= 1;
@@ -373,6 +400,7 @@ impl Navigator {
                 self.subtask_mut()?.mode = mode;
                 return Err(AgentError::UnexpectedRouteAnswer);
             }
+            let handler = mode.name();
             let transition = match mode {
                 Mode::Finished => Transition::act(AgentAction::Stop, Mode::Finished),
                 Mode::Spin { turns_left } => on_spin(turns_left),
@@ -387,6 +415,7 @@ impl Navigator {
             };
             match transition {
                 Transition::Emit(outcome, mode) => {
+                    self.frame.handler = handler;
                     self.subtask_mut()?.mode = mode;
                     return Ok(outcome);
                 }
@@ -537,7 +566,7 @@ impl Navigator {
                     leg.route.destination_m.0 - pose.x_m,
                     leg.route.destination_m.1 - pose.y_m,
                 );
-                if dx.hypot(dy) <= self.config.waypoint_reached_m {
+                if dx.hypot(dy) <= self.config.approach_reached_m {
                     Ok(Transition::Next(verify))
                 } else if self.blocked_forward >= self.config.approach_blocked_moves
                     || leg.actions >= self.config.max_approach_actions
@@ -1502,6 +1531,14 @@ mod tests {
                 .as_deref()
                 .is_some_and(|r| r.starts_with("verified node"))
         );
+        // Each action is counted under the mode that chose it.
+        let actions: Vec<(&str, u32)> = nav
+            .log()
+            .actions
+            .iter()
+            .map(|(k, n)| (k.as_str(), *n))
+            .collect();
+        assert_eq!(actions, [("verify stop", 1), ("verify turn", 1)]);
     }
 
     #[test]

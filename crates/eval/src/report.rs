@@ -54,6 +54,22 @@ pub struct SubtaskOutcome {
     /// where the agent's graph is not at hand (the process graph's simulator stage).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kind: Option<SubtaskKind>,
+    /// For a failed subtask that called stop: where it stopped relative to the goal,
+    /// judged against ground truth (`None` for successes and unjudged runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_miss: Option<StopMiss>,
+}
+
+/// Why a stop that was called failed (ground truth, for the report only).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopMiss {
+    /// Within 1.5 m of a goal instance's footprint but not on a viewpoint: the right
+    /// object, the wrong place to stand. `viewpoint_m` is the geodesic distance from the
+    /// stop to the nearest viewpoint.
+    BesideGoal { viewpoint_m: f64 },
+    /// Farther from every goal instance: another object was taken for the goal.
+    WrongObject { viewpoint_m: f64 },
 }
 
 /// SR and SPL in percent over `n` subtasks.
@@ -148,6 +164,60 @@ impl GraphQuality {
             percent(self.label_agreement),
             percent(self.unassigned_share),
             self.episodes
+        )
+    }
+}
+
+/// What the failed subtasks of one policy have in common, from [`SubtaskOutcome::stop_miss`]
+/// and the end reason.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FailureBreakdown {
+    pub failures: usize,
+    /// Stopped within [`crate::runner::BESIDE_GOAL_M`] of a goal instance, off its viewpoints.
+    pub beside_goal: usize,
+    /// Median geodesic distance from those stops to the nearest viewpoint.
+    pub beside_goal_median_m: Option<f64>,
+    /// Stopped at another object.
+    pub wrong_object: usize,
+    pub out_of_steps: usize,
+    /// Stopped with nothing left to explore (or no destination).
+    pub gave_up: usize,
+}
+
+impl FailureBreakdown {
+    pub fn of<'a>(outcomes: impl IntoIterator<Item = &'a SubtaskOutcome>) -> Self {
+        let mut b = Self::default();
+        let mut gaps = Vec::new();
+        for o in outcomes.into_iter().filter(|o| !o.success) {
+            b.failures += 1;
+            match o.stop_miss {
+                Some(StopMiss::BesideGoal { viewpoint_m }) => {
+                    b.beside_goal += 1;
+                    if viewpoint_m.is_finite() {
+                        gaps.push(viewpoint_m);
+                    }
+                }
+                Some(StopMiss::WrongObject { .. }) => b.wrong_object += 1,
+                None if o.end_reason.starts_with("step budget") => b.out_of_steps += 1,
+                None => b.gave_up += 1,
+            }
+        }
+        gaps.sort_by(f64::total_cmp);
+        b.beside_goal_median_m = (!gaps.is_empty()).then(|| crate::stats::quantile(&gaps, 0.5));
+        b
+    }
+
+    /// "80 failures: 40 stopped beside the goal (median 0.52 m from a viewpoint), …".
+    pub fn line(&self) -> String {
+        format!(
+            "{} failures: {} stopped beside the goal (median {} from a viewpoint), {} at another object, {} out of steps, {} gave up",
+            self.failures,
+            self.beside_goal,
+            self.beside_goal_median_m
+                .map_or("-".to_owned(), |m| format!("{m:.2} m")),
+            self.wrong_object,
+            self.out_of_steps,
+            self.gave_up
         )
     }
 }
@@ -507,6 +577,7 @@ mod tests {
             shortest_m: 1.0,
             end_reason: "stopped".into(),
             kind: None,
+            stop_miss: None,
         }
     }
 
@@ -690,5 +761,55 @@ mod tests {
             "{table}"
         );
         assert!(table.contains("| 3 (2/0/1) |"), "{table}");
+    }
+
+    #[test]
+    fn failures_are_told_apart_by_where_the_stop_was() {
+        let with = |success: bool, end: &str, miss: Option<StopMiss>| SubtaskOutcome {
+            end_reason: end.into(),
+            stop_miss: miss,
+            ..outcome(Modality::Image, success, 0.0)
+        };
+        let outcomes = [
+            with(true, "stopped", None),
+            with(
+                false,
+                "verified",
+                Some(StopMiss::BesideGoal { viewpoint_m: 0.3 }),
+            ),
+            with(
+                false,
+                "verified",
+                Some(StopMiss::BesideGoal { viewpoint_m: 0.5 }),
+            ),
+            with(
+                false,
+                "verified",
+                Some(StopMiss::BesideGoal { viewpoint_m: 0.9 }),
+            ),
+            with(
+                false,
+                "verified",
+                Some(StopMiss::WrongObject { viewpoint_m: 7.0 }),
+            ),
+            with(false, "step budget exhausted", None),
+            with(false, "nothing left to explore", None),
+        ];
+        let b = FailureBreakdown::of(&outcomes);
+        assert_eq!(
+            (
+                b.failures,
+                b.beside_goal,
+                b.wrong_object,
+                b.out_of_steps,
+                b.gave_up
+            ),
+            (6, 3, 1, 1, 1)
+        );
+        assert_eq!(b.beside_goal_median_m, Some(0.5));
+        assert!(
+            b.line()
+                .starts_with("6 failures: 3 stopped beside the goal (median 0.50 m")
+        );
     }
 }

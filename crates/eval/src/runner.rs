@@ -11,7 +11,7 @@ use cgfm_core::graph::{GoalId, SceneGraph};
 use cgfm_embed::TextEmbedder;
 use cgfm_sim::body::Action as SimAction;
 use cgfm_sim::episode::{Episode, Modality as SimModality, RenderedImageGoal};
-use cgfm_sim::metrics::score_subtask;
+use cgfm_sim::metrics::{SubtaskRecord, score_subtask};
 use cgfm_sim::perception::{DetectorInput, SimulatedDetector};
 use cgfm_sim::scene::{OrientedBox, Scene};
 use cgfm_sim::{SimConfig, SimError, Simulator, StepEvent};
@@ -25,7 +25,7 @@ use cgfm_agent::{
 use cgfm_picture::Canvas;
 use cgfm_picture::map::{NodeMark, draw_marks, node_marks};
 
-use crate::report::{EpisodeQuality, SubtaskKind, SubtaskOutcome};
+use crate::report::{EpisodeQuality, StopMiss, SubtaskKind, SubtaskOutcome};
 
 /// What an evaluation run needs besides the episodes. The agent and rule settings are
 /// those crates' defaults: the process graph's stages start from the same defaults, which
@@ -261,8 +261,39 @@ fn node_points(graph: &SceneGraph) -> impl Iterator<Item = [f64; 3]> + '_ {
         .map(|n| [n.position_m.x, n.position_m.y, n.position_m.z])
 }
 
+/// A failed stop within this distance of a goal instance's footprint was at the right
+/// object (GOAT's viewpoints lie within 1 m of it; the rest allows for a box the agent
+/// saw only in part).
+pub const BESIDE_GOAL_M: f64 = 1.5;
+
+/// Where a failed stop was, judged against the goal instances (ground truth); `None`
+/// for a success or a subtask that ran out of steps.
+pub fn stop_miss(
+    goal_instances: &[&OrientedBox],
+    record: &SubtaskRecord,
+    success: bool,
+    stop: [f64; 2],
+) -> Option<StopMiss> {
+    if success || !record.called_stop {
+        return None;
+    }
+    let viewpoint_m = record.final_distance_m.unwrap_or(f64::INFINITY);
+    let beside = goal_instances
+        .iter()
+        .any(|shape| shape.footprint_distance_m(stop) <= BESIDE_GOAL_M);
+    Some(if beside {
+        StopMiss::BesideGoal { viewpoint_m }
+    } else {
+        StopMiss::WrongObject { viewpoint_m }
+    })
+}
+
 /// The boxes of subtask `subtask`'s goal instances (ground truth).
-fn goal_shapes<'a>(scene: &'a Scene, episode: &Episode, subtask: usize) -> Vec<&'a OrientedBox> {
+pub fn goal_shapes<'a>(
+    scene: &'a Scene,
+    episode: &Episode,
+    subtask: usize,
+) -> Vec<&'a OrientedBox> {
     episode
         .goals
         .get(subtask)
@@ -378,6 +409,12 @@ pub fn run_episode_full(
             shortest_m: record.shortest_path_m,
             end_reason,
             kind: Some(kind),
+            stop_miss: stop_miss(
+                &goal_shapes(scene, episode, subtask),
+                &record,
+                score.success,
+                [pose.x_m, pose.y_m],
+            ),
         };
         let picture = pictures.then(|| {
             let boxes: Vec<[[f64; 2]; 4]> = goal_shapes(scene, episode, subtask)
@@ -400,6 +437,13 @@ pub fn run_episode_full(
             agent.log().verifications,
             agent.log().rejections
         ));
+        let actions: Vec<String> = agent
+            .log()
+            .actions
+            .iter()
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect();
+        notes.push(format!("actions: {}", actions.join(", ")));
         results.push(SubtaskResult {
             outcome,
             picture,
@@ -520,6 +564,33 @@ mod tests {
 
     /// A 2.2 m counter (z 0–0.9) with a mug on it (z 0.9–1.01), and a chair (z 0–0.9)
     /// 2 m away.
+    #[test]
+    fn a_failed_stop_is_beside_the_goal_or_at_another_object() {
+        let bed = OrientedBox::resting(2.0, 2.0, 0.0, [2.0, 1.6, 0.5], 0.0);
+        let record = |called_stop: bool| SubtaskRecord {
+            episode_id: "e".into(),
+            subtask_index: 0,
+            modality: SimModality::Image,
+            called_stop,
+            steps: 40,
+            path_length_m: 5.0,
+            shortest_path_m: 4.0,
+            final_distance_m: Some(0.4),
+        };
+        let miss = |stop: [f64; 2]| stop_miss(&[&bed], &record(true), false, stop);
+        // 1.2 m east of the bed's east side (x 3.0): beside it; 4 m away: elsewhere.
+        assert_eq!(
+            miss([4.2, 2.0]),
+            Some(StopMiss::BesideGoal { viewpoint_m: 0.4 })
+        );
+        assert_eq!(
+            miss([7.0, 2.0]),
+            Some(StopMiss::WrongObject { viewpoint_m: 0.4 })
+        );
+        assert_eq!(stop_miss(&[&bed], &record(true), true, [4.2, 2.0]), None);
+        assert_eq!(stop_miss(&[&bed], &record(false), false, [4.2, 2.0]), None);
+    }
+
     fn kitchen() -> Scene {
         let counter = OrientedBox::resting(2.0, 1.0, 0.0, [2.2, 0.6, 0.9], 0.0);
         let mug = OrientedBox::resting(2.5, 1.0, 0.9, [0.1, 0.1, 0.11], 0.0);

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use cgfm_agent::GoalSpec as AgentGoal;
 use cgfm_eval::report::SubtaskOutcome;
-use cgfm_eval::runner::{goal_for, modality_of};
+use cgfm_eval::runner::{goal_for, goal_shapes, modality_of, stop_miss};
 use cgfm_sim::episode::Episode;
 use cgfm_sim::metrics::score_subtask;
 use cgfm_sim::scene::Scene;
@@ -331,6 +331,12 @@ impl SimStage {
                 // Explore / retrieve needs the agent's graph, which lives in another
                 // process.
                 kind: None,
+                stop_miss: stop_miss(
+                    &goal_shapes(&self.scene, &self.episode, record.subtask_index),
+                    &record,
+                    score.success,
+                    [pose.x_m, pose.y_m],
+                ),
             });
             tracing::info!(
                 subtask = record.subtask_index,
