@@ -221,6 +221,10 @@ impl AgentConfig {
             "stop cells: of 8 points a step around, how many must see the object (0: off)",
         ),
         (
+            "facts-touching",
+            "on|off: facts: a node's neighbours are only objects next to, on or in it",
+        ),
+        (
             "facts-near-missing",
             "facts: each named neighbour missing while others match scales the match by this",
         ),
@@ -342,6 +346,12 @@ impl AgentConfig {
                     _ => stop.max_gap_m = number(value)?,
                 }
             }
+            "facts-touching" => {
+                let on = on_off(value)?;
+                if let Some(f) = self.facts.as_mut() {
+                    f.touching_only = on;
+                }
+            }
             "facts-near-missing" => {
                 let v = number(value)? as f32;
                 if let Some(f) = self.facts.as_mut() {
@@ -415,8 +425,8 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image" | "prune"
-                | "part-merge" => "on",
+                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image"
+                | "facts-touching" | "prune" | "part-merge" => "on",
                 "weak-field" => "gain",
                 "idle-turns"
                 | "redecide-every"

@@ -218,8 +218,15 @@ pub struct NodeFacts {
 
 impl NodeFacts {
     /// The node's facts with `category` and `attributes` (a node's own, or one
-    /// detection's) and the node's edges.
-    pub fn of(graph: &SceneGraph, node: NodeId, category: &str, attributes: &[String]) -> Self {
+    /// detection's) and the node's edges; with `touching_only`, plain co-visibility
+    /// (`Near`) edges do not count as neighbours, only objects next to it, on it or in it.
+    pub fn of(
+        graph: &SceneGraph,
+        node: NodeId,
+        category: &str,
+        attributes: &[String],
+        touching_only: bool,
+    ) -> Self {
         let mut facts = NodeFacts {
             category: category.to_owned(),
             attributes: attributes.to_vec(),
@@ -236,7 +243,9 @@ impl NodeFacts {
             let Some(other) = graph.node(other) else {
                 continue;
             };
-            if other.category == category {
+            if other.category == category
+                || (touching_only && edge.relation == SpatialRelation::Near)
+            {
                 continue;
             }
             let list = match (edge.relation, is_source) {
@@ -275,6 +284,9 @@ pub struct FactWeights {
     pub same_category_similarity: f32,
     /// Image goals are matched by facts too (else by the text embedding in context).
     pub for_image_goals: bool,
+    /// Neighbours are only the objects next to, on or in a node, not everything seen
+    /// near it (see [`NodeFacts::of`]).
+    pub touching_only: bool,
 }
 
 impl Default for FactWeights {
@@ -289,6 +301,7 @@ impl Default for FactWeights {
             near_missing: 1.0,
             same_category_similarity: 0.8,
             for_image_goals: true,
+            touching_only: false,
         }
     }
 }
@@ -437,5 +450,47 @@ mod tests {
             &mut exact,
         );
         assert_eq!(off, 1.0);
+    }
+
+    #[test]
+    fn touching_neighbours_leave_out_objects_merely_seen_nearby() {
+        use cgfm_core::detection::{Detection, ObservationView};
+        use cgfm_core::graph::GraphConfig;
+        use nalgebra::{Isometry3, Point3, Vector3};
+        let detection = |category: &str, centre: [f64; 3], size: [f64; 3]| Detection {
+            category: category.into(),
+            attributes: Vec::new(),
+            score: 0.9,
+            centroid_world: Point3::new(centre[0], centre[1], centre[2]),
+            extent_world_m: Vector3::new(size[0], size[1], size[2]),
+            feature: Vec::new(),
+            view: ObservationView {
+                frame_seq: 1,
+                t_world_camera: Isometry3::identity(),
+                bbox_px: [0, 0, 10, 10],
+                quality: 1.0,
+                crop: None,
+            },
+        };
+        let mut graph = SceneGraph::new();
+        let report = graph.integrate(
+            &GraphConfig::default(),
+            1,
+            &[
+                detection("table", [3.0, 3.0, 0.375], [1.0, 0.6, 0.75]),
+                detection("mug", [3.0, 3.0, 0.8], [0.09, 0.09, 0.11]),
+                detection("sofa", [4.6, 3.0, 0.4], [0.9, 2.0, 0.8]),
+            ],
+        );
+        let table = report.assigned[0];
+        let all = NodeFacts::of(&graph, table, "table", &[], false);
+        let touching = NodeFacts::of(&graph, table, "table", &[], true);
+        assert_eq!(
+            all.near,
+            ["mug", "sofa"],
+            "{:?}",
+            graph.edges().collect::<Vec<_>>()
+        );
+        assert_eq!(touching.near, ["mug"]);
     }
 }

@@ -751,7 +751,8 @@ impl Navigator {
             && (modality == Modality::Language
                 || (modality == Modality::Image && weights.for_image_goals))
         {
-            let node_facts = NodeFacts::of(graph, node, category, attributes);
+            let node_facts =
+                NodeFacts::of(graph, node, category, attributes, weights.touching_only);
             let mut failure = None;
             let mut similar = |a: &str, b: &str| {
                 if a == b {
