@@ -44,6 +44,9 @@ pub struct StopCellConfig {
     /// Of the eight points at `margin_m` around a cell, this many must also see the
     /// object (reachable, within the ring) for the cell to count as interior; 0: off.
     pub min_visible_around: usize,
+    /// Known objects' boxes hide sample points behind them in 3-D (else only walls,
+    /// unmapped obstacles and known objects taller than the ray on the floor plan).
+    pub objects_occlude: bool,
 }
 
 impl Default for StopCellConfig {
@@ -62,6 +65,9 @@ impl Default for StopCellConfig {
             margin_m: 0.25,
             // Tried at 6 (docs/agent.md): it moved the stops, not the near misses.
             min_visible_around: 0,
+            // Tried on (docs/agent.md, third round): it removes the near misses it
+            // targets, but as many others take their place.
+            objects_occlude: false,
         }
     }
 }
@@ -122,6 +128,10 @@ impl Footprint {
 struct Occluders {
     /// (centre x, centre y, half x, half y, top z) of each nearby node's box.
     boxes: Vec<[f64; 5]>,
+    /// The same boxes in 3-D: minimum and maximum corners, for rays that pass over the
+    /// floor plan (a candle on the coffee table hides the table's top corners from a
+    /// camera beside it; the benchmark counts only sample points a ray reaches first).
+    solids: Vec<([f64; 3], [f64; 3])>,
 }
 
 impl Occluders {
@@ -134,6 +144,26 @@ impl Occluders {
                         .hypot(n.position_m.y - target.position_m.y)
                         < radius_m
             })
+            .collect::<Vec<_>>();
+        // A node of the target's own category is most likely a piece of it.
+        let solids = boxes
+            .iter()
+            .filter(|n| n.category != target.category)
+            .map(|n| {
+                let c = [n.position_m.x, n.position_m.y, n.position_m.z];
+                let h = [
+                    n.extent_m.x.max(0.0) / 2.0,
+                    n.extent_m.y.max(0.0) / 2.0,
+                    n.extent_m.z.max(0.0) / 2.0,
+                ];
+                (
+                    [c[0] - h[0], c[1] - h[1], c[2] - h[2]],
+                    [c[0] + h[0], c[1] + h[1], c[2] + h[2]],
+                )
+            })
+            .collect();
+        let boxes = boxes
+            .iter()
             .map(|n| {
                 [
                     n.position_m.x,
@@ -144,7 +174,17 @@ impl Occluders {
                 ]
             })
             .collect();
-        Self { boxes }
+        Self { boxes, solids }
+    }
+
+    /// Whether a known object's box lies across the segment from `eye` to `p` (before
+    /// `p`: a box that holds `p` itself does not count).
+    fn blocks(&self, eye: [f64; 3], p: [f64; 3]) -> bool {
+        let d = [p[0] - eye[0], p[1] - eye[1], p[2] - eye[2]];
+        self.solids.iter().any(|(lo, hi)| {
+            let inside = (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
+            !inside && segment_enters(eye, d, lo, hi)
+        })
     }
 
     /// The height of a known object covering the floor point, if any (the tallest).
@@ -155,6 +195,26 @@ impl Occluders {
             .map(|b| b[4])
             .reduce(f64::max)
     }
+}
+
+/// Whether the segment `o + t·d`, t in [0, 1], meets the box `lo`–`hi` (slab test).
+fn segment_enters(o: [f64; 3], d: [f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> bool {
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        if d[k].abs() < 1e-12 {
+            if o[k] < lo[k] || o[k] > hi[k] {
+                return false;
+            }
+            continue;
+        }
+        let (a, b) = ((lo[k] - o[k]) / d[k], (hi[k] - o[k]) / d[k]);
+        t0 = t0.max(a.min(b));
+        t1 = t1.min(a.max(b));
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
 }
 
 /// Whether the sample point `p` is in view of a camera standing at floor point `eye`.
@@ -169,6 +229,9 @@ fn sees(
     let horizontal = (p[0] - eye.0).hypot(p[1] - eye.1);
     let dz = p[2] - config.camera_height_m;
     if dz.atan2(horizontal).abs() > config.half_vfov_rad - config.vfov_margin_rad {
+        return false;
+    }
+    if config.objects_occlude && occluders.blocks([eye.0, eye.1, config.camera_height_m], p) {
         return false;
     }
     let step = grid.resolution_m() * 0.5;
@@ -292,6 +355,90 @@ pub fn stop_cell(
     }
 }
 
+/// Image goals: stand where a stored view of the candidate looked like the goal picture
+/// (the paper's image candidate, "re-detect and localise"). The picture was taken from
+/// one of the goal's viewpoints; a stored view in which the object has about the same
+/// box in the frame was taken from about the same distance and height, so its camera
+/// position is a place the object is in view from, measured rather than modelled.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageViewConfig {
+    /// Least overlap (IoU of the boxes, each relative to its image) of a stored view's
+    /// box with the picture's.
+    pub min_iou: f64,
+    /// The view's camera must stand at most this far from the node's footprint.
+    pub max_gap_m: f64,
+}
+
+impl Default for ImageViewConfig {
+    fn default() -> Self {
+        Self {
+            min_iou: 0.3,
+            max_gap_m: 0.9,
+        }
+    }
+}
+
+/// A box relative to its image: x0, y0, x1, y1 in [0, 1].
+pub fn relative_box(bbox_px: [u32; 4], image_size_px: (u32, u32)) -> [f64; 4] {
+    let (w, h) = (
+        f64::from(image_size_px.0.max(1)),
+        f64::from(image_size_px.1.max(1)),
+    );
+    [
+        f64::from(bbox_px[0]) / w,
+        f64::from(bbox_px[1]) / h,
+        f64::from(bbox_px[2]) / w,
+        f64::from(bbox_px[3]) / h,
+    ]
+}
+
+fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = ix * iy;
+    let area = |r: [f64; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
+    let union = area(a) + area(b) - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
+}
+
+/// The cell of the stored view of `node` whose box best matches `picture_box` (relative,
+/// see [`relative_box`]), if one matches well enough, stood near enough the footprint, is
+/// reachable and at least `separation_m` from every point in `avoid`.
+#[allow(clippy::too_many_arguments)]
+pub fn image_view_cell(
+    grid: &OccupancyGrid,
+    distance: &DistanceField,
+    node: &SceneNode,
+    picture_box: [f64; 4],
+    image_size_px: (u32, u32),
+    avoid: &[(f64, f64)],
+    separation_m: f64,
+    config: &ImageViewConfig,
+) -> Option<CellIndex> {
+    let footprint = Footprint::of(node, &StopCellConfig::default());
+    node.views
+        .iter()
+        .filter_map(|view| {
+            let t = view.t_world_camera.translation.vector;
+            let (x, y) = (t.x, t.y);
+            let score = iou(relative_box(view.bbox_px, image_size_px), picture_box);
+            let cell = grid.world_to_cell(x, y)?;
+            (score >= config.min_iou
+                && footprint.gap_m(x, y) <= config.max_gap_m
+                && distance.distance_m(cell).is_some()
+                && !avoid
+                    .iter()
+                    .any(|p| (p.0 - x).hypot(p.1 - y) < separation_m))
+            .then_some((score, cell))
+        })
+        // Best overlap; the first (most informative) view on ties.
+        .fold(None::<(f64, CellIndex)>, |best, c| match best {
+            Some(b) if b.0 >= c.0 => Some(b),
+            _ => Some(c),
+        })
+        .map(|(_, cell)| cell)
+}
+
 #[cfg(test)]
 mod tests {
     use cgfm_core::detection::{Detection, ObservationView};
@@ -400,6 +547,94 @@ mod tests {
         assert!(
             inside >= edge + 0.1,
             "interior stop {inside:.2} m from the footprint, edge stop {edge:.2} m"
+        );
+    }
+
+    #[test]
+    fn objects_on_top_hide_the_top_corners_of_a_low_table() {
+        // A 0.45 m coffee table at (3, 3) with a stack of books covering its top: from
+        // the ring the camera looks down, so its samples inside the field of view are
+        // the top corners, and the books hide them. Only with objects occluding does
+        // the agent see that no cell of the ring shows the table.
+        let mut grid = room();
+        grid.fill_world_rect(2.5, 2.7, 3.5, 3.3, CellState::Obstacle);
+        let mut graph = SceneGraph::new();
+        let config = GraphConfig::default();
+        let table = graph.integrate(
+            &config,
+            1,
+            &[detection(
+                "coffee table",
+                [3.0, 3.0, 0.225],
+                [1.0, 0.6, 0.45],
+            )],
+        );
+        graph.integrate(
+            &config,
+            2,
+            &[detection("book", [3.0, 3.0, 0.6], [0.96, 0.56, 0.3])],
+        );
+        let node = graph.node(table.assigned[0]).expect("table").clone();
+        let (_, kind) = choose(&grid, &graph, &node).expect("a stop cell");
+        assert_eq!(kind, StopKind::Visible);
+        let occluding = StopCellConfig {
+            objects_occlude: true,
+            ..StopCellConfig::default()
+        };
+        let (_, kind) = choose_with(&grid, &graph, &node, &occluding).expect("a stop cell");
+        assert_eq!(kind, StopKind::Nearest);
+    }
+
+    #[test]
+    fn an_image_goal_stops_where_a_stored_view_looked_like_the_picture() {
+        let grid = room();
+        let mut graph = SceneGraph::new();
+        let config = GraphConfig::default();
+        let seen_from = |x: f64, y: f64, bbox_px: [u32; 4], frame: u64| {
+            let mut d = detection("armchair", [3.0, 3.0, 0.45], [0.8, 0.8, 0.9]);
+            d.view.frame_seq = frame;
+            d.view.t_world_camera = Isometry3::translation(x, y, 1.31);
+            d.view.bbox_px = bbox_px;
+            d
+        };
+        // Seen from 2 m (small, high in the frame) and from 0.8 m (large, low).
+        let far = graph.integrate(&config, 1, &[seen_from(1.0, 3.0, [140, 100, 180, 160], 1)]);
+        graph.integrate(&config, 2, &[seen_from(2.2, 2.6, [60, 120, 260, 240], 2)]);
+        let node = graph.node(far.assigned[0]).expect("node").clone();
+        assert_eq!(node.views.len(), 2);
+        let mask = grid.traversable(0.18, UnknownCells::Blocked);
+        let distance = geodesic_from(&mask, grid.world_to_cell(1.0, 1.0).expect("start"));
+        let picture = relative_box([70, 110, 250, 240], (320, 240));
+        let views = ImageViewConfig::default();
+        let cell = image_view_cell(
+            &grid,
+            &distance,
+            &node,
+            picture,
+            (320, 240),
+            &[],
+            0.0,
+            &views,
+        )
+        .expect("the close view matches");
+        let (x, y) = grid.cell_center_m(cell);
+        assert!(
+            (x - 2.2).abs() < 0.05 && (y - 2.6).abs() < 0.05,
+            "({x:.2}, {y:.2})"
+        );
+        // That place already tried: no other view is close enough to the picture.
+        assert_eq!(
+            image_view_cell(
+                &grid,
+                &distance,
+                &node,
+                picture,
+                (320, 240),
+                &[(2.2, 2.6)],
+                0.5,
+                &views
+            ),
+            None
         );
     }
 

@@ -8,7 +8,7 @@ use cgfm_core::mapping::DepthMapConfig;
 use cgfm_core::planner::FollowerConfig;
 use cgfm_core::scoring::ScoringConfig;
 
-use crate::approach::StopCellConfig;
+use crate::approach::{ImageViewConfig, StopCellConfig};
 use crate::facts::FactWeights;
 use crate::prune::PruneConfig;
 
@@ -73,6 +73,9 @@ pub struct AgentConfig {
     /// Stop cells by visibility (a reachable cell near the footprint that sees the
     /// object); `None`: the nearest cell within `object_standoff_m`.
     pub stop: Option<StopCellConfig>,
+    /// Image goals stop where a stored view of the candidate looked like the picture,
+    /// when one did (`None`: the stop-cell rule only).
+    pub image_views: Option<ImageViewConfig>,
     /// Language and image goals match nodes by structured facts (category, attributes,
     /// support, neighbours); `None`: by the text embedding of the node in context.
     pub facts: Option<FactWeights>,
@@ -141,6 +144,7 @@ impl Default for AgentConfig {
             explore_blocked_moves: 2,
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
+            image_views: None,
             facts: Some(FactWeights::default()),
             // With part merge, misses and single sightings the graph holds about one
             // node per object (docs/agent.md).
@@ -153,6 +157,18 @@ impl AgentConfig {
     /// The tunables [`AgentConfig::set`] accepts, with what each takes.
     pub const TUNABLES: &'static [(&'static str, &'static str)] = &[
         ("stop", "on|off: stop cells by visibility"),
+        (
+            "image-views",
+            "on|off: image goals stop where a stored view looked like the picture",
+        ),
+        (
+            "image-view-iou",
+            "image views: least box overlap with the picture's (IoU, relative boxes)",
+        ),
+        (
+            "image-view-gap-m",
+            "image views: the view's camera at most this far from the footprint",
+        ),
         (
             "prune",
             "on|off: nodes in view and not detected are removed after enough misses",
@@ -215,6 +231,10 @@ impl AgentConfig {
         (
             "heading-tolerance-deg",
             "route following turns only past this heading error (15: half a turn step)",
+        ),
+        (
+            "stop-objects-occlude",
+            "on|off: stop cells: known objects' boxes hide sample points behind them (3-D)",
         ),
         (
             "stop-around",
@@ -309,6 +329,16 @@ impl AgentConfig {
         };
         match key {
             "stop" => self.stop = on_off(value)?.then(StopCellConfig::default),
+            "image-views" => self.image_views = on_off(value)?.then(ImageViewConfig::default),
+            "image-view-iou" | "image-view-gap-m" => {
+                let views = self
+                    .image_views
+                    .get_or_insert_with(ImageViewConfig::default);
+                match key {
+                    "image-view-iou" => views.min_iou = number(value)?,
+                    _ => views.max_gap_m = number(value)?,
+                }
+            }
             "prune" => self.prune = on_off(value)?.then(PruneConfig::default),
             "part-merge" => {
                 self.graph.part_merge = on_off(value)?.then(cgfm_core::graph::PartMerge::default)
@@ -337,12 +367,17 @@ impl AgentConfig {
             "min-overlap" => self.graph.min_overlap = number(value)?,
             "gain-bonus" => self.scoring.gain_bonus = number(value)? as f32,
             "gain-reference" => self.scoring.gain_reference = number(value)? as f32,
-            "stop-vfov-margin-deg" | "stop-min-samples" | "stop-max-gap-m" | "stop-around" => {
+            "stop-vfov-margin-deg"
+            | "stop-min-samples"
+            | "stop-max-gap-m"
+            | "stop-around"
+            | "stop-objects-occlude" => {
                 let stop = self.stop.get_or_insert_with(StopCellConfig::default);
                 match key {
                     "stop-vfov-margin-deg" => stop.vfov_margin_rad = number(value)?.to_radians(),
                     "stop-min-samples" => stop.min_visible_samples = count(value)? as usize,
                     "stop-around" => stop.min_visible_around = count(value)? as usize,
+                    "stop-objects-occlude" => stop.objects_occlude = on_off(value)?,
                     _ => stop.max_gap_m = number(value)?,
                 }
             }
@@ -425,8 +460,16 @@ mod tests {
         let mut config = AgentConfig::default();
         for (key, _) in AgentConfig::TUNABLES {
             let value = match *key {
-                "stop" | "facts" | "geometric-merge" | "union-extent" | "facts-image"
-                | "facts-touching" | "prune" | "part-merge" => "on",
+                "stop"
+                | "stop-objects-occlude"
+                | "image-views"
+                | "facts"
+                | "geometric-merge"
+                | "union-extent"
+                | "facts-image"
+                | "facts-touching"
+                | "prune"
+                | "part-merge" => "on",
                 "weak-field" => "gain",
                 "idle-turns"
                 | "redecide-every"

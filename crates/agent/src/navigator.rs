@@ -28,11 +28,12 @@ use cgfm_core::scoring::ExploreTarget;
 use cgfm_embed::{EmbedError, TextEmbedder, cosine_similarity};
 
 use crate::agent::{AgentError, SubtaskLog};
-use crate::approach::stop_cell;
+use crate::approach::{image_view_cell, relative_box, stop_cell};
 use crate::config::AgentConfig;
 use crate::facts::{GoalFacts, NodeFacts, fact_match, goal_facts};
 use crate::goal::{
     GoalFeature, GoalSpec, Modality, centre_context_feature, detection_text, goal_feature,
+    image_goal_centre,
 };
 use crate::mapping::VerdictRecord;
 use crate::memory::{DecisionMemory, DecisionRecord, DestinationKind, VisitOutcome};
@@ -832,6 +833,9 @@ impl Navigator {
                     .collect()
             })
             .unwrap_or_default();
+        if let Some(cell) = self.image_view_cell(world, grid, &distance, target, &used) {
+            return Ok(passable_point(grid, mask, cell));
+        }
         let cell = match &self.config.stop {
             Some(stop) => stop_cell(
                 grid,
@@ -853,6 +857,41 @@ impl Navigator {
             ),
         };
         Ok(cell.and_then(|cell| passable_point(grid, mask, cell)))
+    }
+
+    /// For an image goal, the cell of a stored view of `target` that looked like the
+    /// picture (see [`crate::approach::ImageViewConfig`]).
+    fn image_view_cell(
+        &self,
+        world: &WorldView<'_>,
+        grid: &OccupancyGrid,
+        distance: &DistanceField,
+        target: &SceneNode,
+        used: &[(f64, f64)],
+    ) -> Option<CellIndex> {
+        let config = self.config.image_views.as_ref()?;
+        let GoalSpec::Image {
+            detections,
+            width_px,
+            height_px,
+        } = &self.subtask.as_ref()?.goal
+        else {
+            return None;
+        };
+        let (centre, _) = image_goal_centre(detections, *width_px, *height_px)?;
+        if centre.category != target.category {
+            return None;
+        }
+        image_view_cell(
+            grid,
+            distance,
+            target,
+            relative_box(centre.view.bbox_px, (*width_px, *height_px)),
+            world.image_size_px,
+            used,
+            self.config.viewpoint_separation_m,
+            config,
+        )
     }
 
     /// One decision cycle (§II-C2, §II-C3): the mode to continue in, or `None` when
