@@ -70,6 +70,11 @@ pub struct AgentConfig {
     pub explore_blocked_moves: u32,
     /// The same for an approach to a candidate (the node is then unreachable).
     pub approach_blocked_moves: u32,
+    /// A route (exploration or approach) that has not brought the robot
+    /// `stall_progress_m` closer to its destination for this many frames is given up
+    /// (`None`: never).
+    pub stall_frames: Option<u32>,
+    pub stall_progress_m: f64,
     /// Stop cells by visibility (a reachable cell near the footprint that sees the
     /// object); `None`: the nearest cell within `object_standoff_m`.
     pub stop: Option<StopCellConfig>,
@@ -142,6 +147,10 @@ impl Default for AgentConfig {
             look_at_tolerance_rad: 0.3,
             mode_changes_per_frame: 4,
             explore_blocked_moves: 2,
+            // Tuned on 100–199 (docs/agent.md, third round): 25 gives up real detours,
+            // 40 and 60 both cut budget failures by a quarter.
+            stall_frames: Some(40),
+            stall_progress_m: 0.25,
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
             image_views: None,
@@ -219,6 +228,10 @@ impl AgentConfig {
         (
             "stop-max-gap-m",
             "stop cells: at most this far from the footprint",
+        ),
+        (
+            "stall-frames",
+            "a route not 0.25 m closer to its destination for this many frames is given up (0: never)",
         ),
         (
             "approach-reached-m",
@@ -409,6 +422,10 @@ impl AgentConfig {
             "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
             "goal-tolerance-m" => self.follower.goal_tolerance_m = number(value)?,
             "approach-reached-m" => self.approach_reached_m = number(value)?,
+            "stall-frames" => {
+                let n = count(value)?;
+                self.stall_frames = (n > 0).then_some(n);
+            }
             "heading-tolerance-deg" => {
                 self.follower.heading_tolerance_rad = number(value)?.to_radians();
             }
@@ -477,6 +494,7 @@ mod tests {
                 | "prune-min-misses"
                 | "prune-single-frames"
                 | "stop-min-samples"
+                | "stall-frames"
                 | "stop-around" => "3",
                 _ => "0.5",
             };

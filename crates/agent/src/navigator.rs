@@ -87,6 +87,39 @@ pub struct ExploreLeg {
     pub actions: u32,
     /// Look toward this point on arrival (the frontier's centroid).
     pub look_at_m: Option<(f64, f64)>,
+    pub progress: Progress,
+}
+
+/// How close a leg has come to its destination, and for how many frames it has not come
+/// closer: a route that flips between two plans (a cell the map marks free from one side
+/// and blocked from the other) moves the robot back and forth for ever.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Progress {
+    pub closest_m: f64,
+    pub stalled_frames: u32,
+}
+
+impl Progress {
+    pub const START: Progress = Progress {
+        closest_m: f64::INFINITY,
+        stalled_frames: 0,
+    };
+
+    /// This action's straight-line distance to the destination: counts as progress when
+    /// at least `min_gain_m` closer than ever before on the leg.
+    fn update(self, distance_m: f64, min_gain_m: f64) -> Self {
+        if distance_m < self.closest_m - min_gain_m {
+            Progress {
+                closest_m: distance_m,
+                stalled_frames: 0,
+            }
+        } else {
+            Progress {
+                stalled_frames: self.stalled_frames + 1,
+                ..self
+            }
+        }
+    }
 }
 
 /// Travelling to a viewpoint of a candidate node.
@@ -97,6 +130,7 @@ pub struct ApproachLeg {
     /// Viewpoints used for this candidate before this one.
     pub viewpoint: u32,
     pub actions: u32,
+    pub progress: Progress,
 }
 
 /// Facing a candidate from a viewpoint, then asking the reasoner.
@@ -486,6 +520,7 @@ impl Navigator {
                 action,
                 Mode::Explore(ExploreLeg {
                     actions: leg.actions + 1,
+                    progress: self.progress(leg.progress, pose, leg.route.destination_m),
                     ..leg
                 }),
             )),
@@ -507,7 +542,8 @@ impl Navigator {
                     leg.route.destination_m.1 - pose.y_m,
                 );
                 let arrived = dx.hypot(dy) <= self.config.waypoint_reached_m;
-                let blocked = self.blocked_forward >= self.config.explore_blocked_moves;
+                let blocked = self.blocked_forward >= self.config.explore_blocked_moves
+                    || self.stalled(leg.progress);
                 if !arrived && !blocked && leg.actions >= self.config.redecide_every {
                     // Periodic re-check for a goal object only: keeping the frontier
                     // otherwise avoids flip-flopping between targets whose scores change
@@ -550,6 +586,7 @@ impl Navigator {
                 action,
                 Mode::Approach(ApproachLeg {
                     actions: leg.actions + 1,
+                    progress: self.progress(leg.progress, pose, leg.route.destination_m),
                     ..leg
                 }),
             )),
@@ -571,6 +608,7 @@ impl Navigator {
                     Ok(Transition::Next(verify))
                 } else if self.blocked_forward >= self.config.approach_blocked_moves
                     || leg.actions >= self.config.max_approach_actions
+                    || self.stalled(leg.progress)
                 {
                     self.memory
                         .set_outcome(leg.node.0, VisitOutcome::Unreachable);
@@ -612,6 +650,19 @@ impl Navigator {
             ));
         }
         self.verify(world, step.node, step.viewpoint)
+    }
+
+    /// A leg's progress after one more action from `pose` toward `destination_m`.
+    fn progress(&self, progress: Progress, pose: Pose2, destination_m: (f64, f64)) -> Progress {
+        let distance = (destination_m.0 - pose.x_m).hypot(destination_m.1 - pose.y_m);
+        progress.update(distance, self.config.stall_progress_m)
+    }
+
+    /// A leg that has not come closer for `stall_frames` frames is given up.
+    fn stalled(&self, progress: Progress) -> bool {
+        self.config
+            .stall_frames
+            .is_some_and(|limit| progress.stalled_frames >= limit)
     }
 
     fn subtask_mut(&mut self) -> Result<&mut Subtask, AgentError> {
@@ -725,6 +776,7 @@ impl Navigator {
                         route: self.new_route(destination_m),
                         viewpoint: viewpoint + 1,
                         actions: 0,
+                        progress: Progress::START,
                     }),
                     None => Mode::Decide,
                 }))
@@ -1001,6 +1053,7 @@ impl Navigator {
                         route: self.new_route(destination_m),
                         viewpoint: 0,
                         actions: 0,
+                        progress: Progress::START,
                     }))),
                     None => self.explore(world, field, Some(distance)),
                 }
@@ -1110,6 +1163,7 @@ impl Navigator {
             kind,
             actions: 0,
             look_at_m: look_at,
+            progress: Progress::START,
         })))
     }
 
@@ -1533,6 +1587,38 @@ mod tests {
     }
 
     #[test]
+    fn an_exploration_that_stops_coming_closer_is_given_up() {
+        // A route flipping between two plans turns the robot on the spot: after
+        // `stall_frames` actions without getting 0.25 m closer the target counts as visited.
+        let world = World::new();
+        let mut nav = navigator(Scripted::default(), 0);
+        let limit = nav.config.stall_frames.expect("on by default");
+        let mut field = SemanticField::new(FieldConfig::default());
+        let mut target = None;
+        // The first action sets the distance to beat; `limit` more without progress.
+        for k in 0..=limit {
+            frame(&mut nav, 1.0, 1.0, 0.0);
+            let StepOutcome::Follow(route) = nav.step(&world.view(), &mut field).expect("step")
+            else {
+                panic!("frame {k}: expected the route");
+            };
+            let destination = *target.get_or_insert(route.destination_m);
+            assert_eq!(route.destination_m, destination, "frame {k}: same target");
+            nav.resume(&world.view(), &mut field, Ok(AgentAction::TurnLeft))
+                .expect("resume");
+            nav.end_frame(AgentAction::TurnLeft);
+        }
+        // Given up: the world's only frontier is visited, so nothing is left.
+        frame(&mut nav, 1.0, 1.0, 0.0);
+        assert_eq!(
+            nav.step(&world.view(), &mut field).expect("step"),
+            StepOutcome::Act(AgentAction::Stop)
+        );
+        let visited = &nav.subtask.as_ref().expect("subtask").visited_targets;
+        assert_eq!(visited.as_slice(), [target.expect("a target")]);
+    }
+
+    #[test]
     fn approach_arrival_faces_the_candidate_then_a_yes_stops() {
         let world = World::new();
         let mut script = Scripted::default();
@@ -1627,6 +1713,7 @@ mod tests {
                 route,
                 viewpoint: 0,
                 actions: limit,
+                progress: Progress::START,
             });
         }
         nav.end_frame(AgentAction::TurnLeft);
