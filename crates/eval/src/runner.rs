@@ -261,20 +261,25 @@ fn node_points(graph: &SceneGraph) -> impl Iterator<Item = [f64; 3]> + '_ {
         .map(|n| [n.position_m.x, n.position_m.y, n.position_m.z])
 }
 
+/// How the agent's end reason starts when it stopped because it verified a node.
+pub const VERIFIED_PREFIX: &str = "verified node";
+
 /// A failed stop within this distance of a goal instance's footprint was at the right
 /// object (GOAT's viewpoints lie within 1 m of it; the rest allows for a box the agent
 /// saw only in part).
 pub const BESIDE_GOAL_M: f64 = 1.5;
 
 /// Where a failed stop was, judged against the goal instances (ground truth); `None`
-/// for a success or a subtask that ran out of steps.
+/// for a success, a subtask that ran out of steps, or a stop that did not claim the goal
+/// (`claimed`: false when the agent stopped because nothing was left to explore).
 pub fn stop_miss(
     goal_instances: &[&OrientedBox],
     record: &SubtaskRecord,
     success: bool,
+    claimed: bool,
     stop: [f64; 2],
 ) -> Option<StopMiss> {
-    if success || !record.called_stop {
+    if success || !record.called_stop || !claimed {
         return None;
     }
     let viewpoint_m = record.final_distance_m.unwrap_or(f64::INFINITY);
@@ -407,12 +412,13 @@ pub fn run_episode_full(
             actions: record.steps,
             path_m: record.path_length_m,
             shortest_m: record.shortest_path_m,
-            end_reason,
+            end_reason: end_reason.clone(),
             kind: Some(kind),
             stop_miss: stop_miss(
                 &goal_shapes(scene, episode, subtask),
                 &record,
                 score.success,
+                end_reason.starts_with(VERIFIED_PREFIX),
                 [pose.x_m, pose.y_m],
             ),
         };
@@ -577,7 +583,7 @@ mod tests {
             shortest_path_m: 4.0,
             final_distance_m: Some(0.4),
         };
-        let miss = |stop: [f64; 2]| stop_miss(&[&bed], &record(true), false, stop);
+        let miss = |stop: [f64; 2]| stop_miss(&[&bed], &record(true), false, true, stop);
         // 1.2 m east of the bed's east side (x 3.0): beside it; 4 m away: elsewhere.
         assert_eq!(
             miss([4.2, 2.0]),
@@ -587,8 +593,19 @@ mod tests {
             miss([7.0, 2.0]),
             Some(StopMiss::WrongObject { viewpoint_m: 0.4 })
         );
-        assert_eq!(stop_miss(&[&bed], &record(true), true, [4.2, 2.0]), None);
-        assert_eq!(stop_miss(&[&bed], &record(false), false, [4.2, 2.0]), None);
+        assert_eq!(
+            stop_miss(&[&bed], &record(true), true, true, [4.2, 2.0]),
+            None
+        );
+        assert_eq!(
+            stop_miss(&[&bed], &record(false), false, true, [4.2, 2.0]),
+            None
+        );
+        // Stopped with nothing left to explore: not a claim, so not a miss.
+        assert_eq!(
+            stop_miss(&[&bed], &record(true), false, false, [7.0, 2.0]),
+            None
+        );
     }
 
     fn kitchen() -> Scene {

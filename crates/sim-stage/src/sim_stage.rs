@@ -331,10 +331,13 @@ impl SimStage {
                 // Explore / retrieve needs the agent's graph, which lives in another
                 // process.
                 kind: None,
+                // The agent's end reason lives in another process: every stop counts
+                // as a claim here.
                 stop_miss: stop_miss(
                     &goal_shapes(&self.scene, &self.episode, record.subtask_index),
                     &record,
                     score.success,
+                    true,
                     [pose.x_m, pose.y_m],
                 ),
             });
