@@ -75,6 +75,9 @@ pub struct AgentConfig {
     /// (`None`: never).
     pub stall_frames: Option<u32>,
     pub stall_progress_m: f64,
+    /// Moving this far from where the last progress was made counts as progress too (a
+    /// detour), so only back-and-forth on the spot stalls.
+    pub stall_roam_m: f64,
     /// Stop cells by visibility (a reachable cell near the footprint that sees the
     /// object); `None`: the nearest cell within `object_standoff_m`.
     pub stop: Option<StopCellConfig>,
@@ -147,10 +150,11 @@ impl Default for AgentConfig {
             look_at_tolerance_rad: 0.3,
             mode_changes_per_frame: 4,
             explore_blocked_moves: 2,
-            // Tuned on 100–199 (docs/agent.md, third round): 25 gives up real detours,
-            // 40 and 60 both cut budget failures by a quarter.
+            // Tuned on 100–199 (docs/agent.md, third round): 25 gives up too early;
+            // 40 with the 1 m roam rule cuts budget failures and keeps detours.
             stall_frames: Some(40),
             stall_progress_m: 0.25,
+            stall_roam_m: 1.0,
             approach_blocked_moves: 3,
             stop: Some(StopCellConfig::default()),
             image_views: None,
@@ -232,6 +236,10 @@ impl AgentConfig {
         (
             "stall-frames",
             "a route not 0.25 m closer to its destination for this many frames is given up (0: never)",
+        ),
+        (
+            "stall-roam-m",
+            "stall watchdog: moving this far from the last progress counts as progress",
         ),
         (
             "approach-reached-m",
@@ -422,6 +430,7 @@ impl AgentConfig {
             "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
             "goal-tolerance-m" => self.follower.goal_tolerance_m = number(value)?,
             "approach-reached-m" => self.approach_reached_m = number(value)?,
+            "stall-roam-m" => self.stall_roam_m = number(value)?,
             "stall-frames" => {
                 let n = count(value)?;
                 self.stall_frames = (n > 0).then_some(n);

@@ -90,27 +90,37 @@ pub struct ExploreLeg {
     pub progress: Progress,
 }
 
-/// How close a leg has come to its destination, and for how many frames it has not come
-/// closer: a route that flips between two plans (a cell the map marks free from one side
-/// and blocked from the other) moves the robot back and forth for ever.
+/// How close a leg has come to its destination, and for how many actions it has neither
+/// come closer nor gone anywhere: a route that flips between two plans (a cell the map
+/// marks free from one side and blocked from the other) moves the robot back and forth
+/// on the spot for ever, while a detour around a wall walks away from the destination
+/// and is progress all the same.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Progress {
     pub closest_m: f64,
+    /// Where the robot stood when it last made progress.
+    pub anchor_m: (f64, f64),
     pub stalled_frames: u32,
 }
 
 impl Progress {
     pub const START: Progress = Progress {
         closest_m: f64::INFINITY,
+        anchor_m: (f64::NAN, f64::NAN),
         stalled_frames: 0,
     };
 
-    /// This action's straight-line distance to the destination: counts as progress when
-    /// at least `min_gain_m` closer than ever before on the leg.
-    fn update(self, distance_m: f64, min_gain_m: f64) -> Self {
-        if distance_m < self.closest_m - min_gain_m {
+    /// After an action at `position_m`, `distance_m` (straight line) from the destination:
+    /// progress is coming `min_gain_m` closer than ever on the leg, or standing `roam_m`
+    /// from where the last progress was made.
+    fn update(self, position_m: (f64, f64), distance_m: f64, min_gain_m: f64, roam_m: f64) -> Self {
+        let roamed = (position_m.0 - self.anchor_m.0).hypot(position_m.1 - self.anchor_m.1);
+        let closer = distance_m < self.closest_m - min_gain_m;
+        // NaN anchor (the first action): `roamed >= roam_m` is false, `closer` true.
+        if closer || roamed >= roam_m {
             Progress {
-                closest_m: distance_m,
+                closest_m: self.closest_m.min(distance_m),
+                anchor_m: position_m,
                 stalled_frames: 0,
             }
         } else {
@@ -655,7 +665,12 @@ impl Navigator {
     /// A leg's progress after one more action from `pose` toward `destination_m`.
     fn progress(&self, progress: Progress, pose: Pose2, destination_m: (f64, f64)) -> Progress {
         let distance = (destination_m.0 - pose.x_m).hypot(destination_m.1 - pose.y_m);
-        progress.update(distance, self.config.stall_progress_m)
+        progress.update(
+            (pose.x_m, pose.y_m),
+            distance,
+            self.config.stall_progress_m,
+            self.config.stall_roam_m,
+        )
     }
 
     /// A leg that has not come closer for `stall_frames` frames is given up.
@@ -1616,6 +1631,23 @@ mod tests {
         );
         let visited = &nav.subtask.as_ref().expect("subtask").visited_targets;
         assert_eq!(visited.as_slice(), [target.expect("a target")]);
+    }
+
+    #[test]
+    fn a_detour_away_from_the_destination_is_progress_shuttling_is_not() {
+        let step = |p: Progress, x: f64| p.update((x, 0.0), (10.0 - x).abs(), 0.25, 1.0);
+        // Walking away from a destination at x = 10 (around a wall): every metre resets.
+        let mut p = step(Progress::START, 5.0);
+        for k in 1..=12 {
+            p = step(p, 5.0 - 0.25 * f64::from(k));
+        }
+        assert!(p.stalled_frames < 4, "{p:?}");
+        // Shuttling between two cells 0.25 m apart never does.
+        let mut p = step(Progress::START, 5.0);
+        for k in 1..=12 {
+            p = step(p, if k % 2 == 0 { 5.0 } else { 4.75 });
+        }
+        assert_eq!(p.stalled_frames, 12);
     }
 
     #[test]
