@@ -9,6 +9,7 @@
 //! give a [`DecodeError`], never a panic.
 
 pub mod channel;
+pub mod control;
 pub mod envelope;
 pub mod field;
 pub mod graph;

@@ -120,3 +120,31 @@ impl Message for NavStatus {
     const SCHEMA_ID: u16 = 5;
     const VERSION: u16 = 2;
 }
+
+/// `nav/path` — the planner's current route as a polyline, published with every answer to
+/// a follow order when the planner runs for a continuous controller (`--publish-path`);
+/// read by the controller. Latest-only: only the newest route matters.
+pub const PATH: Channel = Channel {
+    name: "nav/path",
+    delivery: Delivery::LatestOnly,
+};
+
+/// The route being followed, from the robot's position to the destination.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RoutePath {
+    /// World-frame waypoints, metres; empty = hold still (arrived, unreachable, or an
+    /// in-place action order).
+    pub waypoints_m: Vec<[f64; 2]>,
+    pub route_id: u64,
+    /// The frame the answer was planned on.
+    pub frame_seq: u64,
+    /// In-place turn order of reasoning to execute instead of a route (look around, face a
+    /// target): +1 left, −1 right, 0 none. Each is one 30° turn.
+    pub turn: i8,
+}
+
+impl Message for RoutePath {
+    const CHANNEL: Channel = PATH;
+    const SCHEMA_ID: u16 = 18;
+    const VERSION: u16 = 1;
+}

@@ -1,6 +1,11 @@
-//! `task/goal` — the current subtask of a lifelong episode, published by the simulator
-//! (or an operator) when a subtask starts; read by field and reasoning. Lossless: a goal
-//! must never be skipped.
+//! Task channels.
+//!
+//! - `task/goal` — the current subtask of a lifelong episode, published by the simulator
+//!   or, on a robot, by the goal stage when an operator goal becomes active; read by
+//!   mapping, field and reasoning. Lossless: a goal must never be skipped.
+//! - `task/command` — request-response service of the goal stage: operators submit and
+//!   cancel goals ([`GoalCommand`] → [`GoalReply`]).
+//! - `task/status` — the lifecycle of operator goals ([`GoalStatus`]).
 
 use cgfm_core::detection::{Detection, ImageCrop};
 use serde::{Deserialize, Serialize};
@@ -47,4 +52,196 @@ impl Message for Goal {
     const CHANNEL: Channel = GOAL;
     const SCHEMA_ID: u16 = 2;
     const VERSION: u16 = 1;
+}
+
+/// The request-response service through which operators send [`GoalCommand`]s to the
+/// goal stage (`cgfm goal`); the answer is a [`GoalReply`].
+pub const COMMAND_SERVICE: &str = "task/command";
+
+/// `task/status` — the lifecycle of operator goals, published by the goal stage on every
+/// transition (accepted → active → succeeded / failed / cancelled); read by `cgfm goal
+/// --wait` and any operator UI. Lossless: a waiting operator must see the end.
+pub const STATUS: Channel = Channel {
+    name: "task/status",
+    delivery: Delivery::Lossless {
+        queue_len: 64,
+        max_block_ms: 50,
+    },
+};
+
+/// Largest reference picture of an image goal, pixels per side.
+pub const MAX_GOAL_IMAGE_SIDE_PX: u32 = 2048;
+/// Longest text of a category or language goal, bytes.
+pub const MAX_GOAL_TEXT_BYTES: usize = 1024;
+
+/// Why a goal cannot be pursued.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum GoalError {
+    #[error("the goal text is empty")]
+    EmptyText,
+    #[error("the goal text has {len} bytes, more than the {MAX_GOAL_TEXT_BYTES} allowed")]
+    TextTooLong { len: usize },
+    #[error("the goal image is {width}x{height} px; each side must be 1..={MAX_GOAL_IMAGE_SIDE_PX}")]
+    ImageSize { width: u32, height: u32 },
+    #[error("the goal image declares {width}x{height} px but carries {len} RGB bytes")]
+    ImageBytes { width: u32, height: u32, len: usize },
+}
+
+impl GoalSpec {
+    /// Checks what every receiver relies on: non-empty, bounded text; an image of sane
+    /// size whose bytes match its size.
+    pub fn validate(&self) -> Result<(), GoalError> {
+        let text = |t: &str| {
+            if t.trim().is_empty() {
+                Err(GoalError::EmptyText)
+            } else if t.len() > MAX_GOAL_TEXT_BYTES {
+                Err(GoalError::TextTooLong { len: t.len() })
+            } else {
+                Ok(())
+            }
+        };
+        let size = |width: u32, height: u32| {
+            let side = 1..=MAX_GOAL_IMAGE_SIDE_PX;
+            if side.contains(&width) && side.contains(&height) {
+                Ok(())
+            } else {
+                Err(GoalError::ImageSize { width, height })
+            }
+        };
+        match self {
+            GoalSpec::Category(t) | GoalSpec::Language(t) => text(t),
+            GoalSpec::Image(crop) => {
+                size(crop.width, crop.height)?;
+                let expected = 3 * crop.width as usize * crop.height as usize;
+                if crop.rgb.len() == expected {
+                    Ok(())
+                } else {
+                    Err(GoalError::ImageBytes {
+                        width: crop.width,
+                        height: crop.height,
+                        len: crop.rgb.len(),
+                    })
+                }
+            }
+            GoalSpec::ImageDetections {
+                width_px,
+                height_px,
+                ..
+            } => size(*width_px, *height_px),
+        }
+    }
+}
+
+/// What an operator asks of the goal stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum GoalCommand {
+    /// Pursue this goal after those already queued.
+    Submit(GoalSpec),
+    /// Cancel goal `Some(id)` (active or queued), or the active goal when `None`.
+    Cancel(Option<u64>),
+}
+
+impl Message for GoalCommand {
+    const CHANNEL: Channel = Channel {
+        name: COMMAND_SERVICE,
+        delivery: Delivery::LatestOnly,
+    };
+    const SCHEMA_ID: u16 = 15;
+    const VERSION: u16 = 1;
+}
+
+/// The goal stage's answer to one [`GoalCommand`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum GoalReply {
+    /// The goal is queued as `goal_id`, behind `ahead` others (0: it is active now).
+    Accepted { goal_id: u64, ahead: u32 },
+    /// These goals were cancelled.
+    Cancelled { goal_ids: Vec<u64> },
+    /// Nothing was done, for this reason.
+    Rejected { reason: String },
+}
+
+impl Message for GoalReply {
+    const CHANNEL: Channel = Channel {
+        name: COMMAND_SERVICE,
+        delivery: Delivery::LatestOnly,
+    };
+    const SCHEMA_ID: u16 = 16;
+    const VERSION: u16 = 1;
+}
+
+/// Where an operator goal is in its lifecycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum GoalState {
+    /// Queued behind other goals.
+    Accepted,
+    /// Published on `task/goal`: the graph pursues it.
+    Active,
+    /// Reasoning stopped at a target it verified.
+    Succeeded,
+    /// Reasoning stopped without a verified target, or the goal's time budget ran out.
+    Failed,
+    /// An operator cancelled it.
+    Cancelled,
+}
+
+impl GoalState {
+    /// No transition follows.
+    pub fn is_terminal(self) -> bool {
+        matches!(
+            self,
+            GoalState::Succeeded | GoalState::Failed | GoalState::Cancelled
+        )
+    }
+}
+
+/// One transition of one operator goal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalStatus {
+    pub state: GoalState,
+    pub goal_id: u64,
+    /// The subtask index the goal has (or will have) on `task/goal`.
+    pub subtask_index: u32,
+    /// Why it ended, or what it is (for logs and the operator).
+    pub detail: String,
+}
+
+impl Message for GoalStatus {
+    const CHANNEL: Channel = STATUS;
+    const SCHEMA_ID: u16 = 17;
+    const VERSION: u16 = 1;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_goals_are_refused_with_what_is_wrong() {
+        assert_eq!(
+            GoalSpec::Category("  ".into()).validate(),
+            Err(GoalError::EmptyText)
+        );
+        assert!(matches!(
+            GoalSpec::Language("x".repeat(MAX_GOAL_TEXT_BYTES + 1)).validate(),
+            Err(GoalError::TextTooLong { .. })
+        ));
+        let image = |width, height, len| {
+            GoalSpec::Image(ImageCrop {
+                width,
+                height,
+                rgb: vec![0; len],
+            })
+        };
+        assert_eq!(image(2, 2, 12).validate(), Ok(()));
+        assert!(matches!(
+            image(2, 2, 11).validate(),
+            Err(GoalError::ImageBytes { .. })
+        ));
+        assert!(matches!(
+            image(MAX_GOAL_IMAGE_SIDE_PX + 1, 1, 0).validate(),
+            Err(GoalError::ImageSize { .. })
+        ));
+        assert_eq!(GoalSpec::Category("sofa".into()).validate(), Ok(()));
+    }
 }

@@ -12,7 +12,9 @@ use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
 use cgfm_wire::status::Heartbeat;
-use cgfm_wire::task::Goal;
+use cgfm_wire::control::{EStop, VelocityCommand};
+use cgfm_wire::nav::RoutePath;
+use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus};
 use cgfm_wire::{Message, decode, encode};
 use proptest::prelude::*;
 
@@ -34,6 +36,12 @@ macro_rules! every_message {
             $f::<SnapshotRequest>(),
             $f::<GraphSnapshot>(),
             $f::<FieldFrame>(),
+            $f::<GoalCommand>(),
+            $f::<GoalReply>(),
+            $f::<GoalStatus>(),
+            $f::<RoutePath>(),
+            $f::<VelocityCommand>(),
+            $f::<EStop>(),
         ]
     };
 }

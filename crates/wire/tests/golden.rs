@@ -27,12 +27,15 @@ use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
 use cgfm_wire::launcher::LauncherEvent;
 use cgfm_wire::map::{CellState, OccupancyGrid, OccupancyHeader, encode_cell};
-use cgfm_wire::nav::{Action, NavAction, NavDestination, NavOrder, NavProgress, NavStatus};
+use cgfm_wire::nav::{
+    Action, NavAction, NavDestination, NavOrder, NavProgress, NavStatus, RoutePath,
+};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
-use cgfm_wire::task::{Goal, GoalSpec};
+use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
+use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus};
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
@@ -430,6 +433,64 @@ fn check_every_message() -> Vec<u16> {
         check_all("SnapshotRequest", &[SnapshotRequest { requester_pid: 77 }]),
         check_all("GraphSnapshot", &[snapshot()]),
         check_all("FieldFrame", &[field_frame()]),
+        check_all(
+            "GoalCommand",
+            &[
+                GoalCommand::Submit(GoalSpec::Language("the red mug".into())),
+                GoalCommand::Cancel(Some(3)),
+                GoalCommand::Cancel(None),
+            ],
+        ),
+        check_all(
+            "GoalReply",
+            &[
+                GoalReply::Accepted {
+                    goal_id: 4,
+                    ahead: 1,
+                },
+                GoalReply::Cancelled {
+                    goal_ids: vec![2, 3],
+                },
+                GoalReply::Rejected {
+                    reason: "the goal text is empty".into(),
+                },
+            ],
+        ),
+        check_all(
+            "GoalStatus",
+            &[GoalStatus {
+                state: GoalState::Succeeded,
+                goal_id: 4,
+                subtask_index: 2,
+                detail: "verified node 7".into(),
+            }],
+        ),
+        check_all(
+            "RoutePath",
+            &[RoutePath {
+                waypoints_m: vec![[0.5, -1.25], [2.0, 0.75]],
+                route_id: 9,
+                frame_seq: 31,
+                turn: -1,
+            }],
+        ),
+        check_all(
+            "VelocityCommand",
+            &[VelocityCommand {
+                seq: 12,
+                stamp_ns: 123_456_789,
+                linear_m_s: 0.375,
+                angular_rad_s: -0.25,
+                mode: ControlMode::Tracking,
+            }],
+        ),
+        check_all(
+            "EStop",
+            &[EStop {
+                source: "operator".into(),
+                engaged: true,
+            }],
+        ),
     ]
 }
 
