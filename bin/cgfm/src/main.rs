@@ -11,6 +11,7 @@ mod demo;
 mod drill;
 mod episodes;
 mod eval;
+mod goal;
 mod launch;
 mod map;
 mod scene;
@@ -37,6 +38,8 @@ enum Command {
     Launch(launch::Args),
     /// Talk to a running launcher: status, restart, stop, replace a stage.
     Ctl(ctl::Args),
+    /// Send an operator goal to a running robot graph, or cancel one; `--wait` follows it.
+    Goal(goal::Args),
     /// Fault drill: kill -9 random stages during an episode; respawn times, node counts, stale resources.
     Drill(drill::Args),
     /// Inspect ROS map_server maps (PGM + YAML): areas, frontiers, paths.
@@ -85,6 +88,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Ctl(args) => ctl::run(args),
+        Command::Goal(args) => goal::run(args),
         Command::Drill(args) => drill::run(args),
         Command::Map(args) => map::run(args),
         Command::Scene(args) => scene::run(args),

@@ -58,6 +58,11 @@ impl Route {
         }
     }
 
+    /// The current simplified path (world metres), from where it was planned.
+    pub fn path_m(&self) -> &[(f64, f64)] {
+        self.follower.path_m()
+    }
+
     /// The next primitive action, or why there is none.
     pub fn next_action(
         &mut self,

@@ -47,6 +47,11 @@ impl RoutePlanner {
         self.route.as_ref().map(|(id, _)| *id)
     }
 
+    /// The path of the route being followed (world metres); empty without a route.
+    pub fn path_m(&self) -> &[(f64, f64)] {
+        self.route.as_ref().map_or(&[], |(_, route)| route.path_m())
+    }
+
     /// The grid grew and its cells shifted: plan the same destination afresh.
     pub fn replan(&mut self) {
         if let Some((_, route)) = self.route.as_mut() {

@@ -1,5 +1,6 @@
 //! The algorithms of CGFM-Nav (paper §II-B, §II-C3) as plain Rust: occupancy grid,
-//! geodesics, frontiers, scene graph, semantic-frontier field, planner. Values in,
+//! geodesics, frontiers, scene graph, semantic-frontier field, planner, the base
+//! controller (regulated pure pursuit). Values in,
 //! values out: no I/O, no clocks, no threads, no bus. Files are read by the callers;
 //! `map_server` parses bytes and strings they hand in.
 
@@ -14,6 +15,7 @@ pub mod grid;
 pub mod map_server;
 pub mod mapping;
 pub mod planner;
+pub mod pursuit;
 pub mod quantile;
 pub mod scoring;
 pub mod similarity;

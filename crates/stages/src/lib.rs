@@ -10,7 +10,11 @@
 //! - [`FieldStage`] — the semantic-frontier field of the current goal (`field/frontiers`).
 //! - [`ReasoningStage`] — decisions and verification (`nav/destination`,
 //!   `reason/verdict`).
-//! - [`PlannerStage`] — routes and actions (`nav/action`, `nav/status`).
+//! - [`PlannerStage`] — routes and actions (`nav/action`, `nav/status`; `nav/path` for a
+//!   continuous controller).
+//! - [`ControllerStage`] — continuous base control (`control/cmd_vel`).
+//! - [`GoalStage`] — operator goals on a robot (`task/command`, `task/goal`,
+//!   `task/status`).
 //!
 //! They run `cgfm-agent`'s stage logics (`MapBuilder`, `FieldTracker`, `Navigator`,
 //! `RoutePlanner`) in the order the in-process `Agent` calls them, so in lock-step, for
@@ -20,20 +24,26 @@
 //! stages, and the simulator's own stage is `cgfm-sim-stage`.
 
 mod checkpoint;
+mod controller_stage;
 mod field_stage;
 pub mod files;
 pub mod frames;
+mod goal_stage;
 pub mod latency;
 mod mapping_stage;
 pub mod perception_stage;
 mod planner_stage;
 mod reasoning_stage;
+#[cfg(test)]
+mod recorder;
 pub mod replica;
 
 pub use checkpoint::{
     CheckpointError, Checkpointed, MAX_CHECKPOINT_BYTES, read_checkpoint, write_checkpoint,
 };
+pub use controller_stage::{ControllerStage, ControllerStageConfig};
 pub use field_stage::FieldStage;
+pub use goal_stage::{GoalStage, GoalStageConfig};
 pub use mapping_stage::{MappingCheckpoint, MappingStage, MappingStageConfig};
 pub use perception_stage::{PerceptionStage, PerceptionStatus};
 pub use planner_stage::{PlannerStage, PlannerStageConfig};

@@ -1,7 +1,7 @@
 //! [`PlannerStage`]: routes and primitive actions (docs/design.md, `planner`).
 //!
 //! In: `map/occupancy`, `sensor/odometry`, `nav/destination`. Out: `nav/action`,
-//! `nav/status`. An `Act` order is passed on as the frame's action; a `Follow` order is
+//! `nav/status`, and `nav/path` when it runs for a continuous controller. An `Act` order is passed on as the frame's action; a `Follow` order is
 //! answered with the next action on the route (also sent as the frame's action) or with
 //! why the route ended. The route is replanned when the grid grows. An order received
 //! twice gets the same answer again; a restarted planner rebuilds the route from the next
@@ -16,7 +16,8 @@ use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::Channel;
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::nav::{
-    ACTION, DESTINATION, NavAction, NavDestination, NavOrder, NavProgress, NavStatus, STATUS,
+    ACTION, Action, DESTINATION, NavAction, NavDestination, NavOrder, NavProgress, NavStatus, PATH,
+    RoutePath, STATUS,
 };
 use cgfm_wire::sensor::{ODOMETRY, Odometry};
 
@@ -29,6 +30,9 @@ pub struct PlannerStageConfig {
     /// Lock-step: follow each order on exactly its frame's grid and pose (free-running:
     /// the newest).
     pub lockstep: bool,
+    /// Also publish each answer's route on `nav/path` for a continuous controller (the
+    /// discrete actions on `nav/action` stay as they are).
+    pub publish_path: bool,
 }
 
 /// The planner stage.
@@ -153,6 +157,9 @@ impl PlannerStage {
                 action,
             }
         });
+        if self.config.publish_path {
+            out.message(&self.route_path(order, status.as_ref()))?;
+        }
         if let Some(status) = &status {
             out.message(status)?;
         }
@@ -165,13 +172,41 @@ impl PlannerStage {
     }
 }
 
+impl PlannerStage {
+    /// What a continuous controller should do for `order`: follow the route while it
+    /// moves on, turn for a turn order, hold still otherwise.
+    fn route_path(&self, order: &NavDestination, status: Option<&NavStatus>) -> RoutePath {
+        let (route_id, waypoints_m, turn) = match (&order.order, status) {
+            (NavOrder::Act(Action::TurnLeft), _) => (0, Vec::new(), 1),
+            (NavOrder::Act(Action::TurnRight), _) => (0, Vec::new(), -1),
+            (NavOrder::Follow { route_id, .. }, Some(status))
+                if matches!(status.progress, NavProgress::Moved(_)) =>
+            {
+                let path = self.planner.path_m().iter().map(|&(x, y)| [x, y]).collect();
+                (*route_id, path, 0)
+            }
+            _ => (0, Vec::new(), 0),
+        };
+        RoutePath {
+            waypoints_m,
+            route_id,
+            frame_seq: order.frame_seq,
+            turn,
+        }
+    }
+}
+
 impl Stage for PlannerStage {
     fn inputs(&self) -> Vec<Channel> {
         vec![DESTINATION, ODOMETRY, OCCUPANCY]
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![ACTION, STATUS]
+        if self.config.publish_path {
+            vec![ACTION, STATUS, PATH]
+        } else {
+            vec![ACTION, STATUS]
+        }
     }
 
     fn gauges(&self) -> Vec<(&'static str, f64)> {

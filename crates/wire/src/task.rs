@@ -81,7 +81,9 @@ pub enum GoalError {
     EmptyText,
     #[error("the goal text has {len} bytes, more than the {MAX_GOAL_TEXT_BYTES} allowed")]
     TextTooLong { len: usize },
-    #[error("the goal image is {width}x{height} px; each side must be 1..={MAX_GOAL_IMAGE_SIDE_PX}")]
+    #[error(
+        "the goal image is {width}x{height} px; each side must be 1..={MAX_GOAL_IMAGE_SIDE_PX}"
+    )]
     ImageSize { width: u32, height: u32 },
     #[error("the goal image declares {width}x{height} px but carries {len} RGB bytes")]
     ImageBytes { width: u32, height: u32, len: usize },

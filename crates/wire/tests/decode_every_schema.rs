@@ -3,17 +3,17 @@
 //! body decoder and gives a typed error, never a panic; valid messages of the newer
 //! types round-trip, and flipped bytes in them never panic.
 
+use cgfm_wire::control::{EStop, VelocityCommand};
 use cgfm_wire::envelope::HEADER_BYTES;
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
 use cgfm_wire::launcher::LauncherEvent;
+use cgfm_wire::nav::RoutePath;
 use cgfm_wire::nav::{Action, NavAction, NavDestination, NavProgress, NavStatus};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
 use cgfm_wire::status::Heartbeat;
-use cgfm_wire::control::{EStop, VelocityCommand};
-use cgfm_wire::nav::RoutePath;
 use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus};
 use cgfm_wire::{Message, decode, encode};
 use proptest::prelude::*;

@@ -23,6 +23,7 @@ use cgfm_core::graph::{
     VerificationOutcome, VerificationRecord, ViewFeedback,
 };
 use cgfm_core::grid::CellRect;
+use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
 use cgfm_wire::launcher::LauncherEvent;
@@ -34,7 +35,6 @@ use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
-use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
 use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus};
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};

@@ -10,6 +10,9 @@ use clap::Parser;
 struct Args {
     #[arg(long, env = "CGFM_MODE", value_enum, default_value = "lockstep")]
     mode: RunMode,
+    /// Also publish each answer's route on `nav/path` (for `cgfm-controller`).
+    #[arg(long)]
+    publish_path: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -19,6 +22,7 @@ fn main() -> std::process::ExitCode {
             AgentConfig::default(),
             PlannerStageConfig {
                 lockstep: args.mode.is_lockstep(),
+                publish_path: args.publish_path,
             },
         ))
     })

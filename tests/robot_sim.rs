@@ -1,0 +1,219 @@
+//! The robot graph's own stages as processes: operator goals through `cgfm goal` and the
+//! `goals` stage (queue, lifecycle, cancel, bad goals, no graph), and the controller's
+//! safety stops over the bus (e-stop within one control period, stale odometry → zero).
+//! This test process plays the base driver and the planner: it publishes odometry and a
+//! route and reads `control/cmd_vel`.
+
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use cgfm_bus::Bus;
+use cgfm_system_tests::{Launcher, Scratch, binary, stage_toml, unique_domain, wait_until};
+use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
+use cgfm_wire::nav::RoutePath;
+use cgfm_wire::sensor::Odometry;
+
+fn goal(domain: &str, args: &[&str]) -> Output {
+    Command::new(binary("cgfm"))
+        .arg("goal")
+        .args(["--domain", domain])
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run cgfm goal")
+}
+
+fn text(output: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    )
+}
+
+#[test]
+fn goal_without_a_running_graph_is_a_clear_error_not_a_hang() {
+    let domain = unique_domain("goal-nograph");
+    let started = Instant::now();
+    let output = goal(&domain, &["--category", "sofa", "--wait"]);
+    assert!(!output.status.success());
+    let said = text(&output);
+    assert!(said.contains("no goal stage answered"), "{said}");
+    assert!(
+        started.elapsed() < Duration::from_secs(15),
+        "took {:?}",
+        started.elapsed()
+    );
+    // Bad goals are refused before anything is sent.
+    let empty = goal(&domain, &["  "]);
+    assert!(!empty.status.success());
+    assert!(text(&empty).contains("empty"), "{}", text(&empty));
+    let missing = goal(&domain, &["--image", "/nonexistent/photo.png"]);
+    assert!(
+        text(&missing).contains("/nonexistent/photo.png"),
+        "{}",
+        text(&missing)
+    );
+}
+
+fn robot_graph(domain: &str, scratch: &Scratch) -> Launcher {
+    let mut graph = format!("domain = \"{domain}\"\n");
+    graph += &stage_toml("goals", &binary("cgfm-goals"), "", 20, "on-failure");
+    graph += &stage_toml(
+        "controller",
+        &binary("cgfm-controller"),
+        "",
+        20,
+        "on-failure",
+    );
+    let file = scratch.write("robot.toml", &graph);
+    Launcher::start(&file, domain, &[])
+}
+
+/// Reads every pending velocity command.
+fn commands(sub: &cgfm_bus::MessageSubscriber<VelocityCommand>) -> Vec<VelocityCommand> {
+    let mut all = Vec::new();
+    sub.receive_all(|c| all.extend(c.ok()))
+        .expect("receive cmd_vel");
+    all
+}
+
+#[test]
+fn goals_queue_cancel_and_the_controller_stops_safely() {
+    let domain = unique_domain("robot-goals");
+    let scratch = Scratch::new(&domain);
+    let _launcher = robot_graph(&domain, &scratch);
+
+    let first = goal(&domain, &["--category", "sofa"]);
+    assert!(first.status.success(), "{}", text(&first));
+    assert!(
+        text(&first).contains("goal 1 accepted (0 ahead"),
+        "{}",
+        text(&first)
+    );
+
+    // A second goal queues behind the first; a waiting client sees it cancelled.
+    let mut waiting = Command::new(binary("cgfm"))
+        .args(["goal", "--domain", &domain, "--category", "bed", "--wait"])
+        .args(["--wait-timeout-s", "60"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start cgfm goal --wait");
+    std::thread::sleep(Duration::from_millis(1500));
+    let cancel = goal(&domain, &["--cancel", "2"]);
+    assert!(
+        text(&cancel).contains("cancelled goal 2"),
+        "{}",
+        text(&cancel)
+    );
+    let waited = waiting.wait_with_output().expect("cgfm goal --wait ends");
+    assert!(
+        !waited.status.success(),
+        "a cancelled goal is not a success"
+    );
+    assert!(text(&waited).contains("Cancelled"), "{}", text(&waited));
+
+    // Goal 1 is active: the controller drives along a fresh route.
+    let bus = Bus::open(&domain, "test-base").expect("bus");
+    let odometry = bus.publisher::<Odometry>().expect("odometry publisher");
+    let path = bus.publisher::<RoutePath>().expect("path publisher");
+    let estop = bus.publisher::<EStop>().expect("estop publisher");
+    let cmd_vel = bus
+        .subscriber::<VelocityCommand>()
+        .expect("cmd_vel subscriber");
+    let feed = |seq: u64| {
+        odometry
+            .publish(&Odometry {
+                frame_seq: seq,
+                subtask_index: 0,
+                x_m: 0.0,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+            })
+            .expect("publish odometry");
+        path.publish(&RoutePath {
+            waypoints_m: vec![[0.0, 0.0], [5.0, 0.0]],
+            route_id: 1,
+            frame_seq: seq,
+            turn: 0,
+        })
+        .expect("publish path");
+    };
+    let mut seq = 0;
+    wait_until(
+        Duration::from_secs(10),
+        "the controller tracks the route",
+        || {
+            seq += 1;
+            feed(seq);
+            std::thread::sleep(Duration::from_millis(50));
+            commands(&cmd_vel)
+                .iter()
+                .any(|c| c.mode == ControlMode::Tracking && c.linear_m_s > 0.0)
+                .then_some(())
+        },
+    );
+
+    // E-stop: the next command is zero, within one control period (50 ms) of the engage.
+    estop
+        .publish(&EStop {
+            source: "test".into(),
+            engaged: true,
+        })
+        .expect("publish estop");
+    let engaged_at = Instant::now();
+    let stopped = wait_until(
+        Duration::from_secs(2),
+        "a zero command after the e-stop",
+        || {
+            commands(&cmd_vel)
+                .into_iter()
+                .find(|c| c.mode == ControlMode::EStop)
+                .map(|c| (c, engaged_at.elapsed()))
+        },
+    );
+    println!("e-stop → zero command after {:?}", stopped.1);
+    assert_eq!((stopped.0.linear_m_s, stopped.0.angular_rad_s), (0.0, 0.0));
+    assert!(
+        stopped.1 <= Duration::from_millis(60),
+        "took {:?}",
+        stopped.1
+    );
+    estop
+        .publish(&EStop {
+            source: "test".into(),
+            engaged: false,
+        })
+        .expect("publish release");
+
+    // Stale odometry: once the base stops publishing, zero after at most 0.5 s (+ a period).
+    feed(seq + 1);
+    let quiet_at = Instant::now();
+    let stale = wait_until(Duration::from_secs(3), "zero on stale odometry", || {
+        commands(&cmd_vel)
+            .into_iter()
+            .find(|c| c.mode == ControlMode::StaleOdometry)
+            .map(|c| (c, quiet_at.elapsed()))
+    });
+    println!("odometry silent → zero command after {:?}", stale.1);
+    assert_eq!(stale.0.linear_m_s, 0.0);
+    assert!(
+        stale.1 >= Duration::from_millis(400),
+        "too early: {:?}",
+        stale.1
+    );
+    assert!(
+        stale.1 <= Duration::from_millis(800),
+        "too late: {:?}",
+        stale.1
+    );
+
+    // Cancelling the active goal holds the base (no goal, no motion).
+    let cancel = goal(&domain, &["--cancel"]);
+    assert!(
+        text(&cancel).contains("cancelled goal 1"),
+        "{}",
+        text(&cancel)
+    );
+}
