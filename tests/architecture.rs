@@ -63,6 +63,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "cgfm-graph-stages",
         &[
             "cgfm-agent",
+            "cgfm-core",
             "cgfm-embed",
             "cgfm-reason",
             "cgfm-stage",
