@@ -4,6 +4,10 @@
 //! This test process plays the base driver and the planner: it publishes odometry and a
 //! route and reads `control/cmd_vel`.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -93,20 +97,18 @@ fn goals_queue_cancel_and_the_controller_stops_safely() {
     );
 
     // A second goal queues behind the first; a waiting client sees it cancelled.
-    let mut waiting = Command::new(binary("cgfm"))
+    let waiting = Command::new(binary("cgfm"))
         .args(["goal", "--domain", &domain, "--category", "bed", "--wait"])
         .args(["--wait-timeout-s", "60"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("start cgfm goal --wait");
-    std::thread::sleep(Duration::from_millis(1500));
-    let cancel = goal(&domain, &["--cancel", "2"]);
-    assert!(
-        text(&cancel).contains("cancelled goal 2"),
-        "{}",
-        text(&cancel)
-    );
+    // Until the waiting client's goal is queued, goal 2 does not exist yet.
+    wait_until(Duration::from_secs(20), "goal 2 cancelled", || {
+        let cancel = goal(&domain, &["--cancel", "2"]);
+        text(&cancel).contains("cancelled goal 2").then_some(())
+    });
     let waited = waiting.wait_with_output().expect("cgfm goal --wait ends");
     assert!(
         !waited.status.success(),
@@ -155,30 +157,33 @@ fn goals_queue_cancel_and_the_controller_stops_safely() {
         },
     );
 
-    // E-stop: the next command is zero, within one control period (50 ms) of the engage.
+    // E-stop: a zero command within one control period (50 ms) of the engage. Commands
+    // carry the CLOCK_MONOTONIC time they were computed, so the latency is exact.
+    let since = |from_ns: u64, c: &VelocityCommand| {
+        Duration::from_nanos(c.stamp_ns.saturating_sub(from_ns))
+    };
+    let engaged_ns = cgfm_bus::monotonic_now_ns();
     estop
         .publish(&EStop {
             source: "test".into(),
             engaged: true,
         })
         .expect("publish estop");
-    let engaged_at = Instant::now();
     let stopped = wait_until(
         Duration::from_secs(2),
         "a zero command after the e-stop",
         || {
             commands(&cmd_vel)
                 .into_iter()
-                .find(|c| c.mode == ControlMode::EStop)
-                .map(|c| (c, engaged_at.elapsed()))
+                .find(|c| c.mode == ControlMode::EStop && c.stamp_ns >= engaged_ns)
         },
     );
-    println!("e-stop → zero command after {:?}", stopped.1);
-    assert_eq!((stopped.0.linear_m_s, stopped.0.angular_rad_s), (0.0, 0.0));
+    let took = since(engaged_ns, &stopped);
+    println!("e-stop → zero command after {took:?}");
+    assert_eq!((stopped.linear_m_s, stopped.angular_rad_s), (0.0, 0.0));
     assert!(
-        stopped.1 <= Duration::from_millis(60),
-        "took {:?}",
-        stopped.1
+        took <= Duration::from_millis(50),
+        "took {took:?}, more than a control period"
     );
     estop
         .publish(&EStop {
@@ -187,27 +192,20 @@ fn goals_queue_cancel_and_the_controller_stops_safely() {
         })
         .expect("publish release");
 
-    // Stale odometry: once the base stops publishing, zero after at most 0.5 s (+ a period).
+    // Stale odometry: once the base stops publishing, zero after 0.5 s.
     feed(seq + 1);
-    let quiet_at = Instant::now();
+    let quiet_ns = cgfm_bus::monotonic_now_ns();
     let stale = wait_until(Duration::from_secs(3), "zero on stale odometry", || {
         commands(&cmd_vel)
             .into_iter()
             .find(|c| c.mode == ControlMode::StaleOdometry)
-            .map(|c| (c, quiet_at.elapsed()))
     });
-    println!("odometry silent → zero command after {:?}", stale.1);
-    assert_eq!(stale.0.linear_m_s, 0.0);
-    assert!(
-        stale.1 >= Duration::from_millis(400),
-        "too early: {:?}",
-        stale.1
-    );
-    assert!(
-        stale.1 <= Duration::from_millis(800),
-        "too late: {:?}",
-        stale.1
-    );
+    let took = since(quiet_ns, &stale);
+    println!("odometry silent → zero command after {took:?}");
+    assert_eq!((stale.linear_m_s, stale.angular_rad_s), (0.0, 0.0));
+    // 0.5 s from reception, counted from the tick before it (0.45..0.55 s), plus a period.
+    assert!(took >= Duration::from_millis(400), "too early: {took:?}");
+    assert!(took <= Duration::from_millis(650), "too late: {took:?}");
 
     // Cancelling the active goal holds the base (no goal, no motion).
     let cancel = goal(&domain, &["--cancel"]);

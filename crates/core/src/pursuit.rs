@@ -105,6 +105,12 @@ impl PursuitConfig {
                 return Err(format!("{name} = {value}: must be a number ≥ 0"));
             }
         }
+        if self.min_linear_m_s > self.max_linear_m_s {
+            return Err(format!(
+                "min_linear_m_s = {} exceeds max_linear_m_s = {}",
+                self.min_linear_m_s, self.max_linear_m_s
+            ));
+        }
         if self.min_lookahead_m > self.max_lookahead_m {
             return Err(format!(
                 "min_lookahead_m = {} exceeds max_lookahead_m = {}",
@@ -194,8 +200,8 @@ fn point_at(path: &[(f64, f64)], s: f64) -> (f64, f64) {
     path.last().copied().unwrap_or((0.0, 0.0))
 }
 
-/// Moves `value` toward `target` by at most `step`.
-fn approach(value: f64, target: f64, step: f64) -> f64 {
+/// Moves `value` toward `target` by at most `step` (an acceleration limit over one period).
+pub fn approach(value: f64, target: f64, step: f64) -> f64 {
     value + (target - value).clamp(-step, step)
 }
 
@@ -255,7 +261,7 @@ pub fn pursue(
     if along_end_m < config.approach_m {
         v *= along_end_m / config.approach_m;
     }
-    v = v.max(config.min_linear_m_s).min(config.max_linear_m_s);
+    v = v.clamp(config.min_linear_m_s, config.max_linear_m_s);
     if let Some(clearance) = clearance_m {
         // Never faster than what can stop before the obstacle.
         let room = (clearance - config.stop_margin_m).max(0.0);

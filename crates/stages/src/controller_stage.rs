@@ -16,7 +16,7 @@ use std::time::Duration;
 use cgfm_core::camera::PinholeIntrinsics;
 use cgfm_core::planner::{BasePose, wrap_angle};
 use cgfm_core::pursuit::{
-    ClearanceConfig, PursuitConfig, PursuitMode, Twist, depth_clearance_m, pursue,
+    ClearanceConfig, PursuitConfig, PursuitMode, Twist, approach, depth_clearance_m, pursue,
 };
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::Channel;
@@ -153,11 +153,9 @@ impl ControllerStage {
                     let brake = (2.0 * pursuit.max_angular_accel_rad_s2 * error.abs()).sqrt();
                     pursuit.rotate_speed_rad_s.min(brake).copysign(error)
                 };
-                let step =
-                    |value: f64, target: f64, by: f64| value + (target - value).clamp(-by, by);
                 let twist = Twist {
-                    linear_m_s: step(self.last.linear_m_s, 0.0, max_dv),
-                    angular_rad_s: step(self.last.angular_rad_s, w, max_dw),
+                    linear_m_s: approach(self.last.linear_m_s, 0.0, max_dv),
+                    angular_rad_s: approach(self.last.angular_rad_s, w, max_dw),
                 };
                 let mode = if w == 0.0 {
                     ControlMode::Idle
@@ -248,10 +246,19 @@ impl Stage for ControllerStage {
             }
             Input::Message { channel, bytes } if channel == ODOMETRY => {
                 let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;
+                if ![odometry.x_m, odometry.y_m, odometry.yaw_rad]
+                    .iter()
+                    .all(|v| v.is_finite())
+                {
+                    return Err(StageError::bad_input(ODOMETRY.name, "pose is not finite"));
+                }
                 self.odometry = Some((odometry, self.now));
             }
             Input::Message { channel, bytes } if channel == PATH => {
                 let path = decode_input::<RoutePath>(PATH, bytes)?;
+                if !path.waypoints_m.iter().flatten().all(|v| v.is_finite()) {
+                    return Err(StageError::bad_input(PATH.name, "a waypoint is not finite"));
+                }
                 self.path = Some((path, self.now));
             }
             Input::Message { channel, bytes } if channel == GOAL_STATUS => {
