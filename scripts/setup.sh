@@ -33,11 +33,12 @@ tokenizer="${models}/minilm/tokenizer.json"
 say() { printf 'setup: %s\n' "$*"; }
 
 # The third-party ROS 2 peer of tests/ros2_peer.rs: a Zenoh client and an independent
-# CDR implementation (no ROS installation). Installed whenever missing.
-PEER_DEPS=("eclipse-zenoh==1.10.2" "rosbags==0.11.9")
+# CDR implementation (no ROS installation); and the independent MCAP reader of
+# tests/record_replay.rs with Foxglove's protobuf schemas. Installed whenever missing.
+PEER_DEPS=("eclipse-zenoh==1.10.2" "rosbags==0.11.9" "mcap==1.6.0" "foxglove-schemas-protobuf==0.4.0")
 install_peer_tools() {
-  if ! "${venv}/bin/python" -c 'import zenoh, rosbags' 2>/dev/null; then
-    say "installing the ROS 2 peer tools into .venv: ${PEER_DEPS[*]}"
+  if ! "${venv}/bin/python" -c 'import zenoh, rosbags, mcap, foxglove_schemas_protobuf' 2>/dev/null; then
+    say "installing the peer tools into .venv: ${PEER_DEPS[*]}"
     "${venv}/bin/python" -m pip install --quiet --disable-pip-version-check "${PEER_DEPS[@]}"
   fi
 }

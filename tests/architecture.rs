@@ -81,6 +81,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("cgfm-frame-source", &["cgfm-stage"]),
     ("cgfm-frame-sink", &["cgfm-stage"]),
     ("cgfm-bridge", &["cgfm-wire", "cgfm-stage"]),
+    ("cgfm-record", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
 ];
 
 /// Crates that may use anything (the CLI and the process tests).
@@ -102,6 +103,7 @@ const ROBOT: &[&str] = &[
     "cgfm-embed",
     "cgfm-picture",
     "cgfm-bridge",
+    "cgfm-record",
 ];
 const SIMULATOR: &[&str] = &["cgfm-sim", "cgfm-eval", "cgfm-sim-stage"];
 

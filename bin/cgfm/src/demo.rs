@@ -45,13 +45,16 @@ pub struct Args {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 1800.0)]
     timeout_s: f64,
+    /// Record every channel of the run into this MCAP file (`cgfm record --all`).
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 /// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
 /// it the same SIGTERM if this process dies first. Its output goes to `launcher.log` in
 /// the run folder, not through a pipe to this process: a launcher writing into the pipe
 /// of a dead parent would die of SIGPIPE before it stopped its stages cleanly.
-struct Launcher {
+pub(crate) struct Launcher {
     child: Child,
 }
 
@@ -84,25 +87,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // A fresh episode: the agent must not restore an earlier run's graph.
     let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
     let domain = format!("demo-{}", std::process::id());
-    let exe = std::env::current_exe().context("finding the cgfm executable")?;
-    let mut command = Command::new(exe);
-    command
-        .arg("launch")
-        .arg(&args.config)
-        .args(["--domain", &domain])
-        .env("CGFM_DEMO_SEED", args.seed.to_string())
-        .env("CGFM_DEMO_MIN_SUBTASKS", args.min_subtasks.to_string())
-        .env("CGFM_DEMO_MAX_SUBTASKS", args.max_subtasks.to_string())
-        .env("CGFM_DEMO_MAX_STEPS", args.max_steps.to_string())
-        .env("CGFM_RUN_DIR", &out)
-        .env("CGFM_REASONER", &args.reasoner);
+    let mut env: Vec<(&str, std::ffi::OsString)> = vec![
+        ("CGFM_DEMO_SEED", args.seed.to_string().into()),
+        (
+            "CGFM_DEMO_MIN_SUBTASKS",
+            args.min_subtasks.to_string().into(),
+        ),
+        (
+            "CGFM_DEMO_MAX_SUBTASKS",
+            args.max_subtasks.to_string().into(),
+        ),
+        ("CGFM_DEMO_MAX_STEPS", args.max_steps.to_string().into()),
+        ("CGFM_RUN_DIR", out.clone().into()),
+        ("CGFM_REASONER", args.reasoner.clone().into()),
+    ];
     for (key, value) in [
         ("CGFM_VLM_URL", args.vlm_url.as_ref().map(|s| s.into())),
         ("CGFM_VLM_MODEL", args.vlm_model.as_ref().map(|s| s.into())),
-        ("CGFM_VLM_CONFIG", args.vlm_config.clone()),
+        ("CGFM_VLM_CONFIG", args.vlm_config.clone().map(|p| p.into())),
     ] {
         if let Some(value) = value {
-            command.env(key, value);
+            env.push((key, value));
         }
     }
     let started = Instant::now();
@@ -112,36 +117,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.display()
     );
-    let log_path = out.join("launcher.log");
-    let log = std::fs::File::create(&log_path)
-        .with_context(|| format!("creating {}", log_path.display()))?;
-    eprintln!("demo: the launcher's log is {}", log_path.display());
-    command
-        .arg("--exit-on-failure")
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().context("launcher log")?)
-        .stderr(log);
-    cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
-    let mut launcher = Launcher {
-        child: command
-            .spawn()
-            .with_context(|| format!("launching {}", args.config.display()))?,
+    // The recorder subscribes before the graph starts, so it sees the first frame.
+    let recorder = match &args.record {
+        Some(path) => Some(Recorder::start(&domain, path, &out)?),
+        None => None,
     };
+    let log_path = out.join("launcher.log");
+    let mut launcher = Launcher::start(&args.config, &domain, &env, &log_path)?;
     let timeout = Duration::try_from_secs_f64(args.timeout_s).context("--timeout-s")?;
     let mut status_text: Option<String> = None;
     let result: EpisodeResult = loop {
         std::thread::sleep(Duration::from_millis(100));
-        if let Some(exit) = launcher
-            .child
-            .try_wait()
-            .context("waiting for the launcher")?
-        {
-            anyhow::bail!(
-                "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
-                log_path.display(),
-                crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
-            );
-        }
+        launcher.check_running(&log_path)?;
         if status_text.is_none() && started.elapsed() > Duration::from_secs(2) {
             status_text = graph_status(&domain);
         }
@@ -159,8 +146,158 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         status_text = graph_status(&domain);
     }
     drop(launcher);
+    if let Some(recorder) = recorder {
+        recorder.stop()?;
+    }
     let elapsed_s = started.elapsed().as_secs_f64();
-    write_report(&out, &args, &result, status_text.as_deref(), elapsed_s)
+    let command = format!(
+        "cgfm demo --seed {} --min-subtasks {} --max-subtasks {} --max-steps {} --reasoner {}",
+        args.seed, args.min_subtasks, args.max_subtasks, args.max_steps, args.reasoner
+    );
+    write_report(
+        &out,
+        &command,
+        &args.config,
+        &result,
+        status_text.as_deref(),
+        elapsed_s,
+    )?;
+    println!(
+        "episode {} (seed {}), {} subtasks, {:.1} s; report in {}",
+        result.episode_id,
+        args.seed,
+        result.outcomes.len(),
+        elapsed_s,
+        out.display()
+    );
+    Ok(())
+}
+
+impl Launcher {
+    /// `cgfm launch config --domain domain --exit-on-failure` with `env`, its output into
+    /// `log_path`.
+    pub(crate) fn start(
+        config: &Path,
+        domain: &str,
+        env: &[(&str, std::ffi::OsString)],
+        log_path: &Path,
+    ) -> anyhow::Result<Self> {
+        let exe = std::env::current_exe().context("finding the cgfm executable")?;
+        let mut command = Command::new(exe);
+        command.arg("launch").arg(config).args(["--domain", domain]);
+        for (key, value) in env {
+            command.env(key, value);
+        }
+        let log = std::fs::File::create(log_path)
+            .with_context(|| format!("creating {}", log_path.display()))?;
+        eprintln!("the launcher's log is {}", log_path.display());
+        command
+            .arg("--exit-on-failure")
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().context("launcher log")?)
+            .stderr(log);
+        cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
+        Ok(Self {
+            child: command
+                .spawn()
+                .with_context(|| format!("launching {}", config.display()))?,
+        })
+    }
+
+    /// An error quoting the end of `log_path` if the launcher has ended.
+    pub(crate) fn check_running(&mut self, log_path: &Path) -> anyhow::Result<()> {
+        if let Some(exit) = self.child.try_wait().context("waiting for the launcher")? {
+            anyhow::bail!(
+                "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
+                log_path.display(),
+                crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
+            );
+        }
+        Ok(())
+    }
+}
+
+/// `cgfm record --all` on the demo's domain, started before the graph and stopped
+/// (SIGTERM: it writes what it holds and closes the file) after it.
+struct Recorder {
+    child: Child,
+    path: PathBuf,
+    log_path: PathBuf,
+}
+
+/// How long the recorder may take to subscribe, and to close its file.
+const RECORDER_TIMEOUT: Duration = Duration::from_secs(30);
+
+impl Recorder {
+    fn start(domain: &str, path: &Path, run_dir: &Path) -> anyhow::Result<Self> {
+        let bus = cgfm_bus::Bus::open(domain, "demo").context("opening the demo's bus node")?;
+        let heartbeats = bus.subscriber::<cgfm_wire::status::Heartbeat>()?;
+        let log_path = run_dir.join("recorder.log");
+        let log = std::fs::File::create(&log_path)
+            .with_context(|| format!("creating {}", log_path.display()))?;
+        let exe = std::env::current_exe().context("finding the cgfm executable")?;
+        let mut command = Command::new(exe);
+        command
+            .args(["record", "--all", "--domain", domain, "--out"])
+            .arg(path)
+            .env("CGFM_STAGE", "recorder")
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().context("recorder log")?)
+            .stderr(log);
+        cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
+        let mut child = command.spawn().context("starting cgfm record")?;
+        let started = Instant::now();
+        loop {
+            let mut up = false;
+            heartbeats.receive_all(|beat| {
+                up |= beat.is_ok_and(|b| b.stage == "recorder");
+            })?;
+            if up {
+                break;
+            }
+            if let Some(exit) = child.try_wait()? {
+                anyhow::bail!(
+                    "cgfm record ended ({exit}) before recording; the end of {}:\n{}",
+                    log_path.display(),
+                    crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
+                );
+            }
+            if started.elapsed() > RECORDER_TIMEOUT {
+                let _ = child.kill();
+                anyhow::bail!("cgfm record did not come up within {RECORDER_TIMEOUT:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        eprintln!("demo: recording into {}", path.display());
+        Ok(Self {
+            child,
+            path: path.to_path_buf(),
+            log_path,
+        })
+    }
+
+    fn stop(mut self) -> anyhow::Result<()> {
+        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
+        let started = Instant::now();
+        let exit = loop {
+            if let Some(exit) = self.child.try_wait()? {
+                break exit;
+            }
+            if started.elapsed() > RECORDER_TIMEOUT {
+                let _ = self.child.kill();
+                anyhow::bail!("cgfm record did not close {} in time", self.path.display());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        anyhow::ensure!(
+            exit.success(),
+            "cgfm record failed ({exit}); the end of {}:\n{}",
+            self.log_path.display(),
+            crate::drill::log_tail(&self.log_path, LAUNCHER_TAIL_LINES).join("\n")
+        );
+        eprintln!("demo: recorded {}", self.path.display());
+        Ok(())
+    }
 }
 
 fn graph_status(domain: &str) -> Option<String> {
@@ -200,9 +337,12 @@ fn graph_status(domain: &str) -> Option<String> {
     }
 }
 
-fn write_report(
+/// `report.json` (the keys of `cgfm eval --json`), `report.md` (titled by `command`) and
+/// the per-subtask table on stdout.
+pub(crate) fn write_report(
     out: &Path,
-    args: &Args,
+    command: &str,
+    graph: &Path,
     result: &EpisodeResult,
     status: Option<&str>,
     elapsed_s: f64,
@@ -231,23 +371,9 @@ fn write_report(
     }
     let table = markdown_table(std::slice::from_ref(&summary));
     println!("{table}\n{subtasks}");
-    println!(
-        "episode {} (seed {}), {} subtasks, {:.1} s; report in {}",
-        result.episode_id,
-        args.seed,
-        result.outcomes.len(),
-        elapsed_s,
-        out.display()
-    );
     let mut md = format!(
-        "# cgfm demo\n\n`cgfm demo --seed {} --min-subtasks {} --max-subtasks {} --max-steps {} --reasoner {}` \
-         — graph {}, episode {}, {:.1} s\n\n{table}\n\n{subtasks}\n",
-        args.seed,
-        args.min_subtasks,
-        args.max_subtasks,
-        args.max_steps,
-        args.reasoner,
-        args.config.display(),
+        "# cgfm demo\n\n`{command}` — graph {}, episode {}, {:.1} s\n\n{table}\n\n{subtasks}\n",
+        graph.display(),
         result.episode_id,
         elapsed_s
     );

@@ -13,6 +13,8 @@ mod episodes;
 mod eval;
 mod launch;
 mod map;
+mod record;
+mod replay;
 mod scene;
 mod soak;
 
@@ -35,6 +37,10 @@ enum Command {
     Demo(demo::Args),
     /// Start every stage of a graph file as its own process and supervise it.
     Launch(launch::Args),
+    /// Record channels of a running graph into an MCAP file (raw and viewer channels).
+    Record(record::Args),
+    /// Publish a recording's goal, detection, odometry and frame channels again.
+    Replay(replay::Args),
     /// Talk to a running launcher: status, restart, stop, replace a stage.
     Ctl(ctl::Args),
     /// Fault drill: kill -9 random stages during an episode; respawn times, node counts, stale resources.
@@ -84,6 +90,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Demo(args) => demo::run(args),
         Command::Launch(args) => launch::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Ctl(args) => ctl::run(args),
         Command::Drill(args) => drill::run(args),
         Command::Map(args) => map::run(args),

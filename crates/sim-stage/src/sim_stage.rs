@@ -17,7 +17,7 @@ use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::nav::{ACTION, Action, NavAction};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
 use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
-use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal};
+use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal, RESULT, SubtaskResult};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
@@ -68,8 +68,8 @@ pub struct EpisodeResult {
     pub viewpoints: Vec<Vec<[f64; 2]>>,
 }
 
-/// The simulator stage: `nav/action` in; `task/goal`, `perception/detections`,
-/// `sensor/odometry`, `sensor/rgbd` out.
+/// The simulator stage: `nav/action` in; `task/goal`, `task/result`,
+/// `perception/detections`, `sensor/odometry`, `sensor/rgbd` out.
 pub struct SimStage {
     sim: Simulator,
     scene: Scene,
@@ -332,6 +332,20 @@ impl SimStage {
                 // process.
                 kind: None,
             });
+            if let Some(outcome) = self.result.outcomes.last() {
+                out.message(&SubtaskResult {
+                    episode_id: outcome.episode_id.clone(),
+                    subtask_index: record.subtask_index as u32,
+                    modality: outcome.modality.name().to_owned(),
+                    goal: outcome.goal.clone(),
+                    success: outcome.success,
+                    spl: outcome.spl,
+                    actions: outcome.actions,
+                    path_m: outcome.path_m,
+                    shortest_m: outcome.shortest_m,
+                    end_reason: outcome.end_reason.clone(),
+                })?;
+            }
             tracing::info!(
                 subtask = record.subtask_index,
                 success = score.success,
@@ -380,7 +394,7 @@ impl Stage for SimStage {
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![GOAL, DETECTIONS, ODOMETRY, RGBD]
+        vec![GOAL, RESULT, DETECTIONS, ODOMETRY, RGBD]
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

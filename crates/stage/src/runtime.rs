@@ -109,6 +109,22 @@ pub trait Stage {
     fn peer_restarted(&mut self, _peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
         Ok(())
     }
+    /// The stage has nothing more to do (a recording's time is up, a replay's last frame
+    /// was acted on): the runtime stops it as on the launcher's shutdown. Asked after
+    /// every input and tick.
+    fn done(&self) -> bool {
+        false
+    }
+    /// Hand over the inputs already queued when a stop is requested, before
+    /// [`Stage::finish`] (a recorder's last messages); other stages drop them.
+    fn drains_on_stop(&self) -> bool {
+        false
+    }
+    /// Called once after a clean stop (signal, shutdown, [`Stage::done`]): write what is
+    /// buffered, close files.
+    fn finish(&mut self) -> Result<(), StageError> {
+        Ok(())
+    }
 }
 
 enum InputPort {
@@ -325,6 +341,7 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
                 .map_err(StageError::from),
         };
         match step {
+            Ok(_) if stage.done() => ControlFlow::Break(()),
             Ok(flow) => flow,
             Err(error) => {
                 failure = Some(error);
@@ -336,11 +353,17 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
         return Err(error);
     }
     let reason = match exit {
+        _ if stage.done() => "done",
         LoopExit::TerminationRequested => "termination signal",
         LoopExit::Stopped => "launcher shutdown",
     };
     tracing::info!(stage = %options.name, reason, "stage stopping");
-    Ok(())
+    if stage.drains_on_stop() {
+        for (index, port) in inputs.iter().enumerate() {
+            let _ = on_input(index, port, stage, &mut outbox)?;
+        }
+    }
+    stage.finish()
 }
 
 fn on_launcher_events<S: Stage>(

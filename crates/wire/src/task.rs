@@ -1,6 +1,10 @@
-//! `task/goal` — the current subtask of a lifelong episode, published by the simulator
-//! (or an operator) when a subtask starts; read by field and reasoning. Lossless: a goal
-//! must never be skipped.
+//! Task channels.
+//!
+//! - `task/goal` — the current subtask of a lifelong episode, published by the simulator
+//!   (or an operator) when a subtask starts; read by field and reasoning. Lossless: a goal
+//!   must never be skipped.
+//! - `task/result` — the simulator's score of a subtask, published once when it ends;
+//!   read by recorders and viewers (a replay reports the recorded scores). Lossless.
 
 use cgfm_core::detection::{Detection, ImageCrop};
 use serde::{Deserialize, Serialize};
@@ -9,6 +13,14 @@ use crate::{Channel, Delivery, Message};
 
 pub const GOAL: Channel = Channel {
     name: "task/goal",
+    delivery: Delivery::Lossless {
+        queue_len: 16,
+        max_block_ms: 200,
+    },
+};
+
+pub const RESULT: Channel = Channel {
+    name: "task/result",
     delivery: Delivery::Lossless {
         queue_len: 16,
         max_block_ms: 200,
@@ -46,5 +58,30 @@ pub struct Goal {
 impl Message for Goal {
     const CHANNEL: Channel = GOAL;
     const SCHEMA_ID: u16 = 2;
+    const VERSION: u16 = 1;
+}
+
+/// How one subtask ended, as the simulator scored it (GOAT-Bench's success and SPL).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubtaskResult {
+    pub episode_id: String,
+    pub subtask_index: u32,
+    /// `category`, `language` or `image` (GOAT-Bench's modalities).
+    pub modality: String,
+    /// The goal as the agent was given it, in words.
+    pub goal: String,
+    pub success: bool,
+    /// S · l / max(l, p), in [0, 1].
+    pub spl: f64,
+    pub actions: u32,
+    pub path_m: f64,
+    pub shortest_m: f64,
+    /// Why it ended: "stopped", "step budget exhausted", ...
+    pub end_reason: String,
+}
+
+impl Message for SubtaskResult {
+    const CHANNEL: Channel = RESULT;
+    const SCHEMA_ID: u16 = 15;
     const VERSION: u16 = 1;
 }

@@ -12,7 +12,7 @@ use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
 use cgfm_wire::status::Heartbeat;
-use cgfm_wire::task::Goal;
+use cgfm_wire::task::{Goal, SubtaskResult};
 use cgfm_wire::{Message, decode, encode};
 use proptest::prelude::*;
 
@@ -34,6 +34,7 @@ macro_rules! every_message {
             $f::<SnapshotRequest>(),
             $f::<GraphSnapshot>(),
             $f::<FieldFrame>(),
+            $f::<SubtaskResult>(),
         ]
     };
 }

@@ -71,6 +71,7 @@ fn decode_all(bytes: &[u8]) {
     let _ = decode::<Heartbeat>(bytes);
     let _ = decode::<LauncherEvent>(bytes);
     let _ = decode::<GraphDeltaBatch>(bytes);
+    let _ = decode::<cgfm_wire::task::SubtaskResult>(bytes);
 }
 
 proptest! {
@@ -182,6 +183,7 @@ fn schema_ids_are_unique() {
         Heartbeat::SCHEMA_ID,
         LauncherEvent::SCHEMA_ID,
         GraphDeltaBatch::SCHEMA_ID,
+        cgfm_wire::task::SubtaskResult::SCHEMA_ID,
     ];
     let count = ids.len();
     ids.sort_unstable();

@@ -32,7 +32,7 @@ use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
-use cgfm_wire::task::{Goal, GoalSpec};
+use cgfm_wire::task::{Goal, GoalSpec, SubtaskResult};
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
@@ -430,6 +430,21 @@ fn check_every_message() -> Vec<u16> {
         check_all("SnapshotRequest", &[SnapshotRequest { requester_pid: 77 }]),
         check_all("GraphSnapshot", &[snapshot()]),
         check_all("FieldFrame", &[field_frame()]),
+        check_all(
+            "SubtaskResult",
+            &[SubtaskResult {
+                episode_id: "ep-1".to_owned(),
+                subtask_index: 2,
+                modality: "description".to_owned(),
+                goal: "the blue mug".to_owned(),
+                success: true,
+                spl: 0.625,
+                actions: 41,
+                path_m: 8.0,
+                shortest_m: 5.0,
+                end_reason: "stopped".to_owned(),
+            }],
+        ),
     ]
 }
 

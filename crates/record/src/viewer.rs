@@ -1,0 +1,510 @@
+//! Viewer channels: cgfm messages turned into Foxglove well-known schemas (protobuf, as
+//! the `foxglove` crate encodes them) so that Foxglove, Lichtblick or any MCAP viewer shows
+//! a recording without knowing cgfm. Pure: raw bytes in, encoded viewer messages out.
+//!
+//! | topic | schema | from |
+//! |---|---|---|
+//! | `viewer/map` | `foxglove.Grid` (fields `state` u8: 0 unknown, 1 free, 2 obstacle; `explored` u8) | `map/occupancy` |
+//! | `viewer/field` | `foxglove.Grid` (field `S` f32) | `field/frontiers` |
+//! | `viewer/scene` | `foxglove.SceneUpdate`: a labelled cube per node, a line per edge, a sphere at the destination | `graph/delta`, `nav/destination` |
+//! | `viewer/tf` | `foxglove.FrameTransform`: `world → base_link`, `world → camera` | `sensor/odometry`, `sensor/rgbd` |
+//! | `viewer/log` | `foxglove.Log`: goals, decisions, verdicts, subtask results | `task/*`, `reason/*` |
+//! | `viewer/camera/color`, `viewer/camera/depth` | `foxglove.RawImage` (`rgb8`, `32FC1`) | `sensor/rgbd` |
+
+use std::collections::BTreeMap;
+
+use cgfm_core::graph::{GraphDelta, NodeId};
+use cgfm_wire::field::FieldFrame;
+use cgfm_wire::graph::GraphDeltaBatch;
+use cgfm_wire::map::{CellState, OCCUPANCY, decode_cell};
+use cgfm_wire::nav::{NavDestination, NavOrder};
+use cgfm_wire::reason::{Decision, Verdict};
+use cgfm_wire::sensor::{ODOMETRY, Odometry, RGBD};
+use cgfm_wire::task::{Goal, GoalSpec, SubtaskResult};
+use cgfm_wire::{Channel, Message, decode};
+use foxglove::Encode;
+use foxglove::schemas::{
+    Color, CubePrimitive, FrameTransform, Grid, KeyValuePair, LinePrimitive, Log,
+    PackedElementField, Point3, Pose, Quaternion, RawImage, SceneEntity, SceneEntityDeletion,
+    SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector2, Vector3,
+};
+
+use crate::raw::{unpack_frame_header, unpack_grid};
+
+/// Frame ids of the transforms on `viewer/tf`.
+pub const WORLD_FRAME: &str = "world";
+pub const BASE_FRAME: &str = "base_link";
+pub const CAMERA_FRAME: &str = "camera";
+
+/// One viewer channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ViewerTopic {
+    Map,
+    Field,
+    Scene,
+    Tf,
+    Log,
+    Color,
+    Depth,
+}
+
+impl ViewerTopic {
+    pub const ALL: [ViewerTopic; 7] = [
+        ViewerTopic::Map,
+        ViewerTopic::Field,
+        ViewerTopic::Scene,
+        ViewerTopic::Tf,
+        ViewerTopic::Log,
+        ViewerTopic::Color,
+        ViewerTopic::Depth,
+    ];
+
+    pub fn topic(self) -> &'static str {
+        match self {
+            ViewerTopic::Map => "viewer/map",
+            ViewerTopic::Field => "viewer/field",
+            ViewerTopic::Scene => "viewer/scene",
+            ViewerTopic::Tf => "viewer/tf",
+            ViewerTopic::Log => "viewer/log",
+            ViewerTopic::Color => "viewer/camera/color",
+            ViewerTopic::Depth => "viewer/camera/depth",
+        }
+    }
+
+    /// The Foxglove schema (name, `protobuf`, file descriptor set).
+    pub fn schema(self) -> Option<foxglove::Schema> {
+        match self {
+            ViewerTopic::Map | ViewerTopic::Field => Grid::get_schema(),
+            ViewerTopic::Scene => SceneUpdate::get_schema(),
+            ViewerTopic::Tf => FrameTransform::get_schema(),
+            ViewerTopic::Log => Log::get_schema(),
+            ViewerTopic::Color | ViewerTopic::Depth => RawImage::get_schema(),
+        }
+    }
+}
+
+/// An encoded viewer message.
+pub struct ViewerMessage {
+    pub topic: ViewerTopic,
+    pub data: Vec<u8>,
+}
+
+fn encoded(topic: ViewerTopic, message: &impl Encode) -> Option<ViewerMessage> {
+    let mut data = Vec::new();
+    match message.encode(&mut data) {
+        Ok(()) => Some(ViewerMessage { topic, data }),
+        Err(error) => {
+            tracing::warn!(
+                topic = topic.topic(),
+                "cannot encode a viewer message: {error}"
+            );
+            None
+        }
+    }
+}
+
+fn timestamp(ns: u64) -> Option<Timestamp> {
+    let sec = u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX);
+    Some(Timestamp::new(sec, (ns % 1_000_000_000) as u32))
+}
+
+fn vector3(x: f64, y: f64, z: f64) -> Option<Vector3> {
+    Some(Vector3 { x, y, z })
+}
+
+fn yaw_quaternion(yaw_rad: f64) -> Option<Quaternion> {
+    Some(Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: (yaw_rad / 2.0).sin(),
+        w: (yaw_rad / 2.0).cos(),
+    })
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
+    Some(Color { r, g, b, a })
+}
+
+fn log(ns: u64, name: &str, message: String) -> Log {
+    Log {
+        timestamp: timestamp(ns),
+        level: foxglove::schemas::log::Level::Info as i32,
+        message,
+        name: name.to_owned(),
+        ..Log::default()
+    }
+}
+
+/// Turns raw channel messages into viewer messages; keeps what a message alone does not
+/// say (node positions, for the edges drawn between them).
+#[derive(Default)]
+pub struct ViewerState {
+    node_positions: BTreeMap<NodeId, [f64; 3]>,
+    /// Also write the camera's colour and depth images (most of a recording's bytes).
+    pub images: bool,
+}
+
+impl ViewerState {
+    pub fn new(images: bool) -> Self {
+        Self {
+            node_positions: BTreeMap::new(),
+            images,
+        }
+    }
+
+    /// The viewer messages for one raw message of `channel` received at `ns` (wall clock);
+    /// undecodable input gives none (the raw channel still has it).
+    pub fn convert(&mut self, channel: Channel, bytes: &[u8], ns: u64) -> Vec<ViewerMessage> {
+        let converted = if channel == OCCUPANCY {
+            grid(bytes, ns)
+        } else if channel == RGBD {
+            self.camera(bytes, ns)
+        } else if channel == ODOMETRY {
+            decode::<Odometry>(bytes)
+                .map_err(|e| e.to_string())
+                .map(|odometry| base_transform(&odometry, ns))
+        } else if channel == FieldFrame::CHANNEL {
+            decode::<FieldFrame>(bytes)
+                .map_err(|e| e.to_string())
+                .map(|field| field_grid(&field, ns))
+        } else if channel == GraphDeltaBatch::CHANNEL {
+            decode::<GraphDeltaBatch>(bytes)
+                .map_err(|e| e.to_string())
+                .map(|batch| self.scene(&batch, ns))
+        } else if channel == NavDestination::CHANNEL {
+            decode::<NavDestination>(bytes)
+                .map_err(|e| e.to_string())
+                .map(|destination| destination_marker(&destination, ns))
+        } else {
+            log_line(channel, bytes, ns).map(|line| {
+                line.and_then(|line| encoded(ViewerTopic::Log, &line))
+                    .into_iter()
+                    .collect()
+            })
+        };
+        converted.unwrap_or_else(|reason| {
+            tracing::warn!(
+                channel = channel.name,
+                "no viewer message for an undecodable input: {reason}"
+            );
+            Vec::new()
+        })
+    }
+
+    fn camera(&self, bytes: &[u8], ns: u64) -> Result<Vec<ViewerMessage>, String> {
+        let (header, pixels) = unpack_frame_header(bytes)?;
+        let [x, y, z] = header.t_world_camera_xyz_m;
+        let [qx, qy, qz, qw] = header.t_world_camera_quat_xyzw;
+        let transform = FrameTransform {
+            timestamp: timestamp(ns),
+            parent_frame_id: WORLD_FRAME.to_owned(),
+            child_frame_id: CAMERA_FRAME.to_owned(),
+            translation: vector3(x, y, z),
+            rotation: Some(Quaternion {
+                x: qx,
+                y: qy,
+                z: qz,
+                w: qw,
+            }),
+        };
+        let mut out: Vec<ViewerMessage> =
+            encoded(ViewerTopic::Tf, &transform).into_iter().collect();
+        if self.images {
+            let (width, height) = (header.width, header.height);
+            let (rgb, depth) = pixels.split_at(3 * (width * height) as usize);
+            let image = |encoding: &str, step: u32, data: &[u8]| RawImage {
+                timestamp: timestamp(ns),
+                frame_id: CAMERA_FRAME.to_owned(),
+                width,
+                height,
+                encoding: encoding.to_owned(),
+                step,
+                data: foxglove::bytes::Bytes::copy_from_slice(data),
+            };
+            out.extend(encoded(ViewerTopic::Color, &image("rgb8", 3 * width, rgb)));
+            out.extend(encoded(
+                ViewerTopic::Depth,
+                &image("32FC1", 4 * width, depth),
+            ));
+        }
+        Ok(out)
+    }
+
+    fn scene(&mut self, batch: &GraphDeltaBatch, ns: u64) -> Vec<ViewerMessage> {
+        let mut update = SceneUpdate::default();
+        if batch.reset {
+            self.node_positions.clear();
+            update.deletions.push(SceneEntityDeletion {
+                timestamp: timestamp(ns),
+                r#type: foxglove::schemas::scene_entity_deletion::Type::All as i32,
+                id: String::new(),
+            });
+        }
+        for delta in &batch.deltas {
+            match delta {
+                GraphDelta::UpsertNode(node) => {
+                    let p = node.position_m;
+                    let e = node.extent_m;
+                    self.node_positions.insert(node.id, [p.x, p.y, p.z]);
+                    let pose = Some(Pose {
+                        position: vector3(p.x, p.y, p.z),
+                        orientation: yaw_quaternion(0.0),
+                    });
+                    update.entities.push(SceneEntity {
+                        timestamp: timestamp(ns),
+                        frame_id: WORLD_FRAME.to_owned(),
+                        id: format!("node-{}", node.id.0),
+                        metadata: vec![KeyValuePair {
+                            key: "observations".to_owned(),
+                            value: node.observation_count.to_string(),
+                            ..KeyValuePair::default()
+                        }],
+                        cubes: vec![CubePrimitive {
+                            pose: pose.clone(),
+                            size: vector3(e.x.max(0.05), e.y.max(0.05), e.z.max(0.05)),
+                            color: if node.was_ever_rejected() {
+                                color(0.2, 0.2, 0.2, 0.6)
+                            } else {
+                                color(0.1, 0.7, 0.3, 0.6)
+                            },
+                        }],
+                        texts: vec![TextPrimitive {
+                            pose: Some(Pose {
+                                position: vector3(p.x, p.y, p.z + e.z / 2.0 + 0.1),
+                                orientation: yaw_quaternion(0.0),
+                            }),
+                            billboard: true,
+                            font_size: 14.0,
+                            scale_invariant: true,
+                            color: color(1.0, 1.0, 1.0, 1.0),
+                            text: format!("{} #{}", node.category, node.id.0),
+                        }],
+                        ..SceneEntity::default()
+                    });
+                }
+                GraphDelta::RemoveNode(id) => {
+                    self.node_positions.remove(id);
+                    update.deletions.push(SceneEntityDeletion {
+                        timestamp: timestamp(ns),
+                        r#type: foxglove::schemas::scene_entity_deletion::Type::MatchingId as i32,
+                        id: format!("node-{}", id.0),
+                    });
+                }
+                GraphDelta::UpsertEdge(edge) => {
+                    let (Some(a), Some(b)) = (
+                        self.node_positions.get(&edge.source),
+                        self.node_positions.get(&edge.target),
+                    ) else {
+                        continue;
+                    };
+                    update.entities.push(SceneEntity {
+                        timestamp: timestamp(ns),
+                        frame_id: WORLD_FRAME.to_owned(),
+                        id: format!("edge-{}-{}", edge.source.0, edge.target.0),
+                        metadata: vec![KeyValuePair {
+                            key: "relation".to_owned(),
+                            value: format!("{:?}", edge.relation),
+                            ..KeyValuePair::default()
+                        }],
+                        lines: vec![LinePrimitive {
+                            r#type: foxglove::schemas::line_primitive::Type::LineStrip as i32,
+                            thickness: 2.0,
+                            scale_invariant: true,
+                            points: [a, b]
+                                .iter()
+                                .map(|[x, y, z]| Point3 {
+                                    x: *x,
+                                    y: *y,
+                                    z: *z,
+                                })
+                                .collect(),
+                            color: color(0.9, 0.9, 0.2, 0.8),
+                            ..LinePrimitive::default()
+                        }],
+                        ..SceneEntity::default()
+                    });
+                }
+                GraphDelta::VerificationUpdate { .. } => {}
+            }
+        }
+        if update.entities.is_empty() && update.deletions.is_empty() {
+            return Vec::new();
+        }
+        encoded(ViewerTopic::Scene, &update).into_iter().collect()
+    }
+}
+
+fn grid(bytes: &[u8], ns: u64) -> Result<Vec<ViewerMessage>, String> {
+    let (header, cells) = unpack_grid(bytes)?;
+    let mut data = Vec::with_capacity(2 * cells.len());
+    for (index, byte) in cells.iter().enumerate() {
+        let (state, explored) = decode_cell(*byte).map_err(|e| format!("cell {index}: {e}"))?;
+        let state = match state {
+            CellState::Unknown => 0,
+            CellState::Free => 1,
+            CellState::Obstacle => 2,
+        };
+        data.extend_from_slice(&[state, u8::from(explored)]);
+    }
+    let field = |name: &str, offset: u32| PackedElementField {
+        name: name.to_owned(),
+        offset,
+        r#type: foxglove::schemas::packed_element_field::NumericType::Uint8 as i32,
+    };
+    let message = Grid {
+        timestamp: timestamp(ns),
+        frame_id: WORLD_FRAME.to_owned(),
+        pose: Some(Pose {
+            position: vector3(header.origin_x_m, header.origin_y_m, 0.0),
+            orientation: yaw_quaternion(0.0),
+        }),
+        column_count: header.width,
+        cell_size: Some(Vector2 {
+            x: header.resolution_m,
+            y: header.resolution_m,
+        }),
+        row_stride: 2 * header.width,
+        cell_stride: 2,
+        fields: vec![field("state", 0), field("explored", 1)],
+        data: foxglove::bytes::Bytes::from(data),
+    };
+    Ok(encoded(ViewerTopic::Map, &message).into_iter().collect())
+}
+
+fn field_grid(field: &FieldFrame, ns: u64) -> Vec<ViewerMessage> {
+    let mut data = Vec::with_capacity(4 * field.values.len());
+    for v in &field.values {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    let message = Grid {
+        timestamp: timestamp(ns),
+        frame_id: WORLD_FRAME.to_owned(),
+        pose: Some(Pose {
+            // Just above the occupancy grid, so both show.
+            position: vector3(field.origin_x_m, field.origin_y_m, 0.01),
+            orientation: yaw_quaternion(0.0),
+        }),
+        column_count: field.width,
+        cell_size: Some(Vector2 {
+            x: field.resolution_m,
+            y: field.resolution_m,
+        }),
+        row_stride: 4 * field.width,
+        cell_stride: 4,
+        fields: vec![PackedElementField {
+            name: "S".to_owned(),
+            offset: 0,
+            r#type: foxglove::schemas::packed_element_field::NumericType::Float32 as i32,
+        }],
+        data: foxglove::bytes::Bytes::from(data),
+    };
+    encoded(ViewerTopic::Field, &message).into_iter().collect()
+}
+
+fn base_transform(odometry: &Odometry, ns: u64) -> Vec<ViewerMessage> {
+    let transform = FrameTransform {
+        timestamp: timestamp(ns),
+        parent_frame_id: WORLD_FRAME.to_owned(),
+        child_frame_id: BASE_FRAME.to_owned(),
+        translation: vector3(odometry.x_m, odometry.y_m, 0.0),
+        rotation: yaw_quaternion(odometry.yaw_rad),
+    };
+    encoded(ViewerTopic::Tf, &transform).into_iter().collect()
+}
+
+fn destination_marker(destination: &NavDestination, ns: u64) -> Vec<ViewerMessage> {
+    let NavOrder::Follow { x_m, y_m, route_id } = destination.order else {
+        return Vec::new();
+    };
+    let update = SceneUpdate {
+        entities: vec![SceneEntity {
+            timestamp: timestamp(ns),
+            frame_id: WORLD_FRAME.to_owned(),
+            id: "destination".to_owned(),
+            metadata: vec![KeyValuePair {
+                key: "route_id".to_owned(),
+                value: route_id.to_string(),
+                ..KeyValuePair::default()
+            }],
+            spheres: vec![SpherePrimitive {
+                pose: Some(Pose {
+                    position: vector3(x_m, y_m, 0.1),
+                    orientation: yaw_quaternion(0.0),
+                }),
+                size: vector3(0.25, 0.25, 0.25),
+                color: color(0.2, 0.4, 1.0, 0.9),
+            }],
+            ..SceneEntity::default()
+        }],
+        ..SceneUpdate::default()
+    };
+    encoded(ViewerTopic::Scene, &update).into_iter().collect()
+}
+
+/// The `viewer/log` line of a goal, decision, verdict or subtask result; `None` for
+/// channels that have no line.
+fn log_line(channel: Channel, bytes: &[u8], ns: u64) -> Result<Option<Log>, String> {
+    let text = |e: cgfm_wire::DecodeError| e.to_string();
+    Ok(Some(if channel == Goal::CHANNEL {
+        let goal = decode::<Goal>(bytes).map_err(text)?;
+        let what = match &goal.spec {
+            GoalSpec::Category(category) => format!("find a {category}"),
+            GoalSpec::Language(description) => format!("find {description}"),
+            GoalSpec::Image(_) => "find the object in the picture".to_owned(),
+            GoalSpec::ImageDetections { detections, .. } => format!(
+                "find the object in the picture ({})",
+                detections
+                    .iter()
+                    .map(|d| d.category.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        };
+        log(
+            ns,
+            "task/goal",
+            format!("subtask {}: {what}", goal.subtask_index),
+        )
+    } else if channel == Decision::CHANNEL {
+        let d = decode::<Decision>(bytes).map_err(text)?;
+        log(
+            ns,
+            "reason/decision",
+            format!(
+                "cycle {}: {} {} — {}",
+                d.cycle,
+                d.destination_type,
+                d.candidate_category.as_deref().unwrap_or("-"),
+                d.reasoning_excerpt
+            ),
+        )
+    } else if channel == Verdict::CHANNEL {
+        let v = decode::<Verdict>(bytes).map_err(text)?;
+        if v.records.is_empty() {
+            return Ok(None);
+        }
+        log(
+            ns,
+            "reason/verdict",
+            format!("frame {}: {:?}", v.frame_seq, v.records),
+        )
+    } else if channel == SubtaskResult::CHANNEL {
+        let r = decode::<SubtaskResult>(bytes).map_err(text)?;
+        log(
+            ns,
+            "task/result",
+            format!(
+                "subtask {} ({}, {}): {} SPL {:.3}, {} actions ({})",
+                r.subtask_index,
+                r.modality,
+                r.goal,
+                if r.success { "success" } else { "failure" },
+                r.spl,
+                r.actions,
+                r.end_reason
+            ),
+        )
+    } else {
+        return Ok(None);
+    }))
+}
