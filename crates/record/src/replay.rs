@@ -333,6 +333,23 @@ fn lockstep_frames(
         );
         frames.pop();
     }
+    // A lock-step graph waits for every input of a frame: one missing would stall it.
+    for frame in &mut frames {
+        if let Some(missing) = present
+            .iter()
+            .find(|c| frame.slot(**c).is_none_or(|s| s.is_none()))
+        {
+            return Err(RecordError::BadRecord {
+                path: path.to_owned(),
+                topic: missing.name.to_owned(),
+                reason: format!(
+                    "frame {} was not recorded on it (the recorder dropped it: see the file's \
+                     cgfm.recorder metadata); a lock-step replay cannot skip it",
+                    frame.seq
+                ),
+            });
+        }
+    }
     Ok(frames)
 }
 
