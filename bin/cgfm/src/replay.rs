@@ -105,6 +105,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let launcher = match (&out, &args.domain) {
         (Some(out), None) => {
+            anyhow::ensure!(
+                args.config.is_file(),
+                "--config {}: no such graph file (run from the repository, or name it)",
+                args.config.display()
+            );
             // A fresh graph: mapping must not restore an earlier run's checkpoint.
             let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
             let env: [(&str, std::ffi::OsString); 2] = [
