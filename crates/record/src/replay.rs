@@ -137,7 +137,7 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     let mut whole: u64 = 0;
     let (mut first_ns, mut last_ns) = (None, 0u64);
     let mut end = RecordingEnd::Complete;
-    for message in stream {
+    for (count, message) in (1_u64..).zip(stream) {
         let message = match message {
             Ok(message) => message,
             Err(error) => {
@@ -151,7 +151,7 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                 break;
             }
         };
-        whole += 1;
+        whole = count;
         first_ns.get_or_insert(message.log_time);
         last_ns = last_ns.max(message.log_time);
         let channel = &message.channel;

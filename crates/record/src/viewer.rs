@@ -257,10 +257,9 @@ impl ViewerState {
                         metadata: vec![KeyValuePair {
                             key: "observations".to_owned(),
                             value: node.observation_count.to_string(),
-                            ..KeyValuePair::default()
                         }],
                         cubes: vec![CubePrimitive {
-                            pose: pose.clone(),
+                            pose,
                             size: vector3(e.x.max(0.05), e.y.max(0.05), e.z.max(0.05)),
                             color: if node.was_ever_rejected() {
                                 color(0.2, 0.2, 0.2, 0.6)
@@ -304,7 +303,6 @@ impl ViewerState {
                         metadata: vec![KeyValuePair {
                             key: "relation".to_owned(),
                             value: format!("{:?}", edge.relation),
-                            ..KeyValuePair::default()
                         }],
                         lines: vec![LinePrimitive {
                             r#type: foxglove::schemas::line_primitive::Type::LineStrip as i32,
@@ -424,7 +422,6 @@ fn destination_marker(destination: &NavDestination, ns: u64) -> Vec<ViewerMessag
             metadata: vec![KeyValuePair {
                 key: "route_id".to_owned(),
                 value: route_id.to_string(),
-                ..KeyValuePair::default()
             }],
             spheres: vec![SpherePrimitive {
                 pose: Some(Pose {
