@@ -124,6 +124,9 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
         path: display.clone(),
         source,
     };
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(mcap_error(mcap::McapError::BadMagic));
+    }
     let stream =
         mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
             .map_err(mcap_error)?;
