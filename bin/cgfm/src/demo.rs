@@ -210,7 +210,7 @@ impl Launcher {
             anyhow::bail!(
                 "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
                 log_path.display(),
-                crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
+                crate::drill::log_tail(log_path, LAUNCHER_TAIL_LINES).join("\n")
             );
         }
         Ok(())
