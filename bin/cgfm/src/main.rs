@@ -14,6 +14,8 @@ mod eval;
 mod goal;
 mod launch;
 mod map;
+mod record;
+mod replay;
 mod scene;
 mod soak;
 
@@ -36,6 +38,10 @@ enum Command {
     Demo(demo::Args),
     /// Start every stage of a graph file as its own process and supervise it.
     Launch(launch::Args),
+    /// Record channels of a running graph into an MCAP file (raw and viewer channels).
+    Record(record::Args),
+    /// Publish a recording's goal, detection, odometry and frame channels again.
+    Replay(replay::Args),
     /// Talk to a running launcher: status, restart, stop, replace a stage.
     Ctl(ctl::Args),
     /// Send an operator goal to a running robot graph, or cancel one; `--wait` follows it.
@@ -87,6 +93,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Demo(args) => demo::run(args),
         Command::Launch(args) => launch::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Ctl(args) => ctl::run(args),
         Command::Goal(args) => goal::run(args),
         Command::Drill(args) => drill::run(args),

@@ -14,7 +14,7 @@ use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
 use cgfm_wire::status::Heartbeat;
-use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus};
+use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus, SubtaskResult};
 use cgfm_wire::{Message, decode, encode};
 use proptest::prelude::*;
 
@@ -42,6 +42,7 @@ macro_rules! every_message {
             $f::<RoutePath>(),
             $f::<VelocityCommand>(),
             $f::<EStop>(),
+            $f::<SubtaskResult>(),
         ]
     };
 }
