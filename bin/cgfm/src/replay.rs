@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use cgfm_agent::Modality;
-use cgfm_eval::report::SubtaskOutcome;
+use cgfm_eval::report::{StopMiss, SubtaskOutcome};
 use cgfm_record::raw::{REPLAYABLE, parse_channel_list};
 use cgfm_record::{RecordingEnd, ReplayConfig, ReplayMode, ReplayOutcome, ReplayStage};
 use cgfm_sim_stage::EpisodeResult;
@@ -200,6 +200,17 @@ fn write_replayed_report(
                 shortest_m: r.shortest_m,
                 end_reason: r.end_reason.clone(),
                 kind: None,
+                stop_miss: r.stop_miss.map(|m| {
+                    if m.beside_goal {
+                        StopMiss::BesideGoal {
+                            viewpoint_m: m.viewpoint_m,
+                        }
+                    } else {
+                        StopMiss::WrongObject {
+                            viewpoint_m: m.viewpoint_m,
+                        }
+                    }
+                }),
             })
         })
         .collect::<anyhow::Result<Vec<_>>>()?;

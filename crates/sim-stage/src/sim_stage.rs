@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use cgfm_agent::GoalSpec as AgentGoal;
-use cgfm_eval::report::SubtaskOutcome;
+use cgfm_eval::report::{StopMiss, SubtaskOutcome};
 use cgfm_eval::runner::{goal_for, goal_shapes, modality_of, stop_miss};
 use cgfm_sim::episode::Episode;
 use cgfm_sim::metrics::score_subtask;
@@ -17,7 +17,7 @@ use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::nav::{ACTION, Action, NavAction};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
 use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
-use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal, RESULT, SubtaskResult};
+use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal, RESULT, StopMissRecord, SubtaskResult};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
@@ -353,6 +353,16 @@ impl SimStage {
                     path_m: outcome.path_m,
                     shortest_m: outcome.shortest_m,
                     end_reason: outcome.end_reason.clone(),
+                    stop_miss: outcome.stop_miss.map(|m| match m {
+                        StopMiss::BesideGoal { viewpoint_m } => StopMissRecord {
+                            beside_goal: true,
+                            viewpoint_m,
+                        },
+                        StopMiss::WrongObject { viewpoint_m } => StopMissRecord {
+                            beside_goal: false,
+                            viewpoint_m,
+                        },
+                    }),
                 })?;
             }
             tracing::info!(

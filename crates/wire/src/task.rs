@@ -275,6 +275,18 @@ pub struct SubtaskResult {
     pub shortest_m: f64,
     /// Why it ended: "stopped", "step budget exhausted", ...
     pub end_reason: String,
+    /// A failed stop, judged against the goal's instances (`None` for a success or a
+    /// subtask that ran out of steps).
+    pub stop_miss: Option<StopMissRecord>,
+}
+
+/// Where a failed stop was (the evaluation's `StopMiss`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StopMissRecord {
+    /// Within 1.5 m of a goal instance (else at another object).
+    pub beside_goal: bool,
+    /// Geodesic distance from the stop to the nearest viewpoint.
+    pub viewpoint_m: f64,
 }
 
 impl Message for SubtaskResult {

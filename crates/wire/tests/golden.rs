@@ -36,7 +36,7 @@ use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
 use cgfm_wire::task::{
-    Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus, SubtaskResult,
+    Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus, StopMissRecord, SubtaskResult,
 };
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -506,6 +506,10 @@ fn check_every_message() -> Vec<u16> {
                 path_m: 8.0,
                 shortest_m: 5.0,
                 end_reason: "stopped".to_owned(),
+                stop_miss: Some(StopMissRecord {
+                    beside_goal: true,
+                    viewpoint_m: 0.375,
+                }),
             }],
         ),
     ]
