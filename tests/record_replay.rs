@@ -13,6 +13,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use cgfm_system_tests::{Scratch, binary, unique_domain};
+use cgfm_wire::Message;
+use cgfm_wire::nav::NavAction;
+use cgfm_wire::sensor::Odometry;
+use cgfm_wire::task::{Goal, SubtaskResult};
 
 const SUBTASKS: usize = 2;
 const MAX_STEPS: u32 = 60;
@@ -150,16 +154,25 @@ fn a_recorded_demo_reads_back_replays_to_the_same_report_and_a_cut_copy_fails() 
     let seen: serde_json::Value = serde_json::from_slice(&check.stdout).expect("the reader's JSON");
     let channels = &seen["channels"];
     for (topic, schema, id) in [
-        ("task/goal", "cgfm.task.Goal", "2"),
-        ("task/result", "cgfm.task.SubtaskResult", "15"),
-        ("sensor/odometry", "cgfm.sensor.Odometry", "11"),
-        ("nav/action", "cgfm.nav.NavAction", "3"),
+        ("task/goal", "cgfm.task.Goal", Goal::SCHEMA_ID),
+        (
+            "task/result",
+            "cgfm.task.SubtaskResult",
+            SubtaskResult::SCHEMA_ID,
+        ),
+        (
+            "sensor/odometry",
+            "cgfm.sensor.Odometry",
+            Odometry::SCHEMA_ID,
+        ),
+        ("nav/action", "cgfm.nav.NavAction", NavAction::SCHEMA_ID),
     ] {
+        let id = id.to_string();
         let c = &channels[topic];
         assert_eq!(c["encoding"], "cgfm", "{topic}: {c}");
         assert_eq!(c["schema"], schema, "{topic}: {c}");
         assert_eq!(c["schema_encoding"], "cgfm-envelope", "{topic}: {c}");
-        assert_eq!(c["metadata"]["cgfm.schema_id"], id, "{topic}: {c}");
+        assert_eq!(c["metadata"]["cgfm.schema_id"], id.as_str(), "{topic}: {c}");
     }
     assert_eq!(
         channels["sensor/rgbd"]["schema"],

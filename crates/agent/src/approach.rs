@@ -441,31 +441,13 @@ pub fn image_view_cell(
 
 #[cfg(test)]
 mod tests {
-    use cgfm_core::detection::{Detection, ObservationView};
     use cgfm_core::geodesic::geodesic_from;
     use cgfm_core::graph::GraphConfig;
     use cgfm_core::grid::UnknownCells;
-    use nalgebra::{Isometry3, Point3, Vector3};
+    use cgfm_core::synthetic::box_detection as detection;
+    use nalgebra::Isometry3;
 
     use super::*;
-
-    fn detection(category: &str, centre: [f64; 3], size: [f64; 3]) -> Detection {
-        Detection {
-            category: category.into(),
-            attributes: Vec::new(),
-            score: 0.9,
-            centroid_world: Point3::new(centre[0], centre[1], centre[2]),
-            extent_world_m: Vector3::new(size[0], size[1], size[2]),
-            feature: Vec::new(),
-            view: ObservationView {
-                frame_seq: 1,
-                t_world_camera: Isometry3::identity(),
-                bbox_px: [0, 0, 10, 10],
-                quality: 1.0,
-                crop: None,
-            },
-        }
-    }
 
     /// A 6 m × 6 m free room with the robot at (1, 1).
     fn room() -> OccupancyGrid {

@@ -454,24 +454,8 @@ mod tests {
 
     #[test]
     fn touching_neighbours_leave_out_objects_merely_seen_nearby() {
-        use cgfm_core::detection::{Detection, ObservationView};
         use cgfm_core::graph::GraphConfig;
-        use nalgebra::{Isometry3, Point3, Vector3};
-        let detection = |category: &str, centre: [f64; 3], size: [f64; 3]| Detection {
-            category: category.into(),
-            attributes: Vec::new(),
-            score: 0.9,
-            centroid_world: Point3::new(centre[0], centre[1], centre[2]),
-            extent_world_m: Vector3::new(size[0], size[1], size[2]),
-            feature: Vec::new(),
-            view: ObservationView {
-                frame_seq: 1,
-                t_world_camera: Isometry3::identity(),
-                bbox_px: [0, 0, 10, 10],
-                quality: 1.0,
-                crop: None,
-            },
-        };
+        use cgfm_core::synthetic::box_detection as detection;
         let mut graph = SceneGraph::new();
         let report = graph.integrate(
             &GraphConfig::default(),

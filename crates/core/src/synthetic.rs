@@ -281,6 +281,33 @@ impl SyntheticHouse {
     }
 }
 
+/// A detection of an axis-aligned box of `size_m` centred at `centre_m`, labelled
+/// `category` (score 0.9, no attributes or feature), seen in frame 1 from the origin:
+/// the smallest input a scene-graph test needs.
+pub fn box_detection(
+    category: &str,
+    centre_m: [f64; 3],
+    size_m: [f64; 3],
+) -> crate::detection::Detection {
+    use crate::detection::{Detection, ObservationView};
+    use nalgebra::{Point3, Vector3};
+    Detection {
+        category: category.into(),
+        attributes: Vec::new(),
+        score: 0.9,
+        centroid_world: Point3::new(centre_m[0], centre_m[1], centre_m[2]),
+        extent_world_m: Vector3::new(size_m[0], size_m[1], size_m[2]),
+        feature: Vec::new(),
+        view: ObservationView {
+            frame_seq: 1,
+            t_world_camera: Isometry3::identity(),
+            bbox_px: [0, 0, 10, 10],
+            quality: 1.0,
+            crop: None,
+        },
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
