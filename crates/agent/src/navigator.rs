@@ -1373,11 +1373,10 @@ mod tests {
     use std::collections::VecDeque;
     use std::sync::OnceLock;
 
-    use cgfm_core::detection::ObservationView;
     use cgfm_core::graph::GraphConfig;
     use cgfm_core::grid::{CellState, UnknownCells};
+    use cgfm_core::synthetic::box_detection;
     use cgfm_embed::{EmbedderOptions, ModelPaths};
-    use nalgebra::{Isometry3, Point3, Vector3};
 
     use super::*;
     use crate::reasoner::Verdict;
@@ -1438,19 +1437,9 @@ mod tests {
             let mut graph = SceneGraph::new();
             let feature = embedder().embed("mug").expect("embed");
             let detection = Detection {
-                category: "mug".into(),
                 attributes: vec!["red".into()],
-                score: 0.9,
-                centroid_world: Point3::new(2.0, 5.0, 0.8),
-                extent_world_m: Vector3::new(0.3, 0.3, 0.3),
                 feature,
-                view: ObservationView {
-                    frame_seq: 1,
-                    t_world_camera: Isometry3::identity(),
-                    bbox_px: [0, 0, 10, 10],
-                    quality: 1.0,
-                    crop: None,
-                },
+                ..box_detection("mug", [2.0, 5.0, 0.8], [0.3, 0.3, 0.3])
             };
             let report = graph.integrate(&GraphConfig::default(), 1, &[detection]);
             let mug = report.assigned[0];
