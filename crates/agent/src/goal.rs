@@ -192,8 +192,8 @@ pub fn detection_text(category: &str, attributes: &[String]) -> String {
     words.join(" ")
 }
 
-/// The central object of a goal image and up to three context objects, by text. The
-/// central one maximises score × area × closeness to the image centre.
+/// The goal object of a goal image and up to three context objects, by text (see
+/// [`image_goal_centre`]).
 pub fn image_goal_parts(
     detections: &[Detection],
     width_px: u32,
@@ -206,8 +206,21 @@ pub fn image_goal_parts(
     ))
 }
 
-/// The central detection of a goal image and up to three context categories (see
+/// How sharply the goal object's box must sit on the image's centre column: its weight
+/// falls by e for every 1/`GOAL_COLUMN_SHARPNESS` of the half width its box centre is off.
+pub const GOAL_COLUMN_SHARPNESS: f64 = 40.0;
+
+/// The goal detection of a goal image and up to three context categories (see
 /// [`image_goal_parts`]).
+///
+/// GOAT's goal camera stands on a viewpoint of the instance and faces its centre, so the
+/// instance's box is centred on the image's middle column, wherever it lies in height.
+/// The goal is the detection whose box centre is nearest that column (score breaks
+/// near-ties; a box that does not cross the column counts a hundredth). Ranking by area
+/// instead picks the furniture under a small goal — the bed under the laptop, the counter
+/// under the bottle — which is what the picture shows most of, not what it was taken of.
+/// The context is the other categories by salience (score × area × closeness to the
+/// image centre), most salient first.
 pub fn image_goal_centre(
     detections: &[Detection],
     width_px: u32,
@@ -215,26 +228,37 @@ pub fn image_goal_centre(
 ) -> Option<(&Detection, Vec<String>)> {
     let (cx, cy) = (f64::from(width_px) / 2.0, f64::from(height_px) / 2.0);
     let half_diagonal = (cx * cx + cy * cy).sqrt().max(1.0);
-    let weight = |d: &Detection| {
+    let salience = |d: &Detection| {
         let [x0, y0, x1, y1] = d.view.bbox_px;
         let area = f64::from(x1.saturating_sub(x0)) * f64::from(y1.saturating_sub(y0));
         let (bx, by) = (f64::from(x0 + x1) / 2.0, f64::from(y0 + y1) / 2.0);
         let off_centre = ((bx - cx).powi(2) + (by - cy).powi(2)).sqrt() / half_diagonal;
         f64::from(d.score.max(0.0)) * area * (1.0 - off_centre).max(0.05)
     };
-    let mut ranked: Vec<(f64, usize)> = detections
-        .iter()
-        .enumerate()
-        .map(|(i, d)| (weight(d), i))
-        .collect();
+    let on_column = |d: &Detection| {
+        let [x0, _, x1, _] = d.view.bbox_px;
+        let off = (f64::from(x0 + x1) / 2.0 - cx).abs() / cx.max(1.0);
+        let crosses = f64::from(x0) <= cx && cx < f64::from(x1);
+        f64::from(d.score.max(0.0))
+            * (-GOAL_COLUMN_SHARPNESS * off).exp()
+            * if crosses { 1.0 } else { 0.01 }
+    };
     // Ties broken by input order for determinism.
-    ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let &(_, centre_index) = ranked.first()?;
+    let best = |weight: &dyn Fn(&Detection) -> f64| {
+        let mut ranked: Vec<(f64, usize)> = detections
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (weight(d), i))
+            .collect();
+        ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        ranked
+    };
+    let &(_, centre_index) = best(&on_column).first()?;
     let centre = &detections[centre_index];
     let mut context: Vec<String> = Vec::new();
-    for &(_, i) in ranked.iter().skip(1) {
+    for (_, i) in best(&salience) {
         let category = &detections[i].category;
-        if category != &centre.category && !context.contains(category) {
+        if i != centre_index && category != &centre.category && !context.contains(category) {
             context.push(category.clone());
         }
         if context.len() == 3 {
@@ -361,16 +385,26 @@ mod tests {
     }
 
     #[test]
-    fn image_goal_centre_is_the_large_central_object() {
+    fn image_goal_is_the_object_on_the_centre_column_not_the_largest() {
+        // A mug on a table, pictured from the mug's viewpoint: the camera faces the mug,
+        // so its box is centred on column 160; the table under it fills more of the frame
+        // but its box, cut by the frame's left edge, is centred at 110.
         let detections = vec![
             detection("chair", [0, 0, 60, 60], 0.9),
-            detection("mug", [140, 100, 180, 140], 0.9),
-            detection("table", [100, 130, 220, 240], 0.9),
+            detection("table", [0, 130, 220, 240], 0.95),
+            detection("mug", [146, 150, 176, 190], 0.8),
             detection("chair", [260, 0, 320, 50], 0.9),
         ];
         let (centre, context) = image_goal_parts(&detections, 320, 240).expect("parts");
-        assert_eq!(centre, "red table");
-        assert_eq!(context, vec!["mug".to_owned(), "chair".to_owned()]);
+        assert_eq!(centre, "red mug");
+        assert_eq!(context, vec!["table".to_owned(), "chair".to_owned()]);
+        // A box beside the column loses to one across it, even with a far higher score.
+        let beside = vec![
+            detection("lamp", [136, 20, 158, 80], 1.0),
+            detection("sofa", [150, 120, 210, 240], 0.3),
+        ];
+        let (centre, _) = image_goal_parts(&beside, 320, 240).expect("parts");
+        assert_eq!(centre, "red sofa");
         assert!(image_goal_parts(&[], 320, 240).is_none());
     }
 
