@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use cgfm_agent::Policy;
-use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
+use cgfm_embed::{CacheStats, EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::report::{
     EpisodeQuality, FailureBreakdown, PairedComparison, PolicySpread, PolicySummary, SeededOutcome,
     StopMiss, graph_quality_lines, markdown_paired_table, markdown_spread_table, markdown_table,
@@ -406,25 +406,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let threads = args.threads.max(1);
     let model_paths = ModelPaths::discover().context("finding the text embedder")?;
-    // One embedder (ONNX Runtime session and cache) per worker: a shared session
-    // serialises its calls, and text embedding is about half of an episode's CPU time.
-    let embedders: Vec<Arc<TextEmbedder>> = (0..threads)
-        .map(|_| {
-            TextEmbedder::new(
-                &model_paths,
-                // One text per ONNX Runtime call: an embedding then never depends on
-                // which texts it happened to be batched with, so threads cannot change
-                // results.
-                EmbedderOptions {
-                    max_batch: 1,
-                    cache_capacity: EMBEDDING_CACHE_TEXTS,
-                    ..EmbedderOptions::default()
-                },
-            )
-            .map(Arc::new)
-            .context("loading the text embedder")
-        })
-        .collect::<anyhow::Result<_>>()?;
+    // One embedder for all workers: one ONNX Runtime session each, so they embed at the
+    // same time (text embedding is a quarter of an episode's CPU time), and one cache,
+    // so a text is embedded once per run, not once per worker.
+    let embedder = Arc::new(
+        TextEmbedder::new(
+            &model_paths,
+            // One text per ONNX Runtime call: an embedding then never depends on which
+            // texts it happened to be batched with, nor on which worker embedded it
+            // first, so threads cannot change results.
+            EmbedderOptions {
+                max_batch: 1,
+                cache_capacity: EMBEDDING_CACHE_TEXTS,
+                sessions: threads,
+                ..EmbedderOptions::default()
+            },
+        )
+        .context("loading the text embedder")?,
+    );
     let setups: Vec<SeedSetup> = seeds
         .iter()
         .map(|&seed| {
@@ -497,12 +496,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     });
     let next = AtomicUsize::new(0);
     std::thread::scope(|scope| {
-        for embedder in &embedders {
+        for _ in 0..threads {
+            let embedder = &embedder;
             let (jobs, setups, schedule, policies) = (&jobs, &setups, &schedule, &policies);
             let (results, next, progress, vlm_stats, vlm_options) =
                 (&results, &next, &progress, &vlm_stats, &vlm_options);
-            // A worker takes a whole episode and runs every policy on it in turn: its
-            // embedder's cache then serves the texts the policies share (same house).
+            // A worker takes a whole episode and runs every policy on it in turn.
             scope.spawn(move || {
                 while let Some(&j) = schedule.get(next.fetch_add(1, Ordering::Relaxed)) {
                     let (s, e) = jobs[j];
@@ -547,10 +546,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     });
     progress.finish_and_clear();
-    let (hits, misses) = embedders.iter().fold((0, 0), |(h, m), e| {
-        let stats = e.cache_stats();
-        (h + stats.hits, m + stats.misses)
-    });
+    let CacheStats { hits, misses, .. } = embedder.cache_stats();
     eprintln!("eval: text embeddings {misses} computed, {hits} from the cache");
     let slots = results
         .into_inner()
@@ -836,7 +832,7 @@ mod tests {
         dir
     }
 
-    /// Episodes run on worker threads, each with its own embedder, in any order: the
+    /// Episodes run on worker threads, sharing one embedder and its cache, in any order: the
     /// summary must not depend on how many workers there were.
     #[test]
     fn one_and_two_workers_give_identical_json() {

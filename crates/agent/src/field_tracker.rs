@@ -8,7 +8,9 @@
 //! stage) and one synced only when a decision needs it (the in-process agent) give the
 //! same values.
 
-use cgfm_core::field::{FieldConfig, FieldSource, GoalQuery, SemanticField, field_sources};
+use cgfm_core::field::{
+    FieldConfig, FieldSource, GoalQuery, RoomDistributions, SemanticField, field_sources_with,
+};
 use cgfm_core::graph::SceneGraph;
 use cgfm_core::grid::{CellRect, OccupancyGrid};
 
@@ -19,6 +21,8 @@ pub struct FieldTracker {
     sources: Vec<FieldSource>,
     pending_change: CellRect,
     stale: bool,
+    /// The nodes' room distributions, which do not depend on the goal.
+    rooms: RoomDistributions,
 }
 
 impl FieldTracker {
@@ -29,6 +33,7 @@ impl FieldTracker {
             sources: Vec::new(),
             pending_change: CellRect::EMPTY,
             stale: true,
+            rooms: RoomDistributions::default(),
         }
     }
 
@@ -51,7 +56,7 @@ impl FieldTracker {
     /// One frame's world: the graph after mapping, and the cells that changed.
     pub fn observe(&mut self, graph: &SceneGraph, changed: CellRect, grew: bool) {
         if let Some(query) = &self.query {
-            self.sources = field_sources(graph, query, self.field.config());
+            self.sources = field_sources_with(graph, query, self.field.config(), &mut self.rooms);
         }
         if grew {
             self.stale = true;

@@ -128,18 +128,87 @@ impl RoomContext {
     /// c = Σ_r P(r | feature) · P(r | q), in 0..=1; `None` without a comparable feature.
     pub fn similarity(&self, feature: &[f32], rooms: &[Vec<f32>]) -> Option<f32> {
         let p = room_distribution(feature, rooms, self.temperature)?;
-        Some(p.iter().zip(&self.goal_rooms).map(|(a, b)| a * b).sum())
+        Some(self.similarity_to(&p))
+    }
+
+    fn similarity_to(&self, node_rooms: &[f32]) -> f32 {
+        node_rooms
+            .iter()
+            .zip(&self.goal_rooms)
+            .map(|(a, b)| a * b)
+            .sum()
     }
 
     /// w_c · max(0, c − β) for a node (0 when rejected for the goal).
     pub fn relevance(&self, node: &SceneNode, goal: &GoalQuery) -> f32 {
+        self.relevance_with(node, goal, &mut RoomDistributions::default())
+    }
+
+    /// [`RoomContext::relevance`] with the node's P(r | z_i) from `cache`.
+    pub fn relevance_with(
+        &self,
+        node: &SceneNode,
+        goal: &GoalQuery,
+        cache: &mut RoomDistributions,
+    ) -> f32 {
         if node.is_rejected_for(goal.goal) {
             return 0.0;
         }
-        match self.similarity(&node.feature, &goal.rooms) {
+        let c = cache
+            .of(node, &goal.rooms, self.temperature)
+            .map(|p| self.similarity_to(p));
+        match c {
             Some(c) if c.is_finite() => self.weight * (c - self.floor).max(0.0),
             _ => 0.0,
         }
+    }
+}
+
+/// The nodes' room distributions P(r | z_i), kept from frame to frame. A node's feature
+/// changes only when a detection merges into it, while [`field_sources`] asks for every
+/// node's distribution every frame, and the softmax over the room words was a tenth of
+/// an evaluation's time. An entry is used only while the node's feature, the room words
+/// and the temperature are exactly those it was computed from, so a cached value is the
+/// value [`room_distribution`] would return.
+#[derive(Clone, Debug, Default)]
+pub struct RoomDistributions {
+    temperature: f32,
+    rooms: Vec<Vec<f32>>,
+    by_node: BTreeMap<NodeId, (Vec<f32>, Option<Vec<f32>>)>,
+}
+
+impl RoomDistributions {
+    /// P(r | z_i) of `node` under `rooms` and `temperature` (see [`room_distribution`]).
+    pub fn of(&mut self, node: &SceneNode, rooms: &[Vec<f32>], temperature: f32) -> Option<&[f32]> {
+        if self.temperature.to_bits() != temperature.to_bits() || self.rooms != rooms {
+            self.temperature = temperature;
+            self.rooms = rooms.to_vec();
+            self.by_node.clear();
+        }
+        let entry = self
+            .by_node
+            .entry(node.id)
+            .or_insert_with(|| (Vec::new(), None));
+        // A fresh entry has no feature and no distribution: right for a node without one.
+        if entry.0 != node.feature {
+            entry.1 = room_distribution(&node.feature, rooms, temperature);
+            entry.0.clone_from(&node.feature);
+        }
+        entry.1.as_deref()
+    }
+
+    /// Drops the entries of nodes `graph` no longer has.
+    pub fn retain_nodes_of(&mut self, graph: &SceneGraph) {
+        self.by_node.retain(|id, _| graph.node(*id).is_some());
+    }
+
+    /// How many nodes have an entry.
+    pub fn len(&self) -> usize {
+        self.by_node.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.by_node.is_empty()
     }
 }
 
@@ -168,9 +237,19 @@ pub fn room_distribution(
 /// The relevance a node radiates in the field: s_i(q), or its room-context relevance
 /// where that is larger ([`RoomContext`]; `context` from [`RoomContext::of`]).
 pub fn field_relevance(node: &SceneNode, goal: &GoalQuery, context: Option<&RoomContext>) -> f32 {
+    field_relevance_with(node, goal, context, &mut RoomDistributions::default())
+}
+
+/// [`field_relevance`] with the nodes' room distributions from `cache`.
+pub fn field_relevance_with(
+    node: &SceneNode,
+    goal: &GoalQuery,
+    context: Option<&RoomContext>,
+    cache: &mut RoomDistributions,
+) -> f32 {
     let direct = relevance(node, goal);
     match context {
-        Some(c) => direct.max(c.relevance(node, goal)),
+        Some(c) => direct.max(c.relevance_with(node, goal, cache)),
         None => direct,
     }
 }
@@ -192,14 +271,28 @@ pub fn field_sources(
     goal: &GoalQuery,
     config: &FieldConfig,
 ) -> Vec<FieldSource> {
+    field_sources_with(graph, goal, config, &mut RoomDistributions::default())
+}
+
+/// [`field_sources`] with the nodes' room distributions from `cache` (the same values,
+/// without recomputing those of unchanged nodes).
+pub fn field_sources_with(
+    graph: &SceneGraph,
+    goal: &GoalQuery,
+    config: &FieldConfig,
+    cache: &mut RoomDistributions,
+) -> Vec<FieldSource> {
     let context = RoomContext::of(goal, config);
+    if cache.len() > 2 * graph.node_count() + 64 {
+        cache.retain_nodes_of(graph);
+    }
     graph
         .nodes()
         .map(|n| FieldSource {
             id: n.id,
             x_m: n.position_m.x,
             y_m: n.position_m.y,
-            relevance: field_relevance(n, goal, context.as_ref()),
+            relevance: field_relevance_with(n, goal, context.as_ref(), cache),
         })
         .collect()
 }
@@ -954,6 +1047,26 @@ mod tests {
         assert!((f.value(g.world_to_cell(3.05, 3.05).unwrap()) - 0.3).abs() < 1e-6);
     }
 
+    /// A detection at the place and with the feature of `graph`'s only node.
+    fn detection_of(graph: &SceneGraph) -> Detection {
+        let n = graph.nodes().next().unwrap();
+        Detection {
+            category: n.category.clone(),
+            attributes: vec![],
+            score: 0.9,
+            centroid_world: n.position_m,
+            extent_world_m: Vector3::new(1.0, 1.0, 0.6),
+            feature: n.feature.clone(),
+            view: ObservationView {
+                frame_seq: 0,
+                t_world_camera: t_world_camera(0.0, 0.0, 0.0, 1.0),
+                bbox_px: [0, 0, 1, 1],
+                quality: 1.0,
+                crop: None,
+            },
+        }
+    }
+
     fn node_with(feature: Vec<f32>) -> (SceneGraph, NodeId) {
         let mut graph = SceneGraph::new();
         let det = Detection {
@@ -1063,6 +1176,51 @@ mod tests {
         assert!(RoomContext::of(&goal, &FieldConfig::default()).is_none());
         // A feature of another length has no distribution (no panic, no relevance).
         assert!(room_distribution(&[1.0, 0.0], &rooms, 0.05).is_none());
+    }
+
+    #[test]
+    fn cached_room_distributions_give_the_uncached_relevance_bit_for_bit() {
+        let rooms = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
+        let goal = GoalQuery {
+            goal: GoalId(1),
+            feature: vec![0.6, 0.0, 0.8],
+            baseline: 0.9,
+            rooms: rooms.clone(),
+        };
+        let config = FieldConfig {
+            context_weight: 0.5,
+            ..FieldConfig::default()
+        };
+        let (mut graph, id) = node_with(vec![0.5, 0.0, -0.866]);
+        let mut cache = RoomDistributions::default();
+        let bits =
+            |s: Vec<FieldSource>| s.iter().map(|s| s.relevance.to_bits()).collect::<Vec<_>>();
+        let first = field_sources_with(&graph, &goal, &config, &mut cache);
+        assert!(first[0].relevance > 0.0);
+        let first_bits = bits(first);
+        assert_eq!(first_bits, bits(field_sources(&graph, &goal, &config)));
+        assert_eq!(cache.len(), 1);
+        // The node's feature changes (a detection merged into it): the entry is renewed,
+        // not served stale.
+        let before = graph.node(id).unwrap().feature.clone();
+        let (other, _) = node_with(vec![0.4, 0.3, -0.866]);
+        let mut detection = detection_of(&other);
+        detection.view.frame_seq = 1;
+        graph.integrate(&GraphConfig::default(), 1, &[detection]);
+        assert_eq!(graph.node_count(), 1, "merged into the node");
+        assert_ne!(graph.node(id).unwrap().feature, before);
+        let changed = field_sources_with(&graph, &goal, &config, &mut cache);
+        assert_ne!(changed[0].relevance.to_bits(), first_bits[0]);
+        assert_eq!(bits(changed), bits(field_sources(&graph, &goal, &config)));
+        // Other room words or another temperature empty the cache.
+        let hotter = FieldConfig {
+            context_temperature: 0.5,
+            ..config.clone()
+        };
+        assert_eq!(
+            bits(field_sources_with(&graph, &goal, &hotter, &mut cache)),
+            bits(field_sources(&graph, &goal, &hotter))
+        );
     }
 
     #[derive(Clone, Debug)]

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, TryLockError};
 
 use ort::environment::Environment;
 use ort::session::Session;
@@ -29,6 +29,9 @@ pub struct EmbedderOptions {
     pub max_batch: usize,
     /// Cached embeddings kept; the cache is emptied when it is full. 0 disables it.
     pub cache_capacity: usize,
+    /// ONNX Runtime sessions: threads sharing the embedder (and its cache) run the model
+    /// at the same time on different sessions, each costing one copy of the model.
+    pub sessions: usize,
 }
 
 impl Default for EmbedderOptions {
@@ -38,6 +41,7 @@ impl Default for EmbedderOptions {
             max_tokens: 128,
             max_batch: 64,
             cache_capacity: 4096,
+            sessions: 1,
         }
     }
 }
@@ -51,9 +55,10 @@ pub struct CacheStats {
 }
 
 /// all-MiniLM-L6-v2 sentence embeddings (384-D, L2-normalised). Safe to share between
-/// threads; calls into ONNX Runtime are serialised.
+/// threads; calls into ONNX Runtime run on a free session of
+/// [`EmbedderOptions::sessions`] and wait when every one is busy.
 pub struct TextEmbedder {
-    session: Mutex<Session>,
+    sessions: Vec<Mutex<Session>>,
     tokenizer: Tokenizer,
     options: EmbedderOptions,
     cache: Mutex<Cache>,
@@ -116,22 +121,15 @@ impl TextEmbedder {
     pub fn new(paths: &ModelPaths, options: EmbedderOptions) -> Result<Self, EmbedError> {
         paths.check_present()?;
         let environment = runtime_environment(&paths.runtime_library)?;
-        let session = Session::builder(&environment)
-            .map_err(runtime_error("create a session builder"))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(runtime_error("set the optimisation level"))?
-            .with_intra_threads(options.intra_threads.max(1))
-            .map_err(runtime_error("set its thread count"))?
-            .commit_from_file(&paths.model)
-            .map_err(|e| EmbedError::Runtime {
-                action: "load the model",
-                reason: format!("{}: {e}", paths.model.display()),
-            })?;
-        if !session.outputs().iter().any(|o| o.name() == OUTPUT_NAME) {
+        let sessions = (0..options.sessions.max(1))
+            .map(|_| Self::session(&environment, paths, &options).map(Mutex::new))
+            .collect::<Result<Vec<_>, _>>()?;
+        let first = sessions[0].lock().unwrap_or_else(PoisonError::into_inner);
+        if !first.outputs().iter().any(|o| o.name() == OUTPUT_NAME) {
             return Err(EmbedError::UnexpectedOutput {
                 got: format!(
                     "outputs {:?}",
-                    session
+                    first
                         .outputs()
                         .iter()
                         .map(|o| o.name().to_owned())
@@ -140,6 +138,7 @@ impl TextEmbedder {
                 expected_dim: EMBEDDING_DIM,
             });
         }
+        drop(first);
 
         let tokenizer_error = |reason: String| EmbedError::TokenizerLoad {
             path: paths.tokenizer.clone(),
@@ -157,12 +156,44 @@ impl TextEmbedder {
             .map_err(|e| tokenizer_error(e.to_string()))?;
 
         Ok(Self {
-            session: Mutex::new(session),
+            sessions,
             tokenizer,
             options,
             cache: Mutex::new(Cache::default()),
             paths: paths.clone(),
         })
+    }
+
+    fn session(
+        environment: &Environment,
+        paths: &ModelPaths,
+        options: &EmbedderOptions,
+    ) -> Result<Session, EmbedError> {
+        Session::builder(environment)
+            .map_err(runtime_error("create a session builder"))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(runtime_error("set the optimisation level"))?
+            .with_intra_threads(options.intra_threads.max(1))
+            .map_err(runtime_error("set its thread count"))?
+            .commit_from_file(&paths.model)
+            .map_err(|e| EmbedError::Runtime {
+                action: "load the model",
+                reason: format!("{}: {e}", paths.model.display()),
+            })
+    }
+
+    /// A session no other thread is running, else the first one once it is free.
+    fn free_session(&self) -> MutexGuard<'_, Session> {
+        for session in &self.sessions {
+            match session.try_lock() {
+                Ok(guard) => return guard,
+                Err(TryLockError::Poisoned(poisoned)) => return poisoned.into_inner(),
+                Err(TryLockError::WouldBlock) => {}
+            }
+        }
+        self.sessions[0]
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Length of every embedding this embedder returns.
@@ -288,7 +319,7 @@ impl TextEmbedder {
         let mask_tensor = Tensor::from_array((shape, attention_mask.clone()))
             .map_err(runtime_error("build attention_mask"))?;
 
-        let mut session = self.session.lock().unwrap_or_else(PoisonError::into_inner);
+        let mut session = self.free_session();
         let outputs = session
             .run(ort::inputs![
                 "input_ids" => ids_tensor,

@@ -14,7 +14,7 @@ mod embedder;
 mod error;
 mod paths;
 
-pub use embedder::{EmbedderOptions, TextEmbedder, runtime_environment};
+pub use embedder::{CacheStats, EmbedderOptions, TextEmbedder, runtime_environment};
 pub use error::EmbedError;
 pub use paths::{
     MODELS_DIR_ENV, ModelPaths, RUNTIME_LIBRARY_ENV, SETUP_COMMAND, default_models_dir,

@@ -360,30 +360,40 @@ impl Raycaster {
         self.boxes.len()
     }
 
-    fn plane_hit(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
+    /// Where the ray meets the floor or the ceiling first. Only the ray parameter and the
+    /// floor point: the shading waits for [`Raycaster::plane_surface`], which most rays
+    /// never need because a box or a wall is nearer.
+    fn plane_crossing(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<PlaneCrossing> {
         if d[2] < -1e-12 {
             let t = -o[2] / d[2];
             if t > 0.0 && t <= t_limit {
                 let p = [o[0] + t * d[0], o[1] + t * d[1]];
-                return Some(Hit {
-                    t,
-                    label: LABEL_NONE,
-                    normal: [0.0, 0.0, 1.0],
-                    albedo: self.floor_albedo(p),
-                });
+                return Some(PlaneCrossing { t, floor: Some(p) });
             }
         } else if d[2] > 1e-12 {
             let t = (self.wall_height_m - o[2]) / d[2];
             if t > 0.0 && t <= t_limit {
-                return Some(Hit {
-                    t,
-                    label: LABEL_NONE,
-                    normal: [0.0, 0.0, -1.0],
-                    albedo: [0.93, 0.93, 0.91],
-                });
+                return Some(PlaneCrossing { t, floor: None });
             }
         }
         None
+    }
+
+    fn plane_surface(&self, crossing: PlaneCrossing) -> Hit {
+        match crossing.floor {
+            Some(p) => Hit {
+                t: crossing.t,
+                label: LABEL_NONE,
+                normal: [0.0, 0.0, 1.0],
+                albedo: self.floor_albedo(p),
+            },
+            None => Hit {
+                t: crossing.t,
+                label: LABEL_NONE,
+                normal: [0.0, 0.0, -1.0],
+                albedo: [0.93, 0.93, 0.91],
+            },
+        }
     }
 
     fn floor_albedo(&self, p: [f64; 2]) -> [f32; 3] {
@@ -414,7 +424,7 @@ impl Raycaster {
 
     /// Nearest surface along `origin + t·dir` for `0 < t <= t_limit`.
     pub fn cast(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
-        let plane = self.plane_hit(o, d, t_limit);
+        let plane = self.plane_crossing(o, d, t_limit);
         let t_stop = plane.map_or(t_limit, |h| h.t);
         let mut best_t = t_stop;
         let mut best: Option<(usize, usize, f64)> = None;
@@ -484,7 +494,7 @@ impl Raycaster {
         }
         match best {
             Some((item, axis, sign)) => Some(self.box_hit(item, best_t, axis, sign)),
-            None => plane,
+            None => plane.map(|c| self.plane_surface(c)),
         }
     }
 
@@ -565,7 +575,7 @@ impl Raycaster {
         t_limit: f64,
         candidates: &[ColumnCandidate],
     ) -> Option<Hit> {
-        let plane = self.plane_hit(o, d, t_limit);
+        let plane = self.plane_crossing(o, d, t_limit);
         let mut best_t = plane.map_or(t_limit, |h| h.t);
         let mut best = None;
         let inv_z = 1.0 / d[2];
@@ -598,13 +608,13 @@ impl Raycaster {
         }
         match best {
             Some((item, axis, sign)) => Some(self.box_hit(item, best_t, axis, sign)),
-            None => plane,
+            None => plane.map(|c| self.plane_surface(c)),
         }
     }
 
     /// The same query testing every box: the baseline for tests and benchmarks.
     pub fn cast_brute_force(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
-        let plane = self.plane_hit(o, d, t_limit);
+        let plane = self.plane_crossing(o, d, t_limit);
         let mut best_t = plane.map_or(t_limit, |h| h.t);
         let mut best = None;
         let ray = Ray::new(o, d);
@@ -616,7 +626,7 @@ impl Raycaster {
         }
         match best {
             Some((item, axis, sign)) => Some(self.box_hit(item, best_t, axis, sign)),
-            None => plane,
+            None => plane.map(|c| self.plane_surface(c)),
         }
     }
 }
@@ -631,6 +641,13 @@ fn dda_axis(o: f64, d: f64, grid_min: f64, i: isize) -> (isize, f64, f64) {
     } else {
         (0, f64::INFINITY, f64::INFINITY)
     }
+}
+
+/// A ray's crossing of the floor (with the point hit) or of the ceiling.
+#[derive(Clone, Copy, Debug)]
+struct PlaneCrossing {
+    t: f64,
+    floor: Option<[f64; 2]>,
 }
 
 fn shade(hit: &Hit) -> [u8; 3] {
