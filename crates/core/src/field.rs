@@ -151,12 +151,22 @@ impl RoomContext {
         goal: &GoalQuery,
         cache: &mut RoomDistributions,
     ) -> f32 {
+        cache.use_rooms(&goal.rooms, self.temperature);
+        self.relevance_prepared(node, goal, cache)
+    }
+
+    /// [`RoomContext::relevance_with`] once `cache` is set to the goal's room words and
+    /// this temperature ([`RoomDistributions::use_rooms`]).
+    fn relevance_prepared(
+        &self,
+        node: &SceneNode,
+        goal: &GoalQuery,
+        cache: &mut RoomDistributions,
+    ) -> f32 {
         if node.is_rejected_for(goal.goal) {
             return 0.0;
         }
-        let c = cache
-            .of(node, &goal.rooms, self.temperature)
-            .map(|p| self.similarity_to(p));
+        let c = cache.of(node).map(|p| self.similarity_to(p));
         match c {
             Some(c) if c.is_finite() => self.weight * (c - self.floor).max(0.0),
             _ => 0.0,
@@ -178,20 +188,26 @@ pub struct RoomDistributions {
 }
 
 impl RoomDistributions {
-    /// P(r | z_i) of `node` under `rooms` and `temperature` (see [`room_distribution`]).
-    pub fn of(&mut self, node: &SceneNode, rooms: &[Vec<f32>], temperature: f32) -> Option<&[f32]> {
+    /// Distributions over `rooms` at `temperature` from now on: the entries of other
+    /// room words or another temperature are dropped.
+    pub fn use_rooms(&mut self, rooms: &[Vec<f32>], temperature: f32) {
         if self.temperature.to_bits() != temperature.to_bits() || self.rooms != rooms {
             self.temperature = temperature;
             self.rooms = rooms.to_vec();
             self.by_node.clear();
         }
+    }
+
+    /// P(r | z_i) of `node` (see [`room_distribution`]) over the rooms of the last
+    /// [`RoomDistributions::use_rooms`].
+    pub fn of(&mut self, node: &SceneNode) -> Option<&[f32]> {
         let entry = self
             .by_node
             .entry(node.id)
             .or_insert_with(|| (Vec::new(), None));
         // A fresh entry has no feature and no distribution: right for a node without one.
         if entry.0 != node.feature {
-            entry.1 = room_distribution(&node.feature, rooms, temperature);
+            entry.1 = room_distribution(&node.feature, &self.rooms, self.temperature);
             entry.0.clone_from(&node.feature);
         }
         entry.1.as_deref()
@@ -237,11 +253,15 @@ pub fn room_distribution(
 /// The relevance a node radiates in the field: s_i(q), or its room-context relevance
 /// where that is larger ([`RoomContext`]; `context` from [`RoomContext::of`]).
 pub fn field_relevance(node: &SceneNode, goal: &GoalQuery, context: Option<&RoomContext>) -> f32 {
-    field_relevance_with(node, goal, context, &mut RoomDistributions::default())
+    let mut cache = RoomDistributions::default();
+    if let Some(c) = context {
+        cache.use_rooms(&goal.rooms, c.temperature);
+    }
+    prepared_field_relevance(node, goal, context, &mut cache)
 }
 
-/// [`field_relevance`] with the nodes' room distributions from `cache`.
-pub fn field_relevance_with(
+/// [`field_relevance`] with `cache` set to the context's rooms and temperature.
+fn prepared_field_relevance(
     node: &SceneNode,
     goal: &GoalQuery,
     context: Option<&RoomContext>,
@@ -249,7 +269,7 @@ pub fn field_relevance_with(
 ) -> f32 {
     let direct = relevance(node, goal);
     match context {
-        Some(c) => direct.max(c.relevance_with(node, goal, cache)),
+        Some(c) => direct.max(c.relevance_prepared(node, goal, cache)),
         None => direct,
     }
 }
@@ -283,6 +303,9 @@ pub fn field_sources_with(
     cache: &mut RoomDistributions,
 ) -> Vec<FieldSource> {
     let context = RoomContext::of(goal, config);
+    if let Some(c) = &context {
+        cache.use_rooms(&goal.rooms, c.temperature);
+    }
     if cache.len() > 2 * graph.node_count() + 64 {
         cache.retain_nodes_of(graph);
     }
@@ -292,7 +315,7 @@ pub fn field_sources_with(
             id: n.id,
             x_m: n.position_m.x,
             y_m: n.position_m.y,
-            relevance: field_relevance_with(n, goal, context.as_ref(), cache),
+            relevance: prepared_field_relevance(n, goal, context.as_ref(), cache),
         })
         .collect()
 }
