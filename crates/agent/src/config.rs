@@ -42,6 +42,12 @@ pub struct AgentConfig {
     /// candidate's box grown by this margin, not only those merged into the node;
     /// `None`: only the node's own.
     pub verify_margin_m: Option<f64>,
+    /// A category candidate that the view from its stop cell does not show, because
+    /// the whole box lies below the camera's vertical field of view from there (a mug
+    /// on a nightstand 0.8 m away, seen from 1.31 m), is accepted on the graph's
+    /// evidence instead of counting as not seen: the camera cannot look down, and the
+    /// benchmark's viewpoints include such cells. Needs `stop` (its camera model).
+    pub trust_below_view: bool,
     /// An exploration target counts as reached this close.
     pub waypoint_reached_m: f64,
     /// A candidate's stop cell counts as reached this close (the benchmark's success
@@ -139,6 +145,7 @@ impl Default for AgentConfig {
             viewpoint_separation_m: 0.8,
             max_viewpoints: 2,
             verify_margin_m: None,
+            trust_below_view: false,
             waypoint_reached_m: 0.3,
             approach_reached_m: 0.3,
             redecide_every: 10,
@@ -248,6 +255,14 @@ impl AgentConfig {
         (
             "goal-tolerance-m",
             "a route ends this close to its destination",
+        ),
+        (
+            "trust-below-view",
+            "a category candidate below the camera's view from its stop cell is accepted (on/off)",
+        ),
+        (
+            "skip-visible-waypoints",
+            "route following heads for the farthest waypoint in view (on/off)",
         ),
         (
             "heading-tolerance-deg",
@@ -429,6 +444,8 @@ impl AgentConfig {
             "union-extent" => self.graph.union_extent = on_off(value)?,
             "start-snap-m" => self.follower.start_snap_radius_m = number(value)?,
             "goal-tolerance-m" => self.follower.goal_tolerance_m = number(value)?,
+            "skip-visible-waypoints" => self.follower.skip_visible_waypoints = on_off(value)?,
+            "trust-below-view" => self.trust_below_view = on_off(value)?,
             "approach-reached-m" => self.approach_reached_m = number(value)?,
             "stall-roam-m" => self.stall_roam_m = number(value)?,
             "stall-frames" => {

@@ -41,7 +41,7 @@ use crate::nav::{AgentAction, RouteEnd, steer};
 use crate::planner::{Pose2, RouteRequest};
 use crate::policy::Policy;
 use crate::reasoner::{
-    Candidate, Decision, DecisionContext, Reasoner, VerificationEvidence, ViewEvidence,
+    Candidate, Decision, DecisionContext, Reasoner, Verdict, VerificationEvidence, ViewEvidence,
 };
 
 /// What the navigator sees of the world in one frame.
@@ -761,7 +761,19 @@ impl Navigator {
                 detections: world.assignments.to_vec(),
             },
         };
-        let verdict = self.reasoner.verify(&evidence);
+        let below_view = best.is_none()
+            && self.config.trust_below_view
+            && modality == Modality::Category
+            && candidate.is_some_and(|c| self.below_view(c, pose));
+        let verdict = if below_view {
+            Verdict {
+                outcome: VerificationOutcome::Yes,
+                note: "below the camera's view from here; accepted on the graph's evidence"
+                    .to_owned(),
+            }
+        } else {
+            self.reasoner.verify(&evidence)
+        };
         self.log.verifications += 1;
         self.frame.verdicts.push(VerdictRecord {
             node,
@@ -802,6 +814,17 @@ impl Navigator {
                 Ok(Transition::Next(Mode::Decide))
             }
         }
+    }
+
+    /// Whether the node's whole box lies below the camera's vertical field of view from
+    /// `pose` (the stop cells' camera model; false without it).
+    fn below_view(&self, node: &SceneNode, pose: Pose2) -> bool {
+        let Some(camera) = self.config.stop.as_ref() else {
+            return false;
+        };
+        let horizontal = (node.position_m.x - pose.x_m).hypot(node.position_m.y - pose.y_m);
+        let top_m = node.position_m.z + node.extent_m.z.max(0.0) / 2.0;
+        (top_m - camera.camera_height_m).atan2(horizontal) < -camera.half_vfov_rad
     }
 
     /// Similarity of a node to the goal as the modality needs it: category goals compare
@@ -1379,7 +1402,6 @@ mod tests {
     use cgfm_embed::{EmbedderOptions, ModelPaths};
 
     use super::*;
-    use crate::reasoner::Verdict;
 
     fn embedder() -> Arc<TextEmbedder> {
         static EMBEDDER: OnceLock<Arc<TextEmbedder>> = OnceLock::new();
@@ -1486,6 +1508,25 @@ mod tests {
         Decision::Object {
             node_id: node,
             excerpt: "scripted".into(),
+        }
+    }
+
+    #[test]
+    fn a_category_candidate_below_the_view_is_accepted_only_when_trusted() {
+        let world = World::new();
+        let stop = Transition::act(AgentAction::Stop, Mode::Finished);
+        // The mug's box tops out at 0.95 m: from 0.5 m away a level camera at 1.31 m
+        // with a 32° half field of view cannot see it; from 2 m it can.
+        for (trust, y_m, stops) in [(false, 4.5, false), (true, 4.5, true), (true, 3.0, false)] {
+            let reasoner = Scripted {
+                verdicts: VecDeque::from([VerificationOutcome::NoConfirmed]),
+                ..Scripted::default()
+            };
+            let mut nav = navigator(reasoner, 0);
+            nav.config.trust_below_view = trust;
+            frame(&mut nav, 2.0, y_m, std::f64::consts::FRAC_PI_2);
+            let t = nav.verify(&world.view(), world.mug, 1).expect("verify");
+            assert_eq!(t == stop, stops, "trust {trust}, y {y_m}: {t:?}");
         }
     }
 

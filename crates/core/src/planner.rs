@@ -322,6 +322,11 @@ pub struct FollowerConfig {
     /// closer to furniture than the inflation) first drives to the nearest traversable
     /// cell within this radius; A* alone cannot leave a margin deeper than one cell.
     pub start_snap_radius_m: f64,
+    /// Head for the farthest waypoint the robot can already see instead of reaching
+    /// each one in turn: after a step or two off the planned line (turns are 30°
+    /// apart, so a heading rarely matches a segment) the next corner is often in plain
+    /// view, and steering back to the skipped waypoint costs turns and a zig-zag.
+    pub skip_visible_waypoints: bool,
 }
 
 impl Default for FollowerConfig {
@@ -332,6 +337,7 @@ impl Default for FollowerConfig {
             heading_tolerance_rad: 0.5 * TURN_STEP_RAD + 1e-6,
             goal_snap_radius_m: 1.0,
             start_snap_radius_m: 0.0,
+            skip_visible_waypoints: false,
         }
     }
 }
@@ -431,6 +437,14 @@ impl PathFollower {
             && dist(here, self.path_m[self.next]) <= self.config.waypoint_tolerance_m
         {
             self.next += 1;
+        }
+        // From inside the inflated margin the way out is the waypoint to keep.
+        if self.config.skip_visible_waypoints && mask.is_passable(robot_cell) {
+            while self.next + 1 < self.path_cells.len()
+                && line_of_sight(mask, robot_cell, self.path_cells[self.next + 1])
+            {
+                self.next += 1;
+            }
         }
         let target = self.path_m[self.next.min(self.path_m.len() - 1)];
         let remaining_m = dist(here, target)
@@ -616,6 +630,58 @@ mod tests {
         }
         assert!(stopped, "ended at {pose:?}");
         assert!((pose.x_m - 1.0).hypot(pose.y_m - 3.5) <= 0.25);
+    }
+
+    #[test]
+    fn follower_heads_for_a_visible_later_waypoint_only_when_asked() {
+        let g = room_with_wall();
+        let m = g.traversable(0.18, UnknownCells::Blocked);
+        let start = BasePose {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        let follower = |skip: bool| {
+            let config = FollowerConfig {
+                skip_visible_waypoints: skip,
+                ..FollowerConfig::default()
+            };
+            let mut f = PathFollower::new(config, 5.0, 1.0);
+            f.next_action(start, &g, &m).unwrap();
+            f
+        };
+        let planned = follower(false);
+        assert!(planned.path_cells.len() >= 3, "{:?}", planned.path_m);
+        // A step off the first corner (as 30° headings leave the robot), from where the
+        // waypoint after it is already in view.
+        let corner = planned.path_m[1];
+        let pose = (0..8)
+            .map(|k| {
+                let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
+                BasePose {
+                    x_m: corner.0 + 0.25 * a.cos(),
+                    y_m: corner.1 + 0.25 * a.sin(),
+                    yaw_rad: 0.0,
+                }
+            })
+            .find(|p| {
+                let c = g.world_to_cell(p.x_m, p.y_m).unwrap();
+                m.is_passable(c)
+                    && line_of_sight(&m, c, planned.path_cells[1])
+                    && line_of_sight(&m, c, planned.path_cells[2])
+            })
+            .expect("a pose beside the corner that sees past it");
+        let mut plain = follower(false);
+        assert!(!plain.next_action(pose, &g, &m).unwrap().replanned);
+        assert_eq!(plain.next, 1, "without skipping: back to the corner");
+        let mut skipping = follower(true);
+        assert!(!skipping.next_action(pose, &g, &m).unwrap().replanned);
+        let here = g.world_to_cell(pose.x_m, pose.y_m).unwrap();
+        assert!(skipping.next >= 2, "{}", skipping.next);
+        assert!(line_of_sight(&m, here, skipping.path_cells[skipping.next]));
+        if let Some(&beyond) = skipping.path_cells.get(skipping.next + 1) {
+            assert!(!line_of_sight(&m, here, beyond), "the farthest one in view");
+        }
     }
 
     #[test]
