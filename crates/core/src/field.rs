@@ -1161,17 +1161,23 @@ mod tests {
         assert_eq!(relevance(graph.node(id).unwrap(), &unrelated), 0.0);
     }
 
-    #[test]
-    fn room_context_lights_a_node_of_the_goals_room_and_not_of_another() {
-        // Features in 3-D: axis 0 "bathroom-ness", axis 1 "bedroom-ness", axis 2 other.
+    /// Room words and a goal in 3-D features: axis 0 "bathroom-ness", axis 1
+    /// "bedroom-ness", axis 2 other. The goal ("toilet") is bathroom-like but far from
+    /// the test nodes directly.
+    fn bathroom_goal() -> (Vec<Vec<f32>>, GoalQuery) {
         let rooms = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
         let goal = GoalQuery {
             goal: GoalId(1),
-            // The goal ("toilet") is bathroom-like but far from both nodes directly.
             feature: vec![0.6, 0.0, 0.8],
             baseline: 0.9,
             rooms: rooms.clone(),
         };
+        (rooms, goal)
+    }
+
+    #[test]
+    fn room_context_lights_a_node_of_the_goals_room_and_not_of_another() {
+        let (rooms, goal) = bathroom_goal();
         let (bath_graph, bath) = node_with(vec![0.5, 0.0, -0.866]);
         let (bed_graph, bed) = node_with(vec![0.0, 0.6, -0.8]);
         let (bath, bed) = (bath_graph.node(bath).unwrap(), bed_graph.node(bed).unwrap());
@@ -1203,13 +1209,7 @@ mod tests {
 
     #[test]
     fn cached_room_distributions_give_the_uncached_relevance_bit_for_bit() {
-        let rooms = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
-        let goal = GoalQuery {
-            goal: GoalId(1),
-            feature: vec![0.6, 0.0, 0.8],
-            baseline: 0.9,
-            rooms: rooms.clone(),
-        };
+        let (_, goal) = bathroom_goal();
         let config = FieldConfig {
             context_weight: 0.5,
             ..FieldConfig::default()
