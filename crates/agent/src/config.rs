@@ -285,6 +285,10 @@ impl AgentConfig {
             "facts: each named neighbour missing while others match scales the match by this",
         ),
         (
+            "facts-image-support",
+            "on|off: facts: an image goal stands on the larger object under it in the picture",
+        ),
+        (
             "facts-image",
             "on|off: image goals matched by facts too (with facts on)",
         ),
@@ -435,6 +439,12 @@ impl AgentConfig {
                     f.for_image_goals = on;
                 }
             }
+            "facts-image-support" => {
+                let on = on_off(value)?;
+                if let Some(f) = self.facts.as_mut() {
+                    f.image_support = on;
+                }
+            }
             "verify-margin-m" => {
                 self.verify_margin_m = match value {
                     "off" => None,
@@ -510,6 +520,7 @@ mod tests {
                 | "geometric-merge"
                 | "union-extent"
                 | "facts-image"
+                | "facts-image-support"
                 | "facts-touching"
                 | "prune"
                 | "part-merge" => "on",

@@ -10,6 +10,7 @@
 //! the node's graph context contradicts. Unknowns cost little: the graph may simply not
 //! have seen the table under the mug yet.
 
+use cgfm_core::detection::Detection;
 use cgfm_core::graph::{NodeId, SceneGraph, SpatialRelation};
 
 use crate::goal::{GoalSpec, image_goal_centre};
@@ -185,7 +186,9 @@ impl GoalFacts {
 
 /// The facts of a language or image goal (`None` for a category goal, or an image in
 /// which the detector saw nothing). An image's other objects count as neighbours.
-pub fn goal_facts(goal: &GoalSpec) -> Option<GoalFacts> {
+/// With `image_support`, an image goal's support is the object it stands on in the
+/// picture ([`image_support`]).
+pub fn goal_facts(goal: &GoalSpec, image_support: bool) -> Option<GoalFacts> {
     match goal {
         GoalSpec::Category { .. } => None,
         GoalSpec::Language { description } => Some(GoalFacts::from_description(description)),
@@ -198,11 +201,36 @@ pub fn goal_facts(goal: &GoalSpec) -> Option<GoalFacts> {
             Some(GoalFacts {
                 category: centre.category.clone(),
                 attributes: centre.attributes.clone(),
-                support: None,
+                support: image_support
+                    .then(|| image_support_of(centre, detections))
+                    .flatten(),
                 near: context,
             })
         }
     }
+}
+
+/// What the goal object stands on in its picture: of the other categories' boxes that
+/// are larger than the goal's, reach across its centre column and span the height of its
+/// bottom edge, the smallest (a laptop's bed, a mug's table).
+pub fn image_support_of(goal: &Detection, detections: &[Detection]) -> Option<String> {
+    let [gx0, _, gx1, gy1] = goal.view.bbox_px;
+    let area =
+        |b: [u32; 4]| u64::from(b[2].saturating_sub(b[0])) * u64::from(b[3].saturating_sub(b[1]));
+    let column = (gx0 + gx1) / 2;
+    detections
+        .iter()
+        .filter(|d| d.category != goal.category)
+        .filter(|d| {
+            let [x0, y0, x1, y1] = d.view.bbox_px;
+            area(d.view.bbox_px) > area(goal.view.bbox_px)
+                && x0 <= column
+                && column < x1
+                && y0 < gy1
+                && gy1 <= y1
+        })
+        .min_by_key(|d| area(d.view.bbox_px))
+        .map(|d| d.category.clone())
 }
 
 /// What the graph says about one node.
@@ -284,6 +312,8 @@ pub struct FactWeights {
     pub same_category_similarity: f32,
     /// Image goals are matched by facts too (else by the text embedding in context).
     pub for_image_goals: bool,
+    /// An image goal's support is the object it stands on in the picture (else none).
+    pub image_support: bool,
     /// Neighbours are only the objects next to, on or in a node, not everything seen
     /// near it (see [`NodeFacts::of`]).
     pub touching_only: bool,
@@ -301,6 +331,7 @@ impl Default for FactWeights {
             near_missing: 1.0,
             same_category_similarity: 0.8,
             for_image_goals: true,
+            image_support: false,
             touching_only: false,
         }
     }
@@ -375,6 +406,35 @@ mod tests {
 
     fn exact(a: &str, b: &str) -> f32 {
         if a == b { 1.0 } else { 0.3 }
+    }
+
+    #[test]
+    fn an_image_goal_stands_on_the_smallest_larger_box_under_it() {
+        let at = |category: &str, bbox_px: [u32; 4]| Detection {
+            view: cgfm_core::detection::ObservationView {
+                bbox_px,
+                ..cgfm_core::synthetic::box_detection(category, [0.0; 3], [0.1; 3]).view
+            },
+            ..cgfm_core::synthetic::box_detection(category, [0.0; 3], [0.1; 3])
+        };
+        let mug = at("mug", [146, 150, 176, 190]);
+        let pictured = vec![
+            at("rug", [0, 195, 320, 240]),
+            at("table", [20, 170, 300, 240]),
+            at("lamp", [200, 20, 260, 120]),
+            at("coaster", [150, 185, 172, 192]),
+            mug.clone(),
+        ];
+        // The rug does not span the mug's bottom edge; the table does and is smaller than
+        // the room-wide one; the lamp is beside it; the coaster is smaller than the mug.
+        let (rug, table) = (pictured[0].clone(), pictured[1].clone());
+        assert_eq!(image_support_of(&mug, &pictured).as_deref(), Some("table"));
+        assert_eq!(image_support_of(&mug, &[rug, mug.clone()]), None);
+        let wall_to_wall = at("counter", [0, 120, 320, 240]);
+        assert_eq!(
+            image_support_of(&mug, &[wall_to_wall, table]).as_deref(),
+            Some("table")
+        );
     }
 
     #[test]

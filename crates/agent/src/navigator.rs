@@ -338,7 +338,10 @@ impl Navigator {
         };
         self.log = SubtaskLog::default();
         self.idle_turns = 0;
-        let facts = goal_facts(&goal);
+        let facts = goal_facts(
+            &goal,
+            self.config.facts.as_ref().is_some_and(|w| w.image_support),
+        );
         self.subtask = Some(Subtask {
             goal_id,
             goal,
