@@ -81,7 +81,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ),
     ("cgfm-frame-source", &["cgfm-stage"]),
     ("cgfm-frame-sink", &["cgfm-stage"]),
-    ("cgfm-bridge", &["cgfm-wire", "cgfm-stage"]),
+    ("cgfm-bridge", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
     ("cgfm-record", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
 ];
 

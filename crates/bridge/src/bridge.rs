@@ -11,7 +11,6 @@ use std::time::Duration;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
 use cgfm_wire::nav::NavAction;
-use cgfm_wire::task::{Goal, GoalSpec};
 use cgfm_wire::{Channel, Message};
 use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -21,6 +20,7 @@ use zenoh::sample::Sample;
 
 use crate::channels::{Carried, Payload};
 use crate::config::{BridgeConfig, RosMessage, RosRoute, Route, ServiceRoute};
+use crate::inbound::{FromRos, RosInbound};
 use crate::link::{
     Arrival, Attachment, Refusal, SeqTracker, check_envelope, decode_frame, decode_grid,
     encode_frame, encode_grid,
@@ -59,6 +59,9 @@ pub struct BridgeCounters {
     pub requests_forwarded: u64,
     /// Queries or requests that got no (valid) answer.
     pub unanswered: u64,
+    /// Colour or depth images from ROS 2 that became no frame: no partner within the
+    /// pairing tolerance, or no CameraInfo / Odometry yet, or a CameraInfo of another size.
+    pub unpaired: u64,
 }
 
 enum Arrived {
@@ -98,9 +101,8 @@ pub struct BridgeStage {
     _queryables: Vec<Queryable<()>>,
     ros_out: Vec<(RosRoute, Publisher<'static>)>,
     ros_in: Vec<RosRoute>,
-    /// Subtask index of the next goal that arrives from ROS 2.
-    ros_goals: u32,
     action_period_s: f64,
+    ros_inbound: RosInbound,
     queue_drops: Arc<AtomicU64>,
     counters: BridgeCounters,
 }
@@ -255,8 +257,11 @@ impl BridgeStage {
             _queryables: queryables,
             ros_out,
             ros_in: config.ros2_in,
-            ros_goals: 0,
             action_period_s: config.ros2_action_period_s,
+            ros_inbound: RosInbound::new(
+                config.ros2_pair_tolerance_s,
+                config.ros2_camera_height_m.unwrap_or(0.0),
+            ),
             queue_drops,
             counters: BridgeCounters::default(),
         })
@@ -265,6 +270,7 @@ impl BridgeStage {
     pub fn counters(&self) -> BridgeCounters {
         let mut counters = self.counters;
         counters.dropped += self.queue_drops.load(Ordering::Relaxed);
+        counters.unpaired = self.ros_inbound.unpaired();
         counters
     }
 
@@ -301,7 +307,8 @@ impl BridgeStage {
         Ok(())
     }
 
-    /// One ROS 2 message from Zenoh, translated and published here.
+    /// One ROS 2 message from Zenoh, translated and published here; bad input is
+    /// refused and counted.
     fn deliver_ros(
         &mut self,
         route: usize,
@@ -311,30 +318,33 @@ impl BridgeStage {
         let Some(route) = self.ros_in.get(route).cloned() else {
             return Ok(());
         };
-        match route.message {
-            RosMessage::GoalString => match ros2::decode_string(payload) {
-                Ok(text) if !text.trim().is_empty() => {
-                    let goal = Goal {
-                        episode_id: "ros2".into(),
-                        subtask_index: self.ros_goals,
-                        spec: GoalSpec::Language(text),
-                    };
-                    self.ros_goals += 1;
-                    let bytes =
-                        cgfm_wire::encode(&goal).map_err(|e| failed("encoding a goal", e))?;
-                    out.bytes(route.carried.channel, &bytes)?;
-                    self.counters.published += 1;
-                }
-                Ok(_) => {
-                    self.counters.refused += 1;
-                    tracing::warn!(key = %route.key, "refused an empty goal");
-                }
-                Err(error) => {
-                    self.counters.refused += 1;
-                    tracing::warn!(key = %route.key, "refused from ROS 2: {error}");
-                }
-            },
-            RosMessage::Twist | RosMessage::OccupancyGrid => {}
+        let now_ns = cgfm_stage::monotonic_now_ns();
+        match self.ros_inbound.translate(route.message, payload, now_ns) {
+            Ok(FromRos::Goal(goal)) => {
+                let bytes = cgfm_wire::encode(&goal).map_err(|e| failed("encoding a goal", e))?;
+                out.bytes(route.carried.channel, &bytes)?;
+                self.counters.published += 1;
+            }
+            Ok(FromRos::Frame(frame)) => {
+                out.message(&frame.odometry)?;
+                let n = frame.depth_m.len();
+                out.frame(&mut |f| {
+                    f.header = frame.header;
+                    f.rgb[..3 * n].copy_from_slice(&frame.rgb);
+                    f.depth_m[..n].copy_from_slice(&frame.depth_m);
+                    f.seal();
+                })?;
+                self.counters.published += 1;
+            }
+            Ok(FromRos::Nothing) => {}
+            Err(refusal) => {
+                self.counters.refused += 1;
+                tracing::warn!(
+                    key = %route.key,
+                    ros_type = route.message.type_name(),
+                    "refused from ROS 2: {refusal}"
+                );
+            }
         }
         Ok(())
     }
@@ -598,6 +608,7 @@ impl Stage for BridgeStage {
             ("bridge_queries_answered", c.queries_answered as f64),
             ("bridge_requests_forwarded", c.requests_forwarded as f64),
             ("bridge_unanswered", c.unanswered as f64),
+            ("bridge_unpaired", c.unpaired as f64),
         ]
     }
 }

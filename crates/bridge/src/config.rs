@@ -76,6 +76,11 @@ struct RawConfig {
     ros2_namespace: Option<String>,
     /// Seconds one discrete action takes when sent as a `Twist` (velocity = step / period).
     ros2_action_period_s: Option<f64>,
+    /// Largest stamp difference of a colour and a depth image paired into one frame.
+    ros2_pair_tolerance_s: Option<f64>,
+    /// Height of the camera's optical centre above the floor, metres: with the
+    /// odometry's planar pose it gives each frame's `T_world_camera`.
+    ros2_camera_height_m: Option<f64>,
     #[serde(default)]
     ros2_out: Vec<RawRos>,
     #[serde(default)]
@@ -87,6 +92,9 @@ struct RawConfig {
 struct RawRos {
     channel: String,
     topic: String,
+    /// The ROS 2 type (`sensor_msgs/msg/Image`); the channel's default when absent.
+    #[serde(rename = "type")]
+    type_name: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -118,7 +126,7 @@ pub struct ServiceRoute {
     pub key: String,
 }
 
-/// The ROS 2 message a cgfm channel is translated to or from.
+/// A translation between a cgfm channel and a ROS 2 message type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RosMessage {
     /// `nav/action` → `geometry_msgs/msg/Twist`.
@@ -127,7 +135,28 @@ pub enum RosMessage {
     OccupancyGrid,
     /// `std_msgs/msg/String` → `task/goal` (a language goal).
     GoalString,
+    /// `sensor_msgs/msg/Image` (rgb8/bgr8) → `task/goal` (an image goal).
+    GoalImage,
+    /// `sensor_msgs/msg/Image` → `sensor/rgbd`: colour (rgb8/bgr8) or depth (16UC1 mm,
+    /// 32FC1 m), told apart by the encoding and paired by stamp.
+    CameraImage,
+    /// `sensor_msgs/msg/CameraInfo` → the intrinsics of `sensor/rgbd` frames.
+    CameraInfo,
+    /// `nav_msgs/msg/Odometry` → `sensor/odometry` (one per frame) and the frames' pose.
+    Odometry,
 }
+
+/// Every translation: direction (true = out to ROS 2), cgfm channel, message. The first
+/// one of a channel is its default when the entry names no `type`.
+const TRANSLATIONS: &[(bool, &str, RosMessage)] = &[
+    (true, "nav/action", RosMessage::Twist),
+    (true, "map/occupancy", RosMessage::OccupancyGrid),
+    (false, "task/goal", RosMessage::GoalString),
+    (false, "task/goal", RosMessage::GoalImage),
+    (false, "sensor/rgbd", RosMessage::CameraImage),
+    (false, "sensor/rgbd", RosMessage::CameraInfo),
+    (false, "sensor/odometry", RosMessage::Odometry),
+];
 
 impl RosMessage {
     pub fn type_name(&self) -> &'static str {
@@ -135,7 +164,30 @@ impl RosMessage {
             RosMessage::Twist => "geometry_msgs/msg/Twist",
             RosMessage::OccupancyGrid => "nav_msgs/msg/OccupancyGrid",
             RosMessage::GoalString => "std_msgs/msg/String",
+            RosMessage::GoalImage | RosMessage::CameraImage => "sensor_msgs/msg/Image",
+            RosMessage::CameraInfo => "sensor_msgs/msg/CameraInfo",
+            RosMessage::Odometry => "nav_msgs/msg/Odometry",
         }
+    }
+
+    /// The translation of `channel` in this direction, of ROS type `type_name` (or the
+    /// channel's default).
+    fn find(outbound: bool, channel: &str, type_name: Option<&str>) -> Option<Self> {
+        TRANSLATIONS
+            .iter()
+            .filter(|(out, name, _)| *out == outbound && *name == channel)
+            .map(|(_, _, message)| *message)
+            .find(|message| type_name.is_none_or(|t| t == message.type_name()))
+    }
+
+    /// What [`Self::find`] accepts in one direction, for error messages.
+    fn supported(outbound: bool) -> String {
+        TRANSLATIONS
+            .iter()
+            .filter(|(out, _, _)| *out == outbound)
+            .map(|(_, channel, message)| format!("{channel} ({})", message.type_name()))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -161,6 +213,9 @@ pub struct BridgeConfig {
     pub ros2_out: Vec<RosRoute>,
     pub ros2_in: Vec<RosRoute>,
     pub ros2_action_period_s: f64,
+    pub ros2_pair_tolerance_s: f64,
+    /// Set whenever a `sensor/rgbd` route comes in from ROS 2.
+    pub ros2_camera_height_m: Option<f64>,
 }
 
 impl BridgeConfig {
@@ -217,6 +272,14 @@ impl BridgeConfig {
                 format!("{ros2_action_period_s} must be a positive number of seconds"),
             ));
         }
+        let ros2_pair_tolerance_s = raw.ros2_pair_tolerance_s.unwrap_or(0.02);
+        if !(ros2_pair_tolerance_s.is_finite() && (0.0..=1.0).contains(&ros2_pair_tolerance_s)) {
+            return Err(bad(
+                "ros2_pair_tolerance_s",
+                format!("{ros2_pair_tolerance_s} must be 0..=1 seconds"),
+            ));
+        }
+        check_camera_routes(&ros2_in, raw.ros2_camera_height_m)?;
         if out.is_empty()
             && in_.is_empty()
             && service_out.is_empty()
@@ -240,6 +303,8 @@ impl BridgeConfig {
             ros2_out,
             ros2_in,
             ros2_action_period_s,
+            ros2_pair_tolerance_s,
+            ros2_camera_height_m: raw.ros2_camera_height_m,
         })
     }
 
@@ -357,25 +422,20 @@ fn ros_routes(
     let outbound = section == "ros2_out";
     let mut list: Vec<RosRoute> = Vec::new();
     for entry in raw {
-        let message = match (outbound, entry.channel.as_str()) {
-            (true, "nav/action") => RosMessage::Twist,
-            (true, "map/occupancy") => RosMessage::OccupancyGrid,
-            (false, "task/goal") => RosMessage::GoalString,
-            _ => {
-                let supported = if outbound {
-                    "nav/action (Twist), map/occupancy (OccupancyGrid)"
-                } else {
-                    "task/goal (String)"
+        let message = RosMessage::find(outbound, &entry.channel, entry.type_name.as_deref())
+            .ok_or_else(|| {
+                let what = match &entry.type_name {
+                    Some(t) => format!("`{}` as `{t}`", entry.channel),
+                    None => format!("`{}`", entry.channel),
                 };
-                return Err(bad(
+                bad(
                     format!("{section}.channel"),
                     format!(
-                        "`{}` has no ROS 2 translation here (supported: {supported})",
-                        entry.channel
+                        "{what} has no ROS 2 translation here (supported: {})",
+                        RosMessage::supported(outbound)
                     ),
-                ));
-            }
-        };
+                )
+            })?;
         let carried = channels::carried(&entry.channel)
             .ok_or_else(|| bad(format!("{section}.channel"), "unknown channel"))?;
         let topic = entry.topic.trim_start_matches('/');
@@ -399,6 +459,43 @@ fn ros_routes(
         });
     }
     Ok(list)
+}
+
+/// Frames from ROS 2 need all three parts: images, the camera model, and a pose.
+fn check_camera_routes(ros2_in: &[RosRoute], height_m: Option<f64>) -> Result<(), ConfigError> {
+    let has = |m: RosMessage| ros2_in.iter().any(|r| r.message == m);
+    if !has(RosMessage::CameraImage) {
+        return Ok(());
+    }
+    for (needed, what) in [
+        (
+            RosMessage::CameraInfo,
+            "a `sensor/rgbd` entry of type sensor_msgs/msg/CameraInfo",
+        ),
+        (
+            RosMessage::Odometry,
+            "a `sensor/odometry` entry (nav_msgs/msg/Odometry)",
+        ),
+    ] {
+        if !has(needed) {
+            return Err(bad(
+                "ros2_in",
+                format!("camera images come in from ROS 2, so {what} is needed too"),
+            ));
+        }
+    }
+    match height_m {
+        Some(h) if h.is_finite() && h > 0.0 => Ok(()),
+        Some(h) => Err(bad(
+            "ros2_camera_height_m",
+            format!("{h} must be a positive number of metres"),
+        )),
+        None => Err(bad(
+            "ros2_camera_height_m",
+            "camera images come in from ROS 2: give the camera's height above the floor \
+             (a frame's pose is the odometry's, at that height)",
+        )),
+    }
 }
 
 /// `tcp/HOST:PORT` with an IP literal; loopback unless `allow_remote_tcp`.
@@ -480,6 +577,61 @@ service = "graph/snapshot"
             "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"graph/delta\"\ntopic = \"g\"\n",
         );
         assert!(message.contains("ros2_out.channel"), "{message}");
+    }
+
+    #[test]
+    fn camera_topics_need_camera_info_odometry_and_a_camera_height() {
+        let base = "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n";
+        let colour = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/color/image_raw\"\n";
+        let depth = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/depth/image_raw\"\n\
+                     type = \"sensor_msgs/msg/Image\"\n";
+        let info = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/color/camera_info\"\n\
+                    type = \"sensor_msgs/msg/CameraInfo\"\n";
+        let odom = "[[ros2_in]]\nchannel = \"sensor/odometry\"\ntopic = \"odom\"\n";
+        let full = format!(
+            "{base}ros2_camera_height_m = 0.88\nros2_pair_tolerance_s = 0.01\n{colour}{depth}{info}{odom}"
+        );
+        let config = BridgeConfig::parse(&full).unwrap();
+        let messages: Vec<RosMessage> = config.ros2_in.iter().map(|r| r.message).collect();
+        assert_eq!(
+            messages,
+            [
+                RosMessage::CameraImage,
+                RosMessage::CameraImage,
+                RosMessage::CameraInfo,
+                RosMessage::Odometry
+            ]
+        );
+        assert_eq!(config.ros2_pair_tolerance_s, 0.01);
+        assert_eq!(config.ros2_camera_height_m, Some(0.88));
+
+        let no_info = refusal(&format!(
+            "{base}ros2_camera_height_m = 0.88\n{colour}{odom}"
+        ));
+        assert!(no_info.contains("CameraInfo"), "{no_info}");
+        let no_odom = refusal(&format!(
+            "{base}ros2_camera_height_m = 0.88\n{colour}{info}"
+        ));
+        assert!(no_odom.contains("sensor/odometry"), "{no_odom}");
+        let no_height = refusal(&format!("{base}{colour}{info}{odom}"));
+        assert!(no_height.contains("ros2_camera_height_m"), "{no_height}");
+        let bad_tolerance = refusal(&full.replace("= 0.01", "= -1.0"));
+        assert!(
+            bad_tolerance.contains("ros2_pair_tolerance_s"),
+            "{bad_tolerance}"
+        );
+        let wrong_type = refusal(&format!(
+            "{base}[[ros2_in]]\nchannel = \"sensor/odometry\"\ntopic = \"odom\"\ntype = \"sensor_msgs/msg/Image\"\n"
+        ));
+        assert!(
+            wrong_type.contains("as `sensor_msgs/msg/Image`"),
+            "{wrong_type}"
+        );
+        let image_goal = BridgeConfig::parse(&format!(
+            "{base}[[ros2_in]]\nchannel = \"task/goal\"\ntopic = \"goal_image\"\ntype = \"sensor_msgs/msg/Image\"\n"
+        ))
+        .unwrap();
+        assert_eq!(image_goal.ros2_in[0].message, RosMessage::GoalImage);
     }
 
     #[test]

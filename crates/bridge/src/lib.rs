@@ -3,12 +3,16 @@
 //! robots share one Zenoh network under their robot name prefixes). It is a stage like
 //! any other — local channels in, local channels out — and the only crate that uses
 //! `zenoh`. Envelope bytes cross unchanged and are checked on arrival (schema id and
-//! version); the bridge's own sequence numbers make losses visible. It must not decode
-//! message bodies or contain any stage's logic (docs/multi-host.md).
+//! version); the bridge's own sequence numbers make losses visible. It also translates
+//! chosen channels to and from standard ROS 2 messages (CDR). It must not decode the
+//! bodies it carries between cgfm hosts, nor contain any stage's logic
+//! (docs/multi-host.md).
 
 mod bridge;
+pub mod camera;
 pub mod channels;
 pub mod config;
+pub mod inbound;
 pub mod link;
 pub mod ros2;
 

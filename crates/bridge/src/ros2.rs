@@ -10,6 +10,13 @@
 use cgfm_wire::map::{CellState, OccupancyGrid, decode_cell};
 use cgfm_wire::nav::{Action, NavAction};
 
+mod sensor;
+
+pub use sensor::{
+    CameraInfo, Image, MAX_IMAGE_SIDE_PX, Odometry, PixelFormat, encode_camera_info, encode_image,
+    encode_odometry,
+};
+
 /// CDR little-endian encapsulation (representation id 0x0001, options 0).
 pub const ENCAPSULATION_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
@@ -29,6 +36,19 @@ pub enum CdrError {
     Invalid { what: &'static str, reason: String },
     #[error("{0} trailing bytes after the message")]
     Trailing(usize),
+    #[error("image encoding `{0}` is not one of rgb8, bgr8, 16UC1 (mm), 32FC1 (m)")]
+    UnknownEncoding(String),
+}
+
+/// Why a ROS 2 message was not translated (into the local bus or out to ROS 2).
+#[derive(Debug, thiserror::Error)]
+pub enum RosRefusal {
+    #[error(transparent)]
+    Cdr(#[from] CdrError),
+    #[error("goal: {0}")]
+    Goal(#[from] cgfm_wire::task::GoalError),
+    #[error("{0}")]
+    Unusable(String),
 }
 
 /// Writes one CDR message.
@@ -58,6 +78,9 @@ impl CdrWriter {
     pub fn u8(&mut self, v: u8) {
         self.bytes.push(v);
     }
+    pub fn bool(&mut self, v: bool) {
+        self.bytes.push(u8::from(v));
+    }
     pub fn i32(&mut self, v: i32) {
         self.align(4);
         self.bytes.extend_from_slice(&v.to_le_bytes());
@@ -73,6 +96,23 @@ impl CdrWriter {
     pub fn f64(&mut self, v: f64) {
         self.align(8);
         self.bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    /// A fixed-size `float64[N]` array (no length prefix).
+    pub fn f64_array(&mut self, values: &[f64]) {
+        for v in values {
+            self.f64(*v);
+        }
+    }
+    /// A `float64[]` sequence.
+    pub fn f64_sequence(&mut self, values: &[f64]) {
+        self.u32(values.len() as u32);
+        self.f64_array(values);
+    }
+    /// `std_msgs/msg/Header`.
+    pub fn header(&mut self, stamp: Stamp, frame_id: &str) {
+        self.i32(stamp.sec);
+        self.u32(stamp.nanosec);
+        self.string(frame_id);
     }
     /// A string shorter than 4 GiB (ROS strings are).
     pub fn string(&mut self, s: &str) {
@@ -135,6 +175,53 @@ impl<'a> CdrReader<'a> {
         Ok(out)
     }
 
+    pub fn u8(&mut self, what: &'static str) -> Result<u8, CdrError> {
+        Ok(self.take(what, 1, 1)?[0])
+    }
+    pub fn bool(&mut self, what: &'static str) -> Result<bool, CdrError> {
+        match self.u8(what)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            other => Err(CdrError::Invalid {
+                what,
+                reason: format!("boolean byte {other}"),
+            }),
+        }
+    }
+    /// A fixed-size `float64[N]` array.
+    pub fn f64_array<const N: usize>(&mut self, what: &'static str) -> Result<[f64; N], CdrError> {
+        let mut out = [0.0; N];
+        for v in &mut out {
+            *v = self.f64(what)?;
+        }
+        Ok(out)
+    }
+    /// A `float64[]` sequence; its count is checked against the bytes left before
+    /// anything is allocated, so a lying count cannot exhaust memory.
+    pub fn f64_sequence(&mut self, what: &'static str) -> Result<Vec<f64>, CdrError> {
+        let count = self.u32(what)? as usize;
+        let left = self.bytes.len() - self.at;
+        if count.saturating_mul(8) > left {
+            return Err(CdrError::Truncated {
+                what,
+                needed: count.saturating_mul(8),
+                offset: self.at,
+                len: self.bytes.len(),
+            });
+        }
+        (0..count).map(|_| self.f64(what)).collect()
+    }
+    /// `std_msgs/msg/Header`.
+    pub fn header(&mut self) -> Result<(Stamp, String), CdrError> {
+        let sec = self.i32("header.stamp.sec")?;
+        let nanosec = self.u32("header.stamp.nanosec")?;
+        let frame_id = self.string("header.frame_id")?;
+        Ok((Stamp { sec, nanosec }, frame_id))
+    }
+    /// Bytes left to read: the bound for a sequence count before anything is allocated.
+    pub fn remaining(&self) -> usize {
+        self.bytes.len() - self.at
+    }
     pub fn i32(&mut self, what: &'static str) -> Result<i32, CdrError> {
         Ok(i32::from_le_bytes(self.array(what)?))
     }
@@ -236,10 +323,32 @@ impl Twist {
     }
 }
 
-/// `std_msgs/msg/Header`'s stamp from a monotonic nanosecond count.
-fn stamp(ns: u64) -> (i32, u32) {
-    let sec = (ns / 1_000_000_000).min(i32::MAX as u64) as i32;
-    (sec, (ns % 1_000_000_000) as u32)
+/// `builtin_interfaces/msg/Time`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Stamp {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Stamp {
+    /// From a nanosecond count (saturating at `i32::MAX` seconds, year 2038).
+    pub fn from_ns(ns: u64) -> Self {
+        Self {
+            sec: (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+
+    /// Nanoseconds; a negative time or a nanosecond field of a second or more is refused.
+    pub fn ns(&self) -> Result<u64, CdrError> {
+        if self.sec < 0 || self.nanosec >= 1_000_000_000 {
+            return Err(CdrError::Invalid {
+                what: "header.stamp",
+                reason: format!("{} s {} ns is not a valid time", self.sec, self.nanosec),
+            });
+        }
+        Ok(self.sec as u64 * 1_000_000_000 + u64::from(self.nanosec))
+    }
 }
 
 /// `nav_msgs/msg/OccupancyGrid` from the `map/occupancy` grid: unknown −1, free 0,
@@ -247,14 +356,12 @@ fn stamp(ns: u64) -> (i32, u32) {
 /// `map` frame, z up), as the cgfm grid already is.
 pub fn encode_occupancy_grid(grid: &OccupancyGrid, frame_id: &str) -> Vec<u8> {
     let h = grid.header;
-    let (sec, nanosec) = stamp(h.stamp_ns);
+    let stamp = Stamp::from_ns(h.stamp_ns);
     let mut w = CdrWriter::new();
-    w.i32(sec);
-    w.u32(nanosec);
-    w.string(frame_id);
+    w.header(stamp, frame_id);
     // info: map_load_time, resolution, width, height, origin pose
-    w.i32(sec);
-    w.u32(nanosec);
+    w.i32(stamp.sec);
+    w.u32(stamp.nanosec);
     w.f32(h.resolution_m as f32);
     w.u32(h.width);
     w.u32(h.height);
