@@ -10,7 +10,6 @@ use std::time::Duration;
 
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
-use cgfm_wire::nav::NavAction;
 use cgfm_wire::{Channel, Message};
 use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -19,12 +18,13 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::Sample;
 
 use crate::channels::{Carried, Payload};
-use crate::config::{BridgeConfig, RosMessage, RosRoute, Route, ServiceRoute};
+use crate::config::{BridgeConfig, RosRoute, Route, ServiceRoute};
 use crate::inbound::{FromRos, RosInbound};
 use crate::link::{
     Arrival, Attachment, Refusal, SeqTracker, check_envelope, decode_frame, decode_grid,
     encode_frame, encode_grid,
 };
+use crate::outbound::RosOutbound;
 use crate::ros2;
 
 /// Arrivals waiting for the next tick; a lossless route blocks Zenoh's delivery thread
@@ -101,7 +101,7 @@ pub struct BridgeStage {
     _queryables: Vec<Queryable<()>>,
     ros_out: Vec<(RosRoute, Publisher<'static>)>,
     ros_in: Vec<RosRoute>,
-    action_period_s: f64,
+    ros_outbound: RosOutbound,
     ros_inbound: RosInbound,
     queue_drops: Arc<AtomicU64>,
     counters: BridgeCounters,
@@ -133,6 +133,14 @@ fn declare_publisher(
         .express(true)
         .wait()
         .map_err(|e| failed(format!("declaring {what} `{key}`"), e))
+}
+
+/// ROS time: the wall clock, as ROS 2 stamps messages outside simulation.
+fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 /// A number that differs between two runs of a bridge (pid and wall clock): a receiver
@@ -257,7 +265,7 @@ impl BridgeStage {
             _queryables: queryables,
             ros_out,
             ros_in: config.ros2_in,
-            action_period_s: config.ros2_action_period_s,
+            ros_outbound: RosOutbound::new(config.ros2_action_period_s),
             ros_inbound: RosInbound::new(
                 config.ros2_pair_tolerance_s,
                 config.ros2_camera_height_m.unwrap_or(0.0),
@@ -274,29 +282,19 @@ impl BridgeStage {
         counters
     }
 
-    /// Puts one local input on Zenoh as ROS 2 messages, for every `ros2_out` of its
-    /// channel. Bytes that do not decode are refused (counted), as bad input.
+    /// Puts one local input on Zenoh as ROS 2 messages, for every `ros2_out` route it
+    /// feeds. Bytes that do not translate are refused (counted), as bad input.
     fn send_ros(&mut self, input: &Input<'_>) -> Result<(), StageError> {
+        let stamp = ros2::Stamp::from_ns(wall_clock_ns());
         for (route, publisher) in &self.ros_out {
-            let cdr = match (route.message, input) {
-                (RosMessage::Twist, Input::Message { channel, bytes })
-                    if *channel == route.carried.channel =>
-                {
-                    match cgfm_wire::decode::<NavAction>(bytes) {
-                        Ok(action) => {
-                            ros2::Twist::from_action(&action, self.action_period_s).encode()
-                        }
-                        Err(error) => {
-                            self.counters.refused += 1;
-                            tracing::warn!(key = %route.key, "not sent to ROS 2: {error}");
-                            continue;
-                        }
-                    }
+            let cdr = match self.ros_outbound.translate(route.message, input, stamp) {
+                Ok(Some(cdr)) => cdr,
+                Ok(None) => continue,
+                Err(refusal) => {
+                    self.counters.refused += 1;
+                    tracing::warn!(key = %route.key, "not sent to ROS 2: {refusal}");
+                    continue;
                 }
-                (RosMessage::OccupancyGrid, Input::Grid(grid)) => {
-                    ros2::encode_occupancy_grid(grid, "map")
-                }
-                _ => continue,
             };
             publisher
                 .put(cdr)

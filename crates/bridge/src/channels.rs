@@ -5,7 +5,7 @@
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
-use cgfm_wire::nav::{NavAction, NavDestination, NavStatus};
+use cgfm_wire::nav::{NavAction, NavDestination, NavStatus, RoutePath};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Odometry, RGBD};
@@ -67,6 +67,7 @@ pub fn all() -> Vec<Carried> {
         envelope::<NavDestination>(),
         envelope::<NavAction>(),
         envelope::<NavStatus>(),
+        envelope::<RoutePath>(),
         envelope::<Verdict>(),
         envelope::<Decision>(),
     ]

@@ -144,6 +144,16 @@ pub enum RosMessage {
     CameraInfo,
     /// `nav_msgs/msg/Odometry` → `sensor/odometry` (one per frame) and the frames' pose.
     Odometry,
+    /// `nav/path` → `nav_msgs/msg/Path` (the planner's route).
+    Path,
+    /// `graph/delta` → `visualization_msgs/msg/MarkerArray`: a labelled cube per node.
+    SceneMarkers,
+    /// `field/frontiers` → `visualization_msgs/msg/MarkerArray`: the field and its peak.
+    FieldMarkers,
+    /// `map/occupancy` → `visualization_msgs/msg/MarkerArray`: the frontier cells.
+    FrontierMarkers,
+    /// `nav/status` → `std_msgs/msg/String`: one line per planner answer.
+    Status,
 }
 
 /// Every translation: direction (true = out to ROS 2), cgfm channel, message. The first
@@ -151,6 +161,11 @@ pub enum RosMessage {
 const TRANSLATIONS: &[(bool, &str, RosMessage)] = &[
     (true, "nav/action", RosMessage::Twist),
     (true, "map/occupancy", RosMessage::OccupancyGrid),
+    (true, "map/occupancy", RosMessage::FrontierMarkers),
+    (true, "nav/path", RosMessage::Path),
+    (true, "graph/delta", RosMessage::SceneMarkers),
+    (true, "field/frontiers", RosMessage::FieldMarkers),
+    (true, "nav/status", RosMessage::Status),
     (false, "task/goal", RosMessage::GoalString),
     (false, "task/goal", RosMessage::GoalImage),
     (false, "sensor/rgbd", RosMessage::CameraImage),
@@ -163,11 +178,23 @@ impl RosMessage {
         match self {
             RosMessage::Twist => "geometry_msgs/msg/Twist",
             RosMessage::OccupancyGrid => "nav_msgs/msg/OccupancyGrid",
-            RosMessage::GoalString => "std_msgs/msg/String",
+            RosMessage::GoalString | RosMessage::Status => "std_msgs/msg/String",
             RosMessage::GoalImage | RosMessage::CameraImage => "sensor_msgs/msg/Image",
             RosMessage::CameraInfo => "sensor_msgs/msg/CameraInfo",
             RosMessage::Odometry => "nav_msgs/msg/Odometry",
+            RosMessage::Path => "nav_msgs/msg/Path",
+            RosMessage::SceneMarkers | RosMessage::FieldMarkers | RosMessage::FrontierMarkers => {
+                "visualization_msgs/msg/MarkerArray"
+            }
         }
+    }
+
+    /// The cgfm channel of the translation.
+    pub fn channel_name(&self) -> &'static str {
+        TRANSLATIONS
+            .iter()
+            .find(|(_, _, message)| message == self)
+            .map_or("", |(_, channel, _)| channel)
     }
 
     /// The translation of `channel` in this direction, of ROS type `type_name` (or the
@@ -574,7 +601,7 @@ service = "graph/snapshot"
         assert_eq!(config.ros2_out[0].message, RosMessage::Twist);
         assert_eq!(config.ros2_in[0].key, "robot1/goal");
         let message = refusal(
-            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"graph/delta\"\ntopic = \"g\"\n",
+            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"task/goal\"\ntopic = \"g\"\n",
         );
         assert!(message.contains("ros2_out.channel"), "{message}");
     }

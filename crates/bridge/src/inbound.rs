@@ -144,7 +144,13 @@ impl RosInbound {
                 self.odometry = Some(odometry);
                 Ok(FromRos::Nothing)
             }
-            RosMessage::Twist | RosMessage::OccupancyGrid => Err(RosRefusal::Unusable(format!(
+            RosMessage::Twist
+            | RosMessage::OccupancyGrid
+            | RosMessage::Path
+            | RosMessage::SceneMarkers
+            | RosMessage::FieldMarkers
+            | RosMessage::FrontierMarkers
+            | RosMessage::Status => Err(RosRefusal::Unusable(format!(
                 "{} goes out to ROS 2, not in",
                 message.type_name()
             ))),

@@ -14,6 +14,7 @@ pub mod channels;
 pub mod config;
 pub mod inbound;
 pub mod link;
+pub mod outbound;
 pub mod ros2;
 
 pub use bridge::{BridgeCounters, BridgeStage};

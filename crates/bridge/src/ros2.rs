@@ -11,10 +11,15 @@ use cgfm_wire::map::{CellState, OccupancyGrid, decode_cell};
 use cgfm_wire::nav::{Action, NavAction};
 
 mod sensor;
+mod visual;
 
 pub use sensor::{
     CameraInfo, Image, MAX_IMAGE_SIDE_PX, Odometry, PixelFormat, encode_camera_info, encode_image,
     encode_odometry,
+};
+pub use visual::{
+    Marker, MarkerAction, MarkerKind, decode_marker_array, decode_path, encode_marker_array,
+    encode_path,
 };
 
 /// CDR little-endian encapsulation (representation id 0x0001, options 0).
