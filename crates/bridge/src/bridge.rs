@@ -18,13 +18,14 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::Sample;
 
 use crate::channels::{Carried, Payload};
-use crate::config::{BridgeConfig, RosRoute, Route, ServiceRoute};
+use crate::config::{BridgeConfig, RosKeyFormat, RosRoute, Route, ServiceRoute};
 use crate::inbound::{FromRos, RosInbound};
 use crate::link::{
     Arrival, Attachment, Refusal, SeqTracker, check_envelope, decode_frame, decode_grid,
     encode_frame, encode_grid,
 };
 use crate::outbound::RosOutbound;
+use crate::rmw::{self, EntityKind, RmwNode};
 use crate::ros2;
 
 /// Arrivals waiting for the next tick; a lossless route blocks Zenoh's delivery thread
@@ -80,6 +81,14 @@ enum Arrived {
     },
 }
 
+/// A ROS 2 publisher; under `rmw_zenoh` every sample carries its sequence number and GID.
+struct RosPort {
+    route: RosRoute,
+    publisher: Publisher<'static>,
+    rmw_gid: Option<[u8; 16]>,
+    next_seq: i64,
+}
+
 struct OutPort {
     carried: Carried,
     key: String,
@@ -99,7 +108,10 @@ pub struct BridgeStage {
     arrivals: Receiver<Arrived>,
     _subscribers: Vec<Subscriber<()>>,
     _queryables: Vec<Queryable<()>>,
-    ros_out: Vec<(RosRoute, Publisher<'static>)>,
+    ros_out: Vec<RosPort>,
+    /// rmw_zenoh's liveliness tokens of the bridge's node and its topics (none under
+    /// `ros2dds`); dropping them withdraws the node from the ROS graph.
+    _ros_tokens: Vec<zenoh::liveliness::LivelinessToken>,
     ros_in: Vec<RosRoute>,
     ros_outbound: RosOutbound,
     ros_inbound: RosInbound,
@@ -223,11 +235,58 @@ impl BridgeStage {
             queryables.push(queryable);
         }
 
+        let rmw_node = match &config.ros2_key_format {
+            RosKeyFormat::Ros2Dds => None,
+            RosKeyFormat::RmwZenoh { domain_id, node } => Some(RmwNode {
+                domain_id: *domain_id,
+                zid: session.zid().to_string(),
+                node_id: 0,
+                namespace: config.ros2_namespace.clone(),
+                name: node.clone(),
+            }),
+        };
+        let mut token_keys: Vec<String> = rmw_node.iter().map(RmwNode::node_token).collect();
         let mut ros_out = Vec::new();
         for route in &config.ros2_out {
             let publisher =
                 declare_publisher(&session, &route.key, route.carried, "ROS 2 publisher")?;
-            ros_out.push((route.clone(), publisher));
+            let token = rmw_node.as_ref().and_then(|node| {
+                let id = token_keys.len() as u32;
+                node.entity_token(
+                    id,
+                    EntityKind::Publisher,
+                    &route.topic,
+                    route.message.type_name(),
+                )
+            });
+            let rmw_gid = token.as_deref().map(rmw::gid);
+            token_keys.extend(token);
+            ros_out.push(RosPort {
+                route: route.clone(),
+                publisher,
+                rmw_gid,
+                next_seq: 1,
+            });
+        }
+        if let Some(node) = &rmw_node {
+            for route in &config.ros2_in {
+                let id = token_keys.len() as u32;
+                token_keys.extend(node.entity_token(
+                    id,
+                    EntityKind::Subscription,
+                    &route.topic,
+                    route.message.type_name(),
+                ));
+            }
+        }
+        let mut ros_tokens = Vec::new();
+        for key in token_keys {
+            let token = session
+                .liveliness()
+                .declare_token(key.clone())
+                .wait()
+                .map_err(|e| failed(format!("declaring liveliness token `{key}`"), e))?;
+            ros_tokens.push(token);
         }
         for (index, route) in config.ros2_in.iter().enumerate() {
             let sender = sender.clone();
@@ -264,6 +323,7 @@ impl BridgeStage {
             _subscribers: subscribers,
             _queryables: queryables,
             ros_out,
+            _ros_tokens: ros_tokens,
             ros_in: config.ros2_in,
             ros_outbound: RosOutbound::new(config.ros2_action_period_s),
             ros_inbound: RosInbound::new(
@@ -286,7 +346,8 @@ impl BridgeStage {
     /// feeds. Bytes that do not translate are refused (counted), as bad input.
     fn send_ros(&mut self, input: &Input<'_>) -> Result<(), StageError> {
         let stamp = ros2::Stamp::from_ns(wall_clock_ns());
-        for (route, publisher) in &self.ros_out {
+        for port in &mut self.ros_out {
+            let route = &port.route;
             let cdr = match self.ros_outbound.translate(route.message, input, stamp) {
                 Ok(Some(cdr)) => cdr,
                 Ok(None) => continue,
@@ -296,9 +357,13 @@ impl BridgeStage {
                     continue;
                 }
             };
-            publisher
-                .put(cdr)
-                .wait()
+            let mut put = port.publisher.put(cdr);
+            if let Some(gid) = &port.rmw_gid {
+                let attachment = rmw::attachment(port.next_seq, stamp.ns_saturating() as i64, gid);
+                port.next_seq += 1;
+                put = put.attachment(attachment.to_vec());
+            }
+            put.wait()
                 .map_err(|e| failed(format!("putting on `{}`", route.key), e))?;
             self.counters.sent += 1;
         }
@@ -561,7 +626,7 @@ impl BridgeStage {
 impl Stage for BridgeStage {
     fn inputs(&self) -> Vec<Channel> {
         let cgfm = self.out.iter().map(|p| p.carried.channel);
-        unique(cgfm.chain(self.ros_out.iter().map(|(r, _)| r.carried.channel)))
+        unique(cgfm.chain(self.ros_out.iter().map(|p| p.route.carried.channel)))
     }
 
     fn outputs(&self) -> Vec<Channel> {

@@ -33,6 +33,7 @@ use std::net::{IpAddr, Ipv4Addr};
 use serde::Deserialize;
 
 use crate::channels::{self, Carried};
+use crate::rmw;
 
 /// Where the launcher puts the stage's `bridge` table.
 pub const CONFIG_ENV: &str = "CGFM_BRIDGE_CONFIG";
@@ -72,8 +73,16 @@ struct RawConfig {
     service_out: Vec<RawService>,
     #[serde(default)]
     service_in: Vec<RawService>,
-    /// Prefix of the ROS 2 keys (`<namespace>/<topic>`); none by default.
+    /// Namespace of the ROS 2 topics (and of the bridge's node); none by default.
     ros2_namespace: Option<String>,
+    /// `ros2dds` (what `zenoh-bridge-ros2dds` maps: the topic without its leading
+    /// slash) or `rmw_zenoh` (ROS 2's Zenoh middleware: domain, topic, type, type hash,
+    /// plus liveliness tokens).
+    ros2_key_format: Option<String>,
+    /// ROS domain id of the `rmw_zenoh` keys (`ROS_DOMAIN_ID`), 0 by default.
+    ros2_domain_id: Option<u32>,
+    /// The bridge's node name in the ROS graph (`rmw_zenoh`), `cgfm_bridge` by default.
+    ros2_node: Option<String>,
     /// Seconds one discrete action takes when sent as a `Twist` (velocity = step / period).
     ros2_action_period_s: Option<f64>,
     /// Largest stamp difference of a colour and a depth image paired into one frame.
@@ -218,12 +227,23 @@ impl RosMessage {
     }
 }
 
-/// One ROS 2 topic, in the `ros2dds` key format (the topic without its leading slash,
-/// as `zenoh-bridge-ros2dds` maps it).
+/// How ROS 2 topics are named on Zenoh.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RosKeyFormat {
+    /// `zenoh-bridge-ros2dds`: the topic without its leading slash.
+    Ros2Dds,
+    /// `rmw_zenoh`: `<domain>/<topic>/<DDS type>/<RIHS01 hash>`, and liveliness tokens of
+    /// the bridge's node, so `ros2 topic list` sees it.
+    RmwZenoh { domain_id: u32, node: String },
+}
+
+/// One ROS 2 topic and its Zenoh key.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RosRoute {
     pub carried: Carried,
     pub message: RosMessage,
+    /// Fully qualified: `/<namespace>/<topic>`.
+    pub topic: String,
     pub key: String,
 }
 
@@ -239,6 +259,9 @@ pub struct BridgeConfig {
     pub service_in: Vec<ServiceRoute>,
     pub ros2_out: Vec<RosRoute>,
     pub ros2_in: Vec<RosRoute>,
+    pub ros2_key_format: RosKeyFormat,
+    /// Fully qualified (`/` or `/robot1`).
+    pub ros2_namespace: String,
     pub ros2_action_period_s: f64,
     pub ros2_pair_tolerance_s: f64,
     /// Set whenever a `sensor/rgbd` route comes in from ROS 2.
@@ -290,8 +313,9 @@ impl BridgeConfig {
         let service_out = services(&raw.robot, "service_out", &raw.service_out)?;
         let service_in = services(&raw.robot, "service_in", &raw.service_in)?;
         let namespace = raw.ros2_namespace.as_deref().unwrap_or("");
-        let ros2_out = ros_routes(namespace, "ros2_out", &raw.ros2_out)?;
-        let ros2_in = ros_routes(namespace, "ros2_in", &raw.ros2_in)?;
+        let format = key_format(&raw)?;
+        let ros2_out = ros_routes(namespace, &format, "ros2_out", &raw.ros2_out)?;
+        let ros2_in = ros_routes(namespace, &format, "ros2_in", &raw.ros2_in)?;
         let ros2_action_period_s = raw.ros2_action_period_s.unwrap_or(1.0);
         if !(ros2_action_period_s.is_finite() && ros2_action_period_s > 0.0) {
             return Err(bad(
@@ -329,6 +353,8 @@ impl BridgeConfig {
             service_in,
             ros2_out,
             ros2_in,
+            ros2_key_format: format,
+            ros2_namespace: rmw::qualified_namespace(namespace),
             ros2_action_period_s,
             ros2_pair_tolerance_s,
             ros2_camera_height_m: raw.ros2_camera_height_m,
@@ -441,8 +467,44 @@ fn services(
     Ok(list)
 }
 
+fn key_format(raw: &RawConfig) -> Result<RosKeyFormat, ConfigError> {
+    match raw.ros2_key_format.as_deref().unwrap_or("ros2dds") {
+        "ros2dds" => Ok(RosKeyFormat::Ros2Dds),
+        "rmw_zenoh" => {
+            let domain_id = raw.ros2_domain_id.unwrap_or(0);
+            // ROS 2 allows 0..=232 (the DDS port arithmetic; rmw_zenoh keeps the range).
+            if domain_id > 232 {
+                return Err(bad(
+                    "ros2_domain_id",
+                    format!("{domain_id} is outside ROS 2's 0..=232"),
+                ));
+            }
+            let node = raw
+                .ros2_node
+                .clone()
+                .unwrap_or_else(|| "cgfm_bridge".into());
+            let valid = node.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
+                && node.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !valid {
+                return Err(bad(
+                    "ros2_node",
+                    format!(
+                        "`{node}` is not a ROS node name (a letter, then letters, digits, '_')"
+                    ),
+                ));
+            }
+            Ok(RosKeyFormat::RmwZenoh { domain_id, node })
+        }
+        other => Err(bad(
+            "ros2_key_format",
+            format!("`{other}` is not `ros2dds` or `rmw_zenoh`"),
+        )),
+    }
+}
+
 fn ros_routes(
     namespace: &str,
+    format: &RosKeyFormat,
     section: &str,
     raw: &[RawRos],
 ) -> Result<Vec<RosRoute>, ConfigError> {
@@ -465,12 +527,17 @@ fn ros_routes(
             })?;
         let carried = channels::carried(&entry.channel)
             .ok_or_else(|| bad(format!("{section}.channel"), "unknown channel"))?;
-        let topic = entry.topic.trim_start_matches('/');
-        let namespace = namespace.trim_matches('/');
-        let key = if namespace.is_empty() {
-            topic.to_owned()
-        } else {
-            format!("{namespace}/{topic}")
+        let topic = rmw::qualified_topic(namespace, &entry.topic);
+        let key = match format {
+            RosKeyFormat::Ros2Dds => topic.trim_start_matches('/').to_owned(),
+            RosKeyFormat::RmwZenoh { domain_id, .. } => {
+                rmw::topic_key(*domain_id, &topic, message.type_name()).ok_or_else(|| {
+                    bad(
+                        format!("{section}.type"),
+                        format!("no type hash for `{}`", message.type_name()),
+                    )
+                })?
+            }
         };
         check_key(&format!("{section}.topic"), &key)?;
         if list.iter().any(|r| r.key == key) {
@@ -482,6 +549,7 @@ fn ros_routes(
         list.push(RosRoute {
             carried,
             message,
+            topic,
             key,
         });
     }
@@ -659,6 +727,36 @@ service = "graph/snapshot"
         ))
         .unwrap();
         assert_eq!(image_goal.ros2_in[0].message, RosMessage::GoalImage);
+    }
+
+    #[test]
+    fn the_rmw_zenoh_format_keys_domain_topic_type_and_hash() {
+        let base = "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n";
+        let route = "[[ros2_out]]\nchannel = \"nav/path\"\ntopic = \"/plan\"\n";
+        let config = BridgeConfig::parse(&format!(
+            "{base}ros2_key_format = \"rmw_zenoh\"\nros2_domain_id = 42\n{route}"
+        ))
+        .unwrap();
+        assert_eq!(
+            config.ros2_out[0].key,
+            "42/plan/nav_msgs::msg::dds_::Path_/\
+             RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b"
+        );
+        assert_eq!(config.ros2_out[0].topic, "/plan");
+        for (extra, key) in [
+            ("ros2_key_format = \"dds\"\n", "ros2_key_format"),
+            (
+                "ros2_key_format = \"rmw_zenoh\"\nros2_domain_id = 233\n",
+                "ros2_domain_id",
+            ),
+            (
+                "ros2_key_format = \"rmw_zenoh\"\nros2_node = \"9lives\"\n",
+                "ros2_node",
+            ),
+        ] {
+            let message = refusal(&format!("{base}{extra}{route}"));
+            assert!(message.contains(key), "{message:?} lacks {key:?}");
+        }
     }
 
     #[test]

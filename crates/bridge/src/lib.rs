@@ -15,6 +15,7 @@ pub mod config;
 pub mod inbound;
 pub mod link;
 pub mod outbound;
+pub mod rmw;
 pub mod ros2;
 
 pub use bridge::{BridgeCounters, BridgeStage};

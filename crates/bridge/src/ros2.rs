@@ -11,6 +11,7 @@ use cgfm_wire::map::{CellState, OccupancyGrid, decode_cell};
 use cgfm_wire::nav::{Action, NavAction};
 
 mod sensor;
+pub mod type_hash;
 mod visual;
 
 pub use sensor::{
@@ -342,6 +343,11 @@ impl Stamp {
             sec: (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
             nanosec: (ns % 1_000_000_000) as u32,
         }
+    }
+
+    /// Nanoseconds since the epoch, 0 for a negative time.
+    pub fn ns_saturating(&self) -> u64 {
+        self.ns().unwrap_or(0)
     }
 
     /// Nanoseconds; a negative time or a nanosecond field of a second or more is refused.
