@@ -29,6 +29,7 @@
 //! `CGFM_BRIDGE_CONFIG`.
 
 use std::net::{IpAddr, Ipv4Addr};
+use std::path::PathBuf;
 
 use serde::Deserialize;
 
@@ -65,6 +66,8 @@ struct RawConfig {
     /// Plain TCP to a non-loopback address; off unless said (docs/multi-host.md).
     #[serde(default)]
     allow_remote_tcp: bool,
+    /// Certificates for `tls/` endpoints (mutual authentication).
+    tls: Option<RawTls>,
     #[serde(default)]
     out: Vec<RawRoute>,
     #[serde(default, rename = "in")]
@@ -104,6 +107,26 @@ struct RawRos {
     /// The ROS 2 type (`sensor_msgs/msg/Image`); the channel's default when absent.
     #[serde(rename = "type")]
     type_name: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTls {
+    /// PEM of the CA that signed every host's certificate (the peers' are checked
+    /// against it, both ways).
+    ca_certificate: PathBuf,
+    /// PEM of this host's certificate, presented when listening and when connecting.
+    certificate: PathBuf,
+    /// PEM of this host's private key.
+    private_key: PathBuf,
+}
+
+/// Mutual TLS: every host presents a certificate signed by the CA and checks its peer's.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub ca_certificate: PathBuf,
+    pub certificate: PathBuf,
+    pub private_key: PathBuf,
 }
 
 #[derive(Debug, Deserialize)]
@@ -253,6 +276,7 @@ pub struct BridgeConfig {
     pub robot: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    pub tls: Option<TlsFiles>,
     pub out: Vec<Route>,
     pub in_: Vec<Route>,
     pub service_out: Vec<ServiceRoute>,
@@ -293,9 +317,10 @@ impl BridgeConfig {
                 "give at least one `listen` or `connect` endpoint (scouting is off)",
             ));
         }
+        let tls = raw.tls.as_ref().map(check_tls).transpose()?;
         for (key, endpoints) in [("listen", &raw.listen), ("connect", &raw.connect)] {
             for endpoint in endpoints {
-                check_endpoint(endpoint, raw.allow_remote_tcp)
+                check_endpoint(endpoint, raw.allow_remote_tcp, tls.is_some())
                     .map_err(|reason| bad(key, format!("`{endpoint}`: {reason}")))?;
             }
         }
@@ -347,6 +372,7 @@ impl BridgeConfig {
             robot: raw.robot,
             listen: raw.listen,
             connect: raw.connect,
+            tls,
             out,
             in_,
             service_out,
@@ -361,7 +387,9 @@ impl BridgeConfig {
         })
     }
 
-    /// The Zenoh configuration: peer mode, the explicit endpoints, multicast scouting off.
+    /// The Zenoh configuration: peer mode, the explicit endpoints, multicast scouting off,
+    /// and with certificates mutual TLS (each side checks the other's certificate against
+    /// the CA and the name it connects to).
     pub fn zenoh_json5(&self) -> String {
         let list = |items: &[String]| {
             items
@@ -370,11 +398,25 @@ impl BridgeConfig {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
+        let transport = match &self.tls {
+            None => String::new(),
+            Some(tls) => {
+                let (ca, cert, key) = (&tls.ca_certificate, &tls.certificate, &tls.private_key);
+                format!(
+                    r#",
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: {ca:?},
+    listen_certificate: {cert:?}, listen_private_key: {key:?},
+    connect_certificate: {cert:?}, connect_private_key: {key:?},
+    enable_mtls: true, verify_name_on_connect: true }} }} }}"#
+                )
+            }
+        };
         format!(
             r#"{{ mode: "peer",
   listen: {{ endpoints: [{}] }},
   connect: {{ endpoints: [{}] }},
-  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#,
+  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }}{transport} }}"#,
             list(&self.listen),
             list(&self.connect)
         )
@@ -593,12 +635,47 @@ fn check_camera_routes(ros2_in: &[RosRoute], height_m: Option<f64>) -> Result<()
     }
 }
 
-/// `tcp/HOST:PORT` with an IP literal; loopback unless `allow_remote_tcp`.
-fn check_endpoint(endpoint: &str, allow_remote_tcp: bool) -> Result<(), String> {
+/// The certificate files must be there before the session opens, so a typo is named
+/// here and not as a TLS handshake failure.
+fn check_tls(raw: &RawTls) -> Result<TlsFiles, ConfigError> {
+    for (key, path) in [
+        ("tls.ca_certificate", &raw.ca_certificate),
+        ("tls.certificate", &raw.certificate),
+        ("tls.private_key", &raw.private_key),
+    ] {
+        if !path.is_file() {
+            return Err(bad(
+                key,
+                format!("{} is not a readable file", path.display()),
+            ));
+        }
+    }
+    Ok(TlsFiles {
+        ca_certificate: raw.ca_certificate.clone(),
+        certificate: raw.certificate.clone(),
+        private_key: raw.private_key.clone(),
+    })
+}
+
+/// `tcp/HOST:PORT` with an IP literal, loopback unless `allow_remote_tcp`; or
+/// `tls/HOST:PORT` (any host: the certificate names it) when certificates are given.
+fn check_endpoint(endpoint: &str, allow_remote_tcp: bool, tls: bool) -> Result<(), String> {
+    if let Some(address) = endpoint.strip_prefix("tls/") {
+        if !tls {
+            return Err("a `tls/` endpoint needs the `[tls]` certificates".into());
+        }
+        let (host, port) = address
+            .rsplit_once(':')
+            .ok_or_else(|| "missing `:PORT`".to_owned())?;
+        port.parse::<u16>()
+            .map_err(|_| format!("port `{port}` is not a number in 0..=65535"))?;
+        if host.is_empty() {
+            return Err("missing host".into());
+        }
+        return Ok(());
+    }
     let Some(address) = endpoint.strip_prefix("tcp/") else {
-        return Err(
-            "only `tcp/HOST:PORT` endpoints are supported (this build has TCP only)".into(),
-        );
+        return Err("only `tcp/HOST:PORT` and `tls/HOST:PORT` endpoints are supported".into());
     };
     let (host, port) = address
         .rsplit_once(':')
@@ -617,7 +694,8 @@ fn check_endpoint(endpoint: &str, allow_remote_tcp: bool) -> Result<(), String> 
     } else {
         Err(format!(
             "{ip} is not a loopback address: plain TCP leaves this host unencrypted \
-             (set `allow_remote_tcp = true` only on a trusted network; docs/multi-host.md)"
+             (use `tls/` with certificates, or set `allow_remote_tcp = true` only on a \
+             trusted network; docs/multi-host.md)"
         ))
     }
 }
@@ -794,20 +872,20 @@ service = "graph/snapshot"
 
     #[test]
     fn endpoints_are_loopback_tcp_unless_remote_tcp_is_allowed() {
-        assert!(check_endpoint("tcp/127.0.0.1:7447", false).is_ok());
-        assert!(check_endpoint("tcp/127.5.0.1:7447", false).is_ok());
-        assert!(check_endpoint("tcp/[::1]:7447", false).is_ok());
-        assert!(check_endpoint("tcp/localhost:7447", false).is_ok());
+        assert!(check_endpoint("tcp/127.0.0.1:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/127.5.0.1:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/[::1]:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/localhost:7447", false, false).is_ok());
         assert!(
-            check_endpoint("tcp/10.0.0.2:7447", false)
+            check_endpoint("tcp/10.0.0.2:7447", false, false)
                 .unwrap_err()
                 .contains("loopback")
         );
-        assert!(check_endpoint("tcp/10.0.0.2:7447", true).is_ok());
-        assert!(check_endpoint("udp/127.0.0.1:7447", false).is_err());
-        assert!(check_endpoint("tcp/127.0.0.1", false).is_err());
-        assert!(check_endpoint("tcp/127.0.0.1:99999", false).is_err());
-        assert!(check_endpoint("tcp/example.org:7447", false).is_err());
+        assert!(check_endpoint("tcp/10.0.0.2:7447", true, false).is_ok());
+        assert!(check_endpoint("udp/127.0.0.1:7447", false, false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1", false, false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1:99999", false, false).is_err());
+        assert!(check_endpoint("tcp/example.org:7447", false, false).is_err());
         let message = refusal(
             "robot = \"r\"\nconnect = [\"tcp/192.168.1.5:7447\"]\n[[out]]\nchannel = \"graph/delta\"\n",
         );
