@@ -139,7 +139,7 @@ fn parse_size(text: &str) -> anyhow::Result<usize> {
 }
 
 /// Nearest-rank percentile of sorted nanoseconds, in microseconds.
-fn percentile_us(sorted_ns: &[u64], p: f64) -> f64 {
+pub(crate) fn percentile_us(sorted_ns: &[u64], p: f64) -> f64 {
     cgfm_core::quantile::nearest_rank(sorted_ns, p).map_or(f64::NAN, |ns| ns as f64 / 1e3)
 }
 

@@ -1,6 +1,7 @@
 //! `cgfm`: one command-line tool for the whole stack. Each subcommand lives in its own
 //! module; this file only parses and dispatches.
 
+mod bench_bridge;
 mod bench_bus;
 mod bench_core;
 mod bench_perception;
@@ -73,6 +74,9 @@ enum BenchCommand {
     Perception(bench_perception::Args),
     /// One-way latency of the bus (iceoryx2) and of a Unix socket, per payload size.
     Bus(bench_bus::Args),
+    /// RGB-D frames and graph deltas across a Zenoh link on loopback (two `cgfm-bridge`
+    /// processes) next to iceoryx2, in the same run.
+    Bridge(bench_bridge::Args),
     /// The launched graph free-running on the simulator: end-to-end latency per stage,
     /// skipped inputs, CPU and RSS, optionally under a CPU hog.
     Pipeline(bench_pipeline::Args),
@@ -107,6 +111,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Render(args)) => bench_render::run(args),
         Command::Bench(BenchCommand::Perception(args)) => bench_perception::run(args),
         Command::Bench(BenchCommand::Bus(args)) => bench_bus::run(args),
+        Command::Bench(BenchCommand::Bridge(args)) => bench_bridge::run(args),
         Command::Bench(BenchCommand::Pipeline(args)) => bench_pipeline::run(args),
         Command::Bench(BenchCommand::BusWorker(args)) => bench_bus::run_worker(args),
     };
