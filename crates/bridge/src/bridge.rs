@@ -10,8 +10,6 @@ use std::time::Duration;
 
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
-use cgfm_wire::nav::NavAction;
-use cgfm_wire::task::{Goal, GoalSpec};
 use cgfm_wire::{Channel, Message};
 use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -20,11 +18,14 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::Sample;
 
 use crate::channels::{Carried, Payload};
-use crate::config::{BridgeConfig, RosMessage, RosRoute, Route, ServiceRoute};
+use crate::config::{BridgeConfig, RosKeyFormat, RosRoute, Route, ServiceRoute};
+use crate::inbound::{FromRos, RosInbound};
 use crate::link::{
     Arrival, Attachment, Refusal, SeqTracker, check_envelope, decode_frame, decode_grid,
     encode_frame, encode_grid,
 };
+use crate::outbound::RosOutbound;
+use crate::rmw::{self, EntityKind, RmwNode};
 use crate::ros2;
 
 /// Arrivals waiting for the next tick; a lossless route blocks Zenoh's delivery thread
@@ -59,6 +60,9 @@ pub struct BridgeCounters {
     pub requests_forwarded: u64,
     /// Queries or requests that got no (valid) answer.
     pub unanswered: u64,
+    /// Colour or depth images from ROS 2 that became no frame: no partner within the
+    /// pairing tolerance, or no CameraInfo / Odometry yet, or a CameraInfo of another size.
+    pub unpaired: u64,
 }
 
 enum Arrived {
@@ -75,6 +79,14 @@ enum Arrived {
         route: usize,
         payload: Vec<u8>,
     },
+}
+
+/// A ROS 2 publisher; under `rmw_zenoh` every sample carries its sequence number and GID.
+struct RosPort {
+    route: RosRoute,
+    publisher: Publisher<'static>,
+    rmw_gid: Option<[u8; 16]>,
+    next_seq: i64,
 }
 
 struct OutPort {
@@ -96,11 +108,13 @@ pub struct BridgeStage {
     arrivals: Receiver<Arrived>,
     _subscribers: Vec<Subscriber<()>>,
     _queryables: Vec<Queryable<()>>,
-    ros_out: Vec<(RosRoute, Publisher<'static>)>,
+    ros_out: Vec<RosPort>,
+    /// rmw_zenoh's liveliness tokens of the bridge's node and its topics (none under
+    /// `ros2dds`); dropping them withdraws the node from the ROS graph.
+    _ros_tokens: Vec<zenoh::liveliness::LivelinessToken>,
     ros_in: Vec<RosRoute>,
-    /// Subtask index of the next goal that arrives from ROS 2.
-    ros_goals: u32,
-    action_period_s: f64,
+    ros_outbound: RosOutbound,
+    ros_inbound: RosInbound,
     queue_drops: Arc<AtomicU64>,
     counters: BridgeCounters,
 }
@@ -131,6 +145,14 @@ fn declare_publisher(
         .express(true)
         .wait()
         .map_err(|e| failed(format!("declaring {what} `{key}`"), e))
+}
+
+/// ROS time: the wall clock, as ROS 2 stamps messages outside simulation.
+fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 /// A number that differs between two runs of a bridge (pid and wall clock): a receiver
@@ -213,11 +235,58 @@ impl BridgeStage {
             queryables.push(queryable);
         }
 
+        let rmw_node = match &config.ros2_key_format {
+            RosKeyFormat::Ros2Dds => None,
+            RosKeyFormat::RmwZenoh { domain_id, node } => Some(RmwNode {
+                domain_id: *domain_id,
+                zid: session.zid().to_string(),
+                node_id: 0,
+                namespace: config.ros2_namespace.clone(),
+                name: node.clone(),
+            }),
+        };
+        let mut token_keys: Vec<String> = rmw_node.iter().map(RmwNode::node_token).collect();
         let mut ros_out = Vec::new();
         for route in &config.ros2_out {
             let publisher =
                 declare_publisher(&session, &route.key, route.carried, "ROS 2 publisher")?;
-            ros_out.push((route.clone(), publisher));
+            let token = rmw_node.as_ref().and_then(|node| {
+                let id = token_keys.len() as u32;
+                node.entity_token(
+                    id,
+                    EntityKind::Publisher,
+                    &route.topic,
+                    route.message.type_name(),
+                )
+            });
+            let rmw_gid = token.as_deref().map(rmw::gid);
+            token_keys.extend(token);
+            ros_out.push(RosPort {
+                route: route.clone(),
+                publisher,
+                rmw_gid,
+                next_seq: 1,
+            });
+        }
+        if let Some(node) = &rmw_node {
+            for route in &config.ros2_in {
+                let id = token_keys.len() as u32;
+                token_keys.extend(node.entity_token(
+                    id,
+                    EntityKind::Subscription,
+                    &route.topic,
+                    route.message.type_name(),
+                ));
+            }
+        }
+        let mut ros_tokens = Vec::new();
+        for key in token_keys {
+            let token = session
+                .liveliness()
+                .declare_token(key.clone())
+                .wait()
+                .map_err(|e| failed(format!("declaring liveliness token `{key}`"), e))?;
+            ros_tokens.push(token);
         }
         for (index, route) in config.ros2_in.iter().enumerate() {
             let sender = sender.clone();
@@ -254,9 +323,13 @@ impl BridgeStage {
             _subscribers: subscribers,
             _queryables: queryables,
             ros_out,
+            _ros_tokens: ros_tokens,
             ros_in: config.ros2_in,
-            ros_goals: 0,
-            action_period_s: config.ros2_action_period_s,
+            ros_outbound: RosOutbound::new(config.ros2_action_period_s),
+            ros_inbound: RosInbound::new(
+                config.ros2_pair_tolerance_s,
+                config.ros2_camera_height_m.unwrap_or(0.0),
+            ),
             queue_drops,
             counters: BridgeCounters::default(),
         })
@@ -265,43 +338,40 @@ impl BridgeStage {
     pub fn counters(&self) -> BridgeCounters {
         let mut counters = self.counters;
         counters.dropped += self.queue_drops.load(Ordering::Relaxed);
+        counters.unpaired = self.ros_inbound.unpaired();
         counters
     }
 
-    /// Puts one local input on Zenoh as ROS 2 messages, for every `ros2_out` of its
-    /// channel. Bytes that do not decode are refused (counted), as bad input.
+    /// Puts one local input on Zenoh as ROS 2 messages, for every `ros2_out` route it
+    /// feeds. Bytes that do not translate are refused (counted), as bad input.
     fn send_ros(&mut self, input: &Input<'_>) -> Result<(), StageError> {
-        for (route, publisher) in &self.ros_out {
-            let cdr = match (route.message, input) {
-                (RosMessage::Twist, Input::Message { channel, bytes })
-                    if *channel == route.carried.channel =>
-                {
-                    match cgfm_wire::decode::<NavAction>(bytes) {
-                        Ok(action) => {
-                            ros2::Twist::from_action(&action, self.action_period_s).encode()
-                        }
-                        Err(error) => {
-                            self.counters.refused += 1;
-                            tracing::warn!(key = %route.key, "not sent to ROS 2: {error}");
-                            continue;
-                        }
-                    }
+        let stamp = ros2::Stamp::from_ns(wall_clock_ns());
+        for port in &mut self.ros_out {
+            let route = &port.route;
+            let cdr = match self.ros_outbound.translate(route.message, input, stamp) {
+                Ok(Some(cdr)) => cdr,
+                Ok(None) => continue,
+                Err(refusal) => {
+                    self.counters.refused += 1;
+                    tracing::warn!(key = %route.key, "not sent to ROS 2: {refusal}");
+                    continue;
                 }
-                (RosMessage::OccupancyGrid, Input::Grid(grid)) => {
-                    ros2::encode_occupancy_grid(grid, "map")
-                }
-                _ => continue,
             };
-            publisher
-                .put(cdr)
-                .wait()
+            let mut put = port.publisher.put(cdr);
+            if let Some(gid) = &port.rmw_gid {
+                let attachment = rmw::attachment(port.next_seq, stamp.ns_saturating() as i64, gid);
+                port.next_seq += 1;
+                put = put.attachment(attachment.to_vec());
+            }
+            put.wait()
                 .map_err(|e| failed(format!("putting on `{}`", route.key), e))?;
             self.counters.sent += 1;
         }
         Ok(())
     }
 
-    /// One ROS 2 message from Zenoh, translated and published here.
+    /// One ROS 2 message from Zenoh, translated and published here; bad input is
+    /// refused and counted.
     fn deliver_ros(
         &mut self,
         route: usize,
@@ -311,30 +381,33 @@ impl BridgeStage {
         let Some(route) = self.ros_in.get(route).cloned() else {
             return Ok(());
         };
-        match route.message {
-            RosMessage::GoalString => match ros2::decode_string(payload) {
-                Ok(text) if !text.trim().is_empty() => {
-                    let goal = Goal {
-                        episode_id: "ros2".into(),
-                        subtask_index: self.ros_goals,
-                        spec: GoalSpec::Language(text),
-                    };
-                    self.ros_goals += 1;
-                    let bytes =
-                        cgfm_wire::encode(&goal).map_err(|e| failed("encoding a goal", e))?;
-                    out.bytes(route.carried.channel, &bytes)?;
-                    self.counters.published += 1;
-                }
-                Ok(_) => {
-                    self.counters.refused += 1;
-                    tracing::warn!(key = %route.key, "refused an empty goal");
-                }
-                Err(error) => {
-                    self.counters.refused += 1;
-                    tracing::warn!(key = %route.key, "refused from ROS 2: {error}");
-                }
-            },
-            RosMessage::Twist | RosMessage::OccupancyGrid => {}
+        let now_ns = cgfm_stage::monotonic_now_ns();
+        match self.ros_inbound.translate(route.message, payload, now_ns) {
+            Ok(FromRos::Goal(goal)) => {
+                let bytes = cgfm_wire::encode(&goal).map_err(|e| failed("encoding a goal", e))?;
+                out.bytes(route.carried.channel, &bytes)?;
+                self.counters.published += 1;
+            }
+            Ok(FromRos::Frame(frame)) => {
+                out.message(&frame.odometry)?;
+                let n = frame.depth_m.len();
+                out.frame(&mut |f| {
+                    f.header = frame.header;
+                    f.rgb[..3 * n].copy_from_slice(&frame.rgb);
+                    f.depth_m[..n].copy_from_slice(&frame.depth_m);
+                    f.seal();
+                })?;
+                self.counters.published += 1;
+            }
+            Ok(FromRos::Nothing) => {}
+            Err(refusal) => {
+                self.counters.refused += 1;
+                tracing::warn!(
+                    key = %route.key,
+                    ros_type = route.message.type_name(),
+                    "refused from ROS 2: {refusal}"
+                );
+            }
         }
         Ok(())
     }
@@ -553,7 +626,7 @@ impl BridgeStage {
 impl Stage for BridgeStage {
     fn inputs(&self) -> Vec<Channel> {
         let cgfm = self.out.iter().map(|p| p.carried.channel);
-        unique(cgfm.chain(self.ros_out.iter().map(|(r, _)| r.carried.channel)))
+        unique(cgfm.chain(self.ros_out.iter().map(|p| p.route.carried.channel)))
     }
 
     fn outputs(&self) -> Vec<Channel> {
@@ -598,6 +671,7 @@ impl Stage for BridgeStage {
             ("bridge_queries_answered", c.queries_answered as f64),
             ("bridge_requests_forwarded", c.requests_forwarded as f64),
             ("bridge_unanswered", c.unanswered as f64),
+            ("bridge_unpaired", c.unpaired as f64),
         ]
     }
 }

@@ -29,10 +29,12 @@
 //! `CGFM_BRIDGE_CONFIG`.
 
 use std::net::{IpAddr, Ipv4Addr};
+use std::path::PathBuf;
 
 use serde::Deserialize;
 
 use crate::channels::{self, Carried};
+use crate::rmw;
 
 /// Where the launcher puts the stage's `bridge` table.
 pub const CONFIG_ENV: &str = "CGFM_BRIDGE_CONFIG";
@@ -64,6 +66,8 @@ struct RawConfig {
     /// Plain TCP to a non-loopback address; off unless said (docs/multi-host.md).
     #[serde(default)]
     allow_remote_tcp: bool,
+    /// Certificates for `tls/` endpoints (mutual authentication).
+    tls: Option<RawTls>,
     #[serde(default)]
     out: Vec<RawRoute>,
     #[serde(default, rename = "in")]
@@ -72,10 +76,23 @@ struct RawConfig {
     service_out: Vec<RawService>,
     #[serde(default)]
     service_in: Vec<RawService>,
-    /// Prefix of the ROS 2 keys (`<namespace>/<topic>`); none by default.
+    /// Namespace of the ROS 2 topics (and of the bridge's node); none by default.
     ros2_namespace: Option<String>,
+    /// `ros2dds` (what `zenoh-bridge-ros2dds` maps: the topic without its leading
+    /// slash) or `rmw_zenoh` (ROS 2's Zenoh middleware: domain, topic, type, type hash,
+    /// plus liveliness tokens).
+    ros2_key_format: Option<String>,
+    /// ROS domain id of the `rmw_zenoh` keys (`ROS_DOMAIN_ID`), 0 by default.
+    ros2_domain_id: Option<u32>,
+    /// The bridge's node name in the ROS graph (`rmw_zenoh`), `cgfm_bridge` by default.
+    ros2_node: Option<String>,
     /// Seconds one discrete action takes when sent as a `Twist` (velocity = step / period).
     ros2_action_period_s: Option<f64>,
+    /// Largest stamp difference of a colour and a depth image paired into one frame.
+    ros2_pair_tolerance_s: Option<f64>,
+    /// Height of the camera's optical centre above the floor, metres: with the
+    /// odometry's planar pose it gives each frame's `T_world_camera`.
+    ros2_camera_height_m: Option<f64>,
     #[serde(default)]
     ros2_out: Vec<RawRos>,
     #[serde(default)]
@@ -87,6 +104,29 @@ struct RawConfig {
 struct RawRos {
     channel: String,
     topic: String,
+    /// The ROS 2 type (`sensor_msgs/msg/Image`); the channel's default when absent.
+    #[serde(rename = "type")]
+    type_name: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTls {
+    /// PEM of the CA that signed every host's certificate (the peers' are checked
+    /// against it, both ways).
+    ca_certificate: PathBuf,
+    /// PEM of this host's certificate, presented when listening and when connecting.
+    certificate: PathBuf,
+    /// PEM of this host's private key.
+    private_key: PathBuf,
+}
+
+/// Mutual TLS: every host presents a certificate signed by the CA and checks its peer's.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub ca_certificate: PathBuf,
+    pub certificate: PathBuf,
+    pub private_key: PathBuf,
 }
 
 #[derive(Debug, Deserialize)]
@@ -118,7 +158,7 @@ pub struct ServiceRoute {
     pub key: String,
 }
 
-/// The ROS 2 message a cgfm channel is translated to or from.
+/// A translation between a cgfm channel and a ROS 2 message type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RosMessage {
     /// `nav/action` → `geometry_msgs/msg/Twist`.
@@ -127,24 +167,106 @@ pub enum RosMessage {
     OccupancyGrid,
     /// `std_msgs/msg/String` → `task/goal` (a language goal).
     GoalString,
+    /// `sensor_msgs/msg/Image` (rgb8/bgr8) → `task/goal` (an image goal).
+    GoalImage,
+    /// `sensor_msgs/msg/Image` → `sensor/rgbd`: colour (rgb8/bgr8) or depth (16UC1 mm,
+    /// 32FC1 m), told apart by the encoding and paired by stamp.
+    CameraImage,
+    /// `sensor_msgs/msg/CameraInfo` → the intrinsics of `sensor/rgbd` frames.
+    CameraInfo,
+    /// `nav_msgs/msg/Odometry` → `sensor/odometry` (one per frame) and the frames' pose.
+    Odometry,
+    /// `nav/path` → `nav_msgs/msg/Path` (the planner's route).
+    Path,
+    /// `graph/delta` → `visualization_msgs/msg/MarkerArray`: a labelled cube per node.
+    SceneMarkers,
+    /// `field/frontiers` → `visualization_msgs/msg/MarkerArray`: the field and its peak.
+    FieldMarkers,
+    /// `map/occupancy` → `visualization_msgs/msg/MarkerArray`: the frontier cells.
+    FrontierMarkers,
+    /// `nav/status` → `std_msgs/msg/String`: one line per planner answer.
+    Status,
 }
+
+/// Every translation: direction (true = out to ROS 2), cgfm channel, message. The first
+/// one of a channel is its default when the entry names no `type`.
+const TRANSLATIONS: &[(bool, &str, RosMessage)] = &[
+    (true, "nav/action", RosMessage::Twist),
+    (true, "map/occupancy", RosMessage::OccupancyGrid),
+    (true, "map/occupancy", RosMessage::FrontierMarkers),
+    (true, "nav/path", RosMessage::Path),
+    (true, "graph/delta", RosMessage::SceneMarkers),
+    (true, "field/frontiers", RosMessage::FieldMarkers),
+    (true, "nav/status", RosMessage::Status),
+    (false, "task/goal", RosMessage::GoalString),
+    (false, "task/goal", RosMessage::GoalImage),
+    (false, "sensor/rgbd", RosMessage::CameraImage),
+    (false, "sensor/rgbd", RosMessage::CameraInfo),
+    (false, "sensor/odometry", RosMessage::Odometry),
+];
 
 impl RosMessage {
     pub fn type_name(&self) -> &'static str {
         match self {
             RosMessage::Twist => "geometry_msgs/msg/Twist",
             RosMessage::OccupancyGrid => "nav_msgs/msg/OccupancyGrid",
-            RosMessage::GoalString => "std_msgs/msg/String",
+            RosMessage::GoalString | RosMessage::Status => "std_msgs/msg/String",
+            RosMessage::GoalImage | RosMessage::CameraImage => "sensor_msgs/msg/Image",
+            RosMessage::CameraInfo => "sensor_msgs/msg/CameraInfo",
+            RosMessage::Odometry => "nav_msgs/msg/Odometry",
+            RosMessage::Path => "nav_msgs/msg/Path",
+            RosMessage::SceneMarkers | RosMessage::FieldMarkers | RosMessage::FrontierMarkers => {
+                "visualization_msgs/msg/MarkerArray"
+            }
         }
+    }
+
+    /// The cgfm channel of the translation.
+    pub fn channel_name(&self) -> &'static str {
+        TRANSLATIONS
+            .iter()
+            .find(|(_, _, message)| message == self)
+            .map_or("", |(_, channel, _)| channel)
+    }
+
+    /// The translation of `channel` in this direction, of ROS type `type_name` (or the
+    /// channel's default).
+    fn find(outbound: bool, channel: &str, type_name: Option<&str>) -> Option<Self> {
+        TRANSLATIONS
+            .iter()
+            .filter(|(out, name, _)| *out == outbound && *name == channel)
+            .map(|(_, _, message)| *message)
+            .find(|message| type_name.is_none_or(|t| t == message.type_name()))
+    }
+
+    /// What [`Self::find`] accepts in one direction, for error messages.
+    fn supported(outbound: bool) -> String {
+        TRANSLATIONS
+            .iter()
+            .filter(|(out, _, _)| *out == outbound)
+            .map(|(_, channel, message)| format!("{channel} ({})", message.type_name()))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
-/// One ROS 2 topic, in the `ros2dds` key format (the topic without its leading slash,
-/// as `zenoh-bridge-ros2dds` maps it).
+/// How ROS 2 topics are named on Zenoh.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RosKeyFormat {
+    /// `zenoh-bridge-ros2dds`: the topic without its leading slash.
+    Ros2Dds,
+    /// `rmw_zenoh`: `<domain>/<topic>/<DDS type>/<RIHS01 hash>`, and liveliness tokens of
+    /// the bridge's node, so `ros2 topic list` sees it.
+    RmwZenoh { domain_id: u32, node: String },
+}
+
+/// One ROS 2 topic and its Zenoh key.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RosRoute {
     pub carried: Carried,
     pub message: RosMessage,
+    /// Fully qualified: `/<namespace>/<topic>`.
+    pub topic: String,
     pub key: String,
 }
 
@@ -154,13 +276,20 @@ pub struct BridgeConfig {
     pub robot: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    pub tls: Option<TlsFiles>,
     pub out: Vec<Route>,
     pub in_: Vec<Route>,
     pub service_out: Vec<ServiceRoute>,
     pub service_in: Vec<ServiceRoute>,
     pub ros2_out: Vec<RosRoute>,
     pub ros2_in: Vec<RosRoute>,
+    pub ros2_key_format: RosKeyFormat,
+    /// Fully qualified (`/` or `/robot1`).
+    pub ros2_namespace: String,
     pub ros2_action_period_s: f64,
+    pub ros2_pair_tolerance_s: f64,
+    /// Set whenever a `sensor/rgbd` route comes in from ROS 2.
+    pub ros2_camera_height_m: Option<f64>,
 }
 
 impl BridgeConfig {
@@ -188,9 +317,10 @@ impl BridgeConfig {
                 "give at least one `listen` or `connect` endpoint (scouting is off)",
             ));
         }
+        let tls = raw.tls.as_ref().map(check_tls).transpose()?;
         for (key, endpoints) in [("listen", &raw.listen), ("connect", &raw.connect)] {
             for endpoint in endpoints {
-                check_endpoint(endpoint, raw.allow_remote_tcp)
+                check_endpoint(endpoint, raw.allow_remote_tcp, tls.is_some())
                     .map_err(|reason| bad(key, format!("`{endpoint}`: {reason}")))?;
             }
         }
@@ -208,8 +338,9 @@ impl BridgeConfig {
         let service_out = services(&raw.robot, "service_out", &raw.service_out)?;
         let service_in = services(&raw.robot, "service_in", &raw.service_in)?;
         let namespace = raw.ros2_namespace.as_deref().unwrap_or("");
-        let ros2_out = ros_routes(namespace, "ros2_out", &raw.ros2_out)?;
-        let ros2_in = ros_routes(namespace, "ros2_in", &raw.ros2_in)?;
+        let format = key_format(&raw)?;
+        let ros2_out = ros_routes(namespace, &format, "ros2_out", &raw.ros2_out)?;
+        let ros2_in = ros_routes(namespace, &format, "ros2_in", &raw.ros2_in)?;
         let ros2_action_period_s = raw.ros2_action_period_s.unwrap_or(1.0);
         if !(ros2_action_period_s.is_finite() && ros2_action_period_s > 0.0) {
             return Err(bad(
@@ -217,6 +348,14 @@ impl BridgeConfig {
                 format!("{ros2_action_period_s} must be a positive number of seconds"),
             ));
         }
+        let ros2_pair_tolerance_s = raw.ros2_pair_tolerance_s.unwrap_or(0.02);
+        if !(ros2_pair_tolerance_s.is_finite() && (0.0..=1.0).contains(&ros2_pair_tolerance_s)) {
+            return Err(bad(
+                "ros2_pair_tolerance_s",
+                format!("{ros2_pair_tolerance_s} must be 0..=1 seconds"),
+            ));
+        }
+        check_camera_routes(&ros2_in, raw.ros2_camera_height_m)?;
         if out.is_empty()
             && in_.is_empty()
             && service_out.is_empty()
@@ -233,17 +372,24 @@ impl BridgeConfig {
             robot: raw.robot,
             listen: raw.listen,
             connect: raw.connect,
+            tls,
             out,
             in_,
             service_out,
             service_in,
             ros2_out,
             ros2_in,
+            ros2_key_format: format,
+            ros2_namespace: rmw::qualified_namespace(namespace),
             ros2_action_period_s,
+            ros2_pair_tolerance_s,
+            ros2_camera_height_m: raw.ros2_camera_height_m,
         })
     }
 
-    /// The Zenoh configuration: peer mode, the explicit endpoints, multicast scouting off.
+    /// The Zenoh configuration: peer mode, the explicit endpoints, multicast scouting off,
+    /// and with certificates mutual TLS (each side checks the other's certificate against
+    /// the CA and the name it connects to).
     pub fn zenoh_json5(&self) -> String {
         let list = |items: &[String]| {
             items
@@ -252,11 +398,25 @@ impl BridgeConfig {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
+        let transport = match &self.tls {
+            None => String::new(),
+            Some(tls) => {
+                let (ca, cert, key) = (&tls.ca_certificate, &tls.certificate, &tls.private_key);
+                format!(
+                    r#",
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: {ca:?},
+    listen_certificate: {cert:?}, listen_private_key: {key:?},
+    connect_certificate: {cert:?}, connect_private_key: {key:?},
+    enable_mtls: true, verify_name_on_connect: true }} }} }}"#
+                )
+            }
+        };
         format!(
             r#"{{ mode: "peer",
   listen: {{ endpoints: [{}] }},
   connect: {{ endpoints: [{}] }},
-  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#,
+  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }}{transport} }}"#,
             list(&self.listen),
             list(&self.connect)
         )
@@ -349,41 +509,77 @@ fn services(
     Ok(list)
 }
 
+fn key_format(raw: &RawConfig) -> Result<RosKeyFormat, ConfigError> {
+    match raw.ros2_key_format.as_deref().unwrap_or("ros2dds") {
+        "ros2dds" => Ok(RosKeyFormat::Ros2Dds),
+        "rmw_zenoh" => {
+            let domain_id = raw.ros2_domain_id.unwrap_or(0);
+            // ROS 2 allows 0..=232 (the DDS port arithmetic; rmw_zenoh keeps the range).
+            if domain_id > 232 {
+                return Err(bad(
+                    "ros2_domain_id",
+                    format!("{domain_id} is outside ROS 2's 0..=232"),
+                ));
+            }
+            let node = raw
+                .ros2_node
+                .clone()
+                .unwrap_or_else(|| "cgfm_bridge".into());
+            let valid = node.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
+                && node.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !valid {
+                return Err(bad(
+                    "ros2_node",
+                    format!(
+                        "`{node}` is not a ROS node name (a letter, then letters, digits, '_')"
+                    ),
+                ));
+            }
+            Ok(RosKeyFormat::RmwZenoh { domain_id, node })
+        }
+        other => Err(bad(
+            "ros2_key_format",
+            format!("`{other}` is not `ros2dds` or `rmw_zenoh`"),
+        )),
+    }
+}
+
 fn ros_routes(
     namespace: &str,
+    format: &RosKeyFormat,
     section: &str,
     raw: &[RawRos],
 ) -> Result<Vec<RosRoute>, ConfigError> {
     let outbound = section == "ros2_out";
     let mut list: Vec<RosRoute> = Vec::new();
     for entry in raw {
-        let message = match (outbound, entry.channel.as_str()) {
-            (true, "nav/action") => RosMessage::Twist,
-            (true, "map/occupancy") => RosMessage::OccupancyGrid,
-            (false, "task/goal") => RosMessage::GoalString,
-            _ => {
-                let supported = if outbound {
-                    "nav/action (Twist), map/occupancy (OccupancyGrid)"
-                } else {
-                    "task/goal (String)"
+        let message = RosMessage::find(outbound, &entry.channel, entry.type_name.as_deref())
+            .ok_or_else(|| {
+                let what = match &entry.type_name {
+                    Some(t) => format!("`{}` as `{t}`", entry.channel),
+                    None => format!("`{}`", entry.channel),
                 };
-                return Err(bad(
+                bad(
                     format!("{section}.channel"),
                     format!(
-                        "`{}` has no ROS 2 translation here (supported: {supported})",
-                        entry.channel
+                        "{what} has no ROS 2 translation here (supported: {})",
+                        RosMessage::supported(outbound)
                     ),
-                ));
-            }
-        };
+                )
+            })?;
         let carried = channels::carried(&entry.channel)
             .ok_or_else(|| bad(format!("{section}.channel"), "unknown channel"))?;
-        let topic = entry.topic.trim_start_matches('/');
-        let namespace = namespace.trim_matches('/');
-        let key = if namespace.is_empty() {
-            topic.to_owned()
-        } else {
-            format!("{namespace}/{topic}")
+        let topic = rmw::qualified_topic(namespace, &entry.topic);
+        let key = match format {
+            RosKeyFormat::Ros2Dds => topic.trim_start_matches('/').to_owned(),
+            RosKeyFormat::RmwZenoh { domain_id, .. } => {
+                rmw::topic_key(*domain_id, &topic, message.type_name()).ok_or_else(|| {
+                    bad(
+                        format!("{section}.type"),
+                        format!("no type hash for `{}`", message.type_name()),
+                    )
+                })?
+            }
         };
         check_key(&format!("{section}.topic"), &key)?;
         if list.iter().any(|r| r.key == key) {
@@ -395,18 +591,91 @@ fn ros_routes(
         list.push(RosRoute {
             carried,
             message,
+            topic,
             key,
         });
     }
     Ok(list)
 }
 
-/// `tcp/HOST:PORT` with an IP literal; loopback unless `allow_remote_tcp`.
-fn check_endpoint(endpoint: &str, allow_remote_tcp: bool) -> Result<(), String> {
+/// Frames from ROS 2 need all three parts: images, the camera model, and a pose.
+fn check_camera_routes(ros2_in: &[RosRoute], height_m: Option<f64>) -> Result<(), ConfigError> {
+    let has = |m: RosMessage| ros2_in.iter().any(|r| r.message == m);
+    if !has(RosMessage::CameraImage) {
+        return Ok(());
+    }
+    for (needed, what) in [
+        (
+            RosMessage::CameraInfo,
+            "a `sensor/rgbd` entry of type sensor_msgs/msg/CameraInfo",
+        ),
+        (
+            RosMessage::Odometry,
+            "a `sensor/odometry` entry (nav_msgs/msg/Odometry)",
+        ),
+    ] {
+        if !has(needed) {
+            return Err(bad(
+                "ros2_in",
+                format!("camera images come in from ROS 2, so {what} is needed too"),
+            ));
+        }
+    }
+    match height_m {
+        Some(h) if h.is_finite() && h > 0.0 => Ok(()),
+        Some(h) => Err(bad(
+            "ros2_camera_height_m",
+            format!("{h} must be a positive number of metres"),
+        )),
+        None => Err(bad(
+            "ros2_camera_height_m",
+            "camera images come in from ROS 2: give the camera's height above the floor \
+             (a frame's pose is the odometry's, at that height)",
+        )),
+    }
+}
+
+/// The certificate files must be there before the session opens, so a typo is named
+/// here and not as a TLS handshake failure.
+fn check_tls(raw: &RawTls) -> Result<TlsFiles, ConfigError> {
+    for (key, path) in [
+        ("tls.ca_certificate", &raw.ca_certificate),
+        ("tls.certificate", &raw.certificate),
+        ("tls.private_key", &raw.private_key),
+    ] {
+        if !path.is_file() {
+            return Err(bad(
+                key,
+                format!("{} is not a readable file", path.display()),
+            ));
+        }
+    }
+    Ok(TlsFiles {
+        ca_certificate: raw.ca_certificate.clone(),
+        certificate: raw.certificate.clone(),
+        private_key: raw.private_key.clone(),
+    })
+}
+
+/// `tcp/HOST:PORT` with an IP literal, loopback unless `allow_remote_tcp`; or
+/// `tls/HOST:PORT` (any host: the certificate names it) when certificates are given.
+fn check_endpoint(endpoint: &str, allow_remote_tcp: bool, tls: bool) -> Result<(), String> {
+    if let Some(address) = endpoint.strip_prefix("tls/") {
+        if !tls {
+            return Err("a `tls/` endpoint needs the `[tls]` certificates".into());
+        }
+        let (host, port) = address
+            .rsplit_once(':')
+            .ok_or_else(|| "missing `:PORT`".to_owned())?;
+        port.parse::<u16>()
+            .map_err(|_| format!("port `{port}` is not a number in 0..=65535"))?;
+        if host.is_empty() {
+            return Err("missing host".into());
+        }
+        return Ok(());
+    }
     let Some(address) = endpoint.strip_prefix("tcp/") else {
-        return Err(
-            "only `tcp/HOST:PORT` endpoints are supported (this build has TCP only)".into(),
-        );
+        return Err("only `tcp/HOST:PORT` and `tls/HOST:PORT` endpoints are supported".into());
     };
     let (host, port) = address
         .rsplit_once(':')
@@ -425,7 +694,8 @@ fn check_endpoint(endpoint: &str, allow_remote_tcp: bool) -> Result<(), String> 
     } else {
         Err(format!(
             "{ip} is not a loopback address: plain TCP leaves this host unencrypted \
-             (set `allow_remote_tcp = true` only on a trusted network; docs/multi-host.md)"
+             (use `tls/` with certificates, or set `allow_remote_tcp = true` only on a \
+             trusted network; docs/multi-host.md)"
         ))
     }
 }
@@ -477,9 +747,94 @@ service = "graph/snapshot"
         assert_eq!(config.ros2_out[0].message, RosMessage::Twist);
         assert_eq!(config.ros2_in[0].key, "robot1/goal");
         let message = refusal(
-            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"graph/delta\"\ntopic = \"g\"\n",
+            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"task/goal\"\ntopic = \"g\"\n",
         );
         assert!(message.contains("ros2_out.channel"), "{message}");
+    }
+
+    #[test]
+    fn camera_topics_need_camera_info_odometry_and_a_camera_height() {
+        let base = "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n";
+        let colour = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/color/image_raw\"\n";
+        let depth = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/depth/image_raw\"\n\
+                     type = \"sensor_msgs/msg/Image\"\n";
+        let info = "[[ros2_in]]\nchannel = \"sensor/rgbd\"\ntopic = \"camera/color/camera_info\"\n\
+                    type = \"sensor_msgs/msg/CameraInfo\"\n";
+        let odom = "[[ros2_in]]\nchannel = \"sensor/odometry\"\ntopic = \"odom\"\n";
+        let full = format!(
+            "{base}ros2_camera_height_m = 0.88\nros2_pair_tolerance_s = 0.01\n{colour}{depth}{info}{odom}"
+        );
+        let config = BridgeConfig::parse(&full).unwrap();
+        let messages: Vec<RosMessage> = config.ros2_in.iter().map(|r| r.message).collect();
+        assert_eq!(
+            messages,
+            [
+                RosMessage::CameraImage,
+                RosMessage::CameraImage,
+                RosMessage::CameraInfo,
+                RosMessage::Odometry
+            ]
+        );
+        assert_eq!(config.ros2_pair_tolerance_s, 0.01);
+        assert_eq!(config.ros2_camera_height_m, Some(0.88));
+
+        let no_info = refusal(&format!(
+            "{base}ros2_camera_height_m = 0.88\n{colour}{odom}"
+        ));
+        assert!(no_info.contains("CameraInfo"), "{no_info}");
+        let no_odom = refusal(&format!(
+            "{base}ros2_camera_height_m = 0.88\n{colour}{info}"
+        ));
+        assert!(no_odom.contains("sensor/odometry"), "{no_odom}");
+        let no_height = refusal(&format!("{base}{colour}{info}{odom}"));
+        assert!(no_height.contains("ros2_camera_height_m"), "{no_height}");
+        let bad_tolerance = refusal(&full.replace("= 0.01", "= -1.0"));
+        assert!(
+            bad_tolerance.contains("ros2_pair_tolerance_s"),
+            "{bad_tolerance}"
+        );
+        let wrong_type = refusal(&format!(
+            "{base}[[ros2_in]]\nchannel = \"sensor/odometry\"\ntopic = \"odom\"\ntype = \"sensor_msgs/msg/Image\"\n"
+        ));
+        assert!(
+            wrong_type.contains("as `sensor_msgs/msg/Image`"),
+            "{wrong_type}"
+        );
+        let image_goal = BridgeConfig::parse(&format!(
+            "{base}[[ros2_in]]\nchannel = \"task/goal\"\ntopic = \"goal_image\"\ntype = \"sensor_msgs/msg/Image\"\n"
+        ))
+        .unwrap();
+        assert_eq!(image_goal.ros2_in[0].message, RosMessage::GoalImage);
+    }
+
+    #[test]
+    fn the_rmw_zenoh_format_keys_domain_topic_type_and_hash() {
+        let base = "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n";
+        let route = "[[ros2_out]]\nchannel = \"nav/path\"\ntopic = \"/plan\"\n";
+        let config = BridgeConfig::parse(&format!(
+            "{base}ros2_key_format = \"rmw_zenoh\"\nros2_domain_id = 42\n{route}"
+        ))
+        .unwrap();
+        assert_eq!(
+            config.ros2_out[0].key,
+            "42/plan/nav_msgs::msg::dds_::Path_/\
+             RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b"
+        );
+        assert_eq!(config.ros2_out[0].topic, "/plan");
+        for (extra, key) in [
+            ("ros2_key_format = \"dds\"\n", "ros2_key_format"),
+            (
+                "ros2_key_format = \"rmw_zenoh\"\nros2_domain_id = 233\n",
+                "ros2_domain_id",
+            ),
+            (
+                "ros2_key_format = \"rmw_zenoh\"\nros2_node = \"9lives\"\n",
+                "ros2_node",
+            ),
+        ] {
+            let message = refusal(&format!("{base}{extra}{route}"));
+            assert!(message.contains(key), "{message:?} lacks {key:?}");
+        }
     }
 
     #[test]
@@ -517,20 +872,20 @@ service = "graph/snapshot"
 
     #[test]
     fn endpoints_are_loopback_tcp_unless_remote_tcp_is_allowed() {
-        assert!(check_endpoint("tcp/127.0.0.1:7447", false).is_ok());
-        assert!(check_endpoint("tcp/127.5.0.1:7447", false).is_ok());
-        assert!(check_endpoint("tcp/[::1]:7447", false).is_ok());
-        assert!(check_endpoint("tcp/localhost:7447", false).is_ok());
+        assert!(check_endpoint("tcp/127.0.0.1:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/127.5.0.1:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/[::1]:7447", false, false).is_ok());
+        assert!(check_endpoint("tcp/localhost:7447", false, false).is_ok());
         assert!(
-            check_endpoint("tcp/10.0.0.2:7447", false)
+            check_endpoint("tcp/10.0.0.2:7447", false, false)
                 .unwrap_err()
                 .contains("loopback")
         );
-        assert!(check_endpoint("tcp/10.0.0.2:7447", true).is_ok());
-        assert!(check_endpoint("udp/127.0.0.1:7447", false).is_err());
-        assert!(check_endpoint("tcp/127.0.0.1", false).is_err());
-        assert!(check_endpoint("tcp/127.0.0.1:99999", false).is_err());
-        assert!(check_endpoint("tcp/example.org:7447", false).is_err());
+        assert!(check_endpoint("tcp/10.0.0.2:7447", true, false).is_ok());
+        assert!(check_endpoint("udp/127.0.0.1:7447", false, false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1", false, false).is_err());
+        assert!(check_endpoint("tcp/127.0.0.1:99999", false, false).is_err());
+        assert!(check_endpoint("tcp/example.org:7447", false, false).is_err());
         let message = refusal(
             "robot = \"r\"\nconnect = [\"tcp/192.168.1.5:7447\"]\n[[out]]\nchannel = \"graph/delta\"\n",
         );
