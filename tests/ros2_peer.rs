@@ -85,7 +85,12 @@ fn seen(frame: &RgbdFrame) -> SeenFrame {
         size: (h.width, h.height),
         rgb: frame.rgb_used().to_vec(),
         depth_m: frame.depth_used_m().to_vec(),
-        intrinsics: [h.intrinsics.fx, h.intrinsics.fy, h.intrinsics.cx, h.intrinsics.cy],
+        intrinsics: [
+            h.intrinsics.fx,
+            h.intrinsics.fy,
+            h.intrinsics.cx,
+            h.intrinsics.cy,
+        ],
         xyz_m: h.t_world_camera_xyz_m,
         valid: frame.validate().is_ok(),
     }
@@ -297,7 +302,10 @@ topic = "/odom"
         std::thread::sleep(Duration::from_millis(10));
     }
     let frames_sent = report["frames_sent"].as_u64().unwrap();
-    assert!(!seen_frames.is_empty(), "no frame from {frames_sent} colour-depth pairs");
+    assert!(
+        !seen_frames.is_empty(),
+        "no frame from {frames_sent} colour-depth pairs"
+    );
     let frame = seen_frames.last().unwrap();
     assert!(frame.valid, "the frame's checksum and pose check out");
     assert_eq!(frame.size, (4, 3));
