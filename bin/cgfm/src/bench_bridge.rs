@@ -239,8 +239,13 @@ fn measure(args: &Args, binary: &Path, rate_hz: f64, run: usize) -> anyhow::Resu
         // Until a frame has crossed, probe at the rate without counting; then send the
         // warm-up and the measured messages.
         let sending = linked_at.is_none_or(|base| seq < base + warmup + measured);
+        let first = linked_at.map_or(u64::MAX, |base| base + warmup + 1);
         if sending && now >= next_send {
             seq += 1;
+            let mut batch = delta_batch(seq, 0);
+            if delta_bytes == 0 {
+                delta_bytes = cgfm_wire::encode(&batch)?.len();
+            }
             frames_out.publish_with(|frame| {
                 let h = &mut frame.header;
                 h.seq = seq;
@@ -257,8 +262,13 @@ fn measure(args: &Args, binary: &Path, rate_hz: f64, run: usize) -> anyhow::Resu
                 frame.seal();
                 frame.header.stamp_ns = cgfm_bus::monotonic_now_ns();
             })?;
-            let batch = delta_batch(seq, cgfm_bus::monotonic_now_ns());
-            delta_bytes = cgfm_wire::encode(&batch)?.len();
+            // Read the frame's iceoryx2 arrival before the delta is published, so that
+            // its latency is the bus's and not this loop's.
+            if let Some(frame) = frames_local.latest()? {
+                let now_ns = cgfm_bus::monotonic_now_ns();
+                arrivals[0].record(frame.header.seq, frame.header.stamp_ns, now_ns, first);
+            }
+            batch.stamp_ns = cgfm_bus::monotonic_now_ns();
             deltas_out.publish(&batch)?;
             next_send += period;
             if linked_at.is_some_and(|base| seq == base + warmup + 1) {
@@ -267,7 +277,6 @@ fn measure(args: &Args, binary: &Path, rate_hz: f64, run: usize) -> anyhow::Resu
             }
             last_send = Some(now);
         }
-        let first = linked_at.map_or(u64::MAX, |base| base + warmup + 1);
         let now_ns = cgfm_bus::monotonic_now_ns();
         if let Some(frame) = frames_local.latest()? {
             arrivals[0].record(frame.header.seq, frame.header.stamp_ns, now_ns, first);
