@@ -58,11 +58,13 @@ fn episode_completes_through_restart_replace_and_kill() {
             .expect("readable checkpoint")
             .map_or(0, |c| c.graph.node_count());
         eprintln!("{when}: mapping's checkpoint holds {nodes} nodes");
+        // Mapping prunes and merges nodes as it goes, so the count may dip by a few
+        // between two reads; a restart that lost the graph would start again from none.
         assert!(
-            nodes >= max_nodes,
+            nodes * 5 >= max_nodes * 4,
             "{when}: node count dropped from {max_nodes} to {nodes}"
         );
-        max_nodes = nodes;
+        max_nodes = max_nodes.max(nodes);
     };
     let mut graph = stage_toml(
         "sim",
@@ -96,19 +98,33 @@ fn episode_completes_through_restart_replace_and_kill() {
             .find(|s| s.name == "planner")
             .map_or(0, |s| s.metrics.counters.messages_out)
     };
-    let mut gauge_max = 0.0f64;
+    // Within one mapping process, nodes kept plus nodes it pruned or merged away never
+    // fall; a restarted one starts from its checkpoint (checked above) and its own count.
+    let mut gauge_max: Option<(u32, f64)> = None;
     let mut check_gauge = |stages: &[StageStatus], when: &str| {
-        if let Some(nodes) = stages
+        let Some(mapping) = stages
             .iter()
             .find(|s| s.name == "mapping" && s.state == "running")
-            .and_then(|s| s.metrics.gauge("graph_nodes"))
+        else {
+            return;
+        };
+        let (Some(pid), Some(nodes), Some(removed)) = (
+            mapping.pid,
+            mapping.metrics.gauge("graph_nodes"),
+            mapping.metrics.gauge("nodes_removed"),
+        ) else {
+            return;
+        };
+        let seen = nodes + removed;
+        if let Some((last_pid, last)) = gauge_max
+            && last_pid == pid
         {
             assert!(
-                nodes >= gauge_max,
-                "{when}: graph_nodes gauge dropped from {gauge_max} to {nodes}"
+                seen >= last,
+                "{when}: graph_nodes + nodes_removed dropped from {last} to {seen}"
             );
-            gauge_max = nodes;
         }
+        gauge_max = Some((pid, seen));
     };
     let stages = launcher.wait_for(Duration::from_secs(60), "the graph acting", |s| {
         planner_out(s) >= 30

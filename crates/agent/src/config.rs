@@ -522,6 +522,8 @@ mod tests {
                 | "facts-image"
                 | "facts-image-support"
                 | "facts-touching"
+                | "trust-below-view"
+                | "skip-visible-waypoints"
                 | "prune"
                 | "part-merge" => "on",
                 "weak-field" => "gain",

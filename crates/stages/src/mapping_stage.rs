@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 use cgfm_agent::mapping::{MapBuilder, VerdictRecord};
 use cgfm_core::detection::Detection;
-use cgfm_core::graph::SceneGraph;
+use cgfm_core::graph::{GraphDelta, SceneGraph};
 use cgfm_core::grid::OccupancyGrid;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, GraphSnapshot, SNAPSHOT_SERVICE, SnapshotRequest};
@@ -97,6 +97,9 @@ pub struct MappingStage {
     rejected_detections: u64,
     /// Frames superseded before they could be integrated (free-running).
     skipped_frames: u64,
+    /// Nodes this process removed from the graph (pruned or merged into others), so a
+    /// falling `graph_nodes` can be told from a lost graph.
+    nodes_removed: u64,
     latency: LatencyWindow,
     checkpoint_health: CheckpointHealth,
 }
@@ -161,6 +164,7 @@ impl MappingStage {
             non_finite_depth_px: 0,
             rejected_detections: 0,
             skipped_frames: 0,
+            nodes_removed: 0,
             latency: LatencyWindow::default(),
             checkpoint_health,
         })
@@ -332,6 +336,11 @@ impl MappingStage {
             .map_err(StagesError::from)?;
         self.non_finite_depth_px += update.non_finite_depth_px;
         self.rejected_detections += update.rejected_detections as u64;
+        self.nodes_removed += update
+            .deltas
+            .iter()
+            .filter(|d| matches!(d, GraphDelta::RemoveNode(_)))
+            .count() as u64;
         let batch = GraphDeltaBatch {
             seq: self.seq() + 1,
             frame_seq: seq,
@@ -417,6 +426,7 @@ impl Stage for MappingStage {
             ("non_finite_depth_px", self.non_finite_depth_px as f64),
             ("rejected_detections", self.rejected_detections as f64),
             ("skipped_frames", self.skipped_frames as f64),
+            ("nodes_removed", self.nodes_removed as f64),
             (
                 "checkpoint_failing",
                 f64::from(u8::from(self.checkpoint_health.failing)),
