@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use cgfm_sim_stage::EpisodeResult;
-use cgfm_system_tests::{Launcher, Scratch, binary, stage_toml, unique_domain, wait_until};
+use cgfm_system_tests::{Launcher, Scratch, free_running_graph, unique_domain, wait_until};
 
 const MAX_STEPS: u32 = 40;
 
@@ -16,41 +16,7 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
     let domain = unique_domain("free-running");
     let scratch = Scratch::new(&domain);
     let result_path = scratch.path("result.json");
-    let mut graph = stage_toml(
-        "sim",
-        &binary("cgfm-sim-stage"),
-        &format!(
-            r#""--mode", "free", "--seed", "2", "--min-subtasks", "2", "--max-subtasks", "2", "--max-steps", "{MAX_STEPS}", "--result", "{}""#,
-            result_path.display()
-        ),
-        20,
-        "never",
-    );
-    graph.push_str(&stage_toml(
-        "mapping",
-        &binary("cgfm-mapping"),
-        &format!(
-            r#""--mode", "free", "--checkpoint", "{}""#,
-            scratch.path("mapping-checkpoint.bin").display()
-        ),
-        20,
-        "never",
-    ));
-    graph.push_str(&stage_toml("field", &binary("cgfm-field"), "", 20, "never"));
-    graph.push_str(&stage_toml(
-        "reasoning",
-        &binary("cgfm-reasoning"),
-        r#""--mode", "free""#,
-        20,
-        "never",
-    ));
-    graph.push_str(&stage_toml(
-        "planner",
-        &binary("cgfm-planner"),
-        r#""--mode", "free""#,
-        20,
-        "never",
-    ));
+    let graph = free_running_graph(&scratch, &result_path, 2, MAX_STEPS);
     let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
     let stages = launcher.wait_for(Duration::from_secs(60), "every stage's outputs", |stages| {

@@ -1,7 +1,8 @@
 //! Lock-step process graph == in-process evaluation: `cgfm demo` (the simulator and the
 //! agent as separate processes over iceoryx2, config/sim.toml) and the in-process runner
 //! behind `cgfm eval` give identical per-subtask results for the same seed, on two
-//! episodes (seeds 1 and 2, two subtasks each, 80-action budget, to keep CI fast).
+//! episodes (seeds 1 and 2, two subtasks each, 80-action budget, to keep CI fast), and
+//! the demo's report.json equals `cgfm eval --episodes 1`'s JSON for the same seed.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
@@ -111,5 +112,35 @@ fn lock_step_graph_matches_in_process_run_for_two_episodes() {
             out.join("pictures/subtask_00.png").is_file(),
             "seed {seed}: subtask picture"
         );
+
+        // The report equals `cgfm eval`'s JSON for the same episode (docs/process-graph.md).
+        let eval_json = scratch.path(&format!("eval-{seed}.json"));
+        let output = Command::new(binary("cgfm"))
+            .args(["eval", "--episodes", "1", "--seed", &seed.to_string()])
+            .args(["--min-subtasks", &SUBTASKS.to_string()])
+            .args(["--max-subtasks", &SUBTASKS.to_string()])
+            .args(["--max-steps", &MAX_STEPS.to_string()])
+            .args(["--threads", "1"])
+            .arg("--json")
+            .arg(&eval_json)
+            .env("CGFM_LOG", "warn")
+            .output()
+            .expect("run cgfm eval");
+        assert!(
+            output.status.success(),
+            "cgfm eval --seed {seed} failed:\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        let eval: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&eval_json).expect("eval JSON"))
+                .expect("eval JSON parses");
+        for key in [
+            "policy", "episodes", "subtasks", "overall", "category", "language", "image",
+        ] {
+            assert_eq!(
+                report[key], eval[key],
+                "seed {seed}: report.json and cgfm eval disagree on `{key}`"
+            );
+        }
     }
 }

@@ -1,6 +1,9 @@
 //! A short `cgfm soak` of the demo graph: every stage and the launcher are sampled about
-//! once a second, the RSS and CPU values are plausible, and soak.json, soak.csv and the
-//! PNG plot agree.
+//! once a second, the RSS and CPU values are plausible, soak.json, soak.csv and the PNG
+//! plot agree, and memory stays within bounds sized for a short run (one-subtask
+//! episodes end every second or so; a slope bound of 8 MiB/min over the second half
+//! catches, e.g., an image kept per episode). A soak that misses its targets exits
+//! non-zero and says so.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -13,7 +16,16 @@ fn short_soak_samples_every_stage() {
     let out = scratch.path("soak");
     let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
     let output = Command::new(binary("cgfm"))
-        .args(["soak", "--duration-s", "15", "--sample-every-s", "1"])
+        .args(["soak", "--duration-s", "30", "--sample-every-s", "1"])
+        .args([
+            "--min-subtasks",
+            "1",
+            "--max-subtasks",
+            "1",
+            "--max-steps",
+            "40",
+        ])
+        .args(["--max-slope-kib-per-min", "8192", "--max-growth", "0.25"])
         .arg("--config")
         .arg(&config)
         .arg("--out")
@@ -43,8 +55,8 @@ fn short_soak_samples_every_stage() {
             .unwrap_or_else(|| panic!("no samples of {name}: {report}"));
         let samples = s["samples"].as_u64().unwrap_or(0);
         assert!(
-            (10..=17).contains(&samples),
-            "{name}: {samples} samples in 15 s"
+            (22..=32).contains(&samples),
+            "{name}: {samples} samples in 30 s"
         );
         for key in ["start_rss_kib", "end_rss_kib", "max_rss_kib"] {
             let kib = s[key].as_u64().unwrap_or(0);
@@ -59,6 +71,21 @@ fn short_soak_samples_every_stage() {
             "{s}"
         );
     }
+    // The verdict: an episode ended, every process has its numbers and met the targets.
+    assert_eq!(report["pass"], true, "{}", report["summary"]);
+    let first_end = report["first_episode_end_s"]
+        .as_f64()
+        .expect("an episode ended");
+    assert!(first_end < 15.0, "first episode ended at {first_end} s");
+    assert_eq!(report["targets"]["max_slope_kib_per_min"], 8192.0);
+    for s in summary {
+        assert_eq!(s["pass"], true, "{s}");
+        assert!(s["rss_after_first_episode_kib"].as_u64().is_some(), "{s}");
+        let growth = s["growth_after_first_episode"].as_f64().expect("growth");
+        assert!((0.0..=0.25).contains(&growth), "{s}");
+        let slope = s["slope_kib_per_min"].as_f64().expect("slope");
+        assert!(slope <= 8192.0, "{s}");
+    }
     let samples = report["samples"].as_array().expect("samples");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     for sample in samples {
@@ -69,7 +96,7 @@ fn short_soak_samples_every_stage() {
             );
         }
         let t_s = sample["t_s"].as_f64().expect("t_s");
-        assert!((0.0..20.0).contains(&t_s), "{sample}");
+        assert!((0.0..35.0).contains(&t_s), "{sample}");
     }
     assert!(
         samples
@@ -90,4 +117,42 @@ fn short_soak_samples_every_stage() {
     let width = u32::from_be_bytes([png[16], png[17], png[18], png[19]]);
     let height = u32::from_be_bytes([png[20], png[21], png[22], png[23]]);
     assert_eq!((width, height), (960, 540));
+}
+
+#[test]
+fn a_soak_that_misses_its_targets_fails() {
+    let scratch = Scratch::new(&unique_domain("soak-miss"));
+    let out = scratch.path("soak");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
+    // No process can keep its RSS 100 % below where it was: every one misses.
+    let output = Command::new(binary("cgfm"))
+        .args(["soak", "--duration-s", "6", "--sample-every-s", "1"])
+        .args([
+            "--min-subtasks",
+            "1",
+            "--max-subtasks",
+            "1",
+            "--max-steps",
+            "20",
+        ])
+        .arg("--max-growth=-1")
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .env("CGFM_LOG", "warn")
+        .output()
+        .expect("run cgfm soak");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success(),
+        "a missed target must fail: {stdout}"
+    );
+    assert!(stderr.contains("memory targets MISSED"), "{stderr}");
+    assert!(stdout.contains("MISSED: "), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("soak.json")).expect("soak.json"))
+            .expect("JSON");
+    assert_eq!(report["pass"], false);
 }

@@ -315,3 +315,59 @@ startup_timeout_ms = 30000
         command = command.display()
     )
 }
+
+/// The five-stage graph in free-running mode (docs/process-graph.md): the simulator at
+/// 20 Hz with one short episode of two subtasks whose result goes to `result`, mapping
+/// (checkpointing into `scratch`), field, reasoning and planner. No stage restarts.
+pub fn free_running_graph(scratch: &Scratch, result: &Path, seed: u64, max_steps: u32) -> String {
+    let mut graph = stage_toml(
+        "sim",
+        &binary("cgfm-sim-stage"),
+        &format!(
+            r#""--mode", "free", "--seed", "{seed}", "--min-subtasks", "2", "--max-subtasks", "2", "--max-steps", "{max_steps}", "--result", "{}""#,
+            result.display()
+        ),
+        20,
+        "never",
+    );
+    graph.push_str(&stage_toml(
+        "mapping",
+        &binary("cgfm-mapping"),
+        &format!(
+            r#""--mode", "free", "--checkpoint", "{}""#,
+            scratch.path("mapping-checkpoint.bin").display()
+        ),
+        20,
+        "never",
+    ));
+    graph.push_str(&stage_toml("field", &binary("cgfm-field"), "", 20, "never"));
+    for name in ["reasoning", "planner"] {
+        graph.push_str(&stage_toml(
+            name,
+            &binary(&format!("cgfm-{name}")),
+            r#""--mode", "free""#,
+            20,
+            "never",
+        ));
+    }
+    graph
+}
+
+/// Messages `stage` has counted on `channel` in direction `direction` (`In` or `Out`).
+pub fn channel_messages(
+    stages: &[StageStatus],
+    stage: &str,
+    channel: &str,
+    direction: cgfm_wire::status::Direction,
+) -> u64 {
+    stages
+        .iter()
+        .find(|s| s.name == stage)
+        .and_then(|s| {
+            s.metrics
+                .channels
+                .iter()
+                .find(|c| c.channel == channel && c.direction == direction)
+        })
+        .map_or(0, |c| c.messages)
+}

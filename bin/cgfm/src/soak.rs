@@ -37,6 +37,21 @@ pub struct Args {
     /// Run folder [default: runs/soak].
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Target: every process's least-squares RSS slope over the run's second half at most
+    /// this (KiB per minute).
+    #[arg(long, default_value_t = 10.0)]
+    max_slope_kib_per_min: f64,
+    /// Target: every process's largest RSS after the first episode ended at most this
+    /// fraction above its RSS when that episode ended.
+    #[arg(long, default_value_t = 0.10)]
+    max_growth: f64,
+}
+
+/// The two numbers that say memory is bounded (docs/drills.md, "Soak").
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct SoakTargets {
+    pub max_slope_kib_per_min: f64,
+    pub max_growth: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -63,6 +78,15 @@ pub struct ProcessSummary {
     pub mean_cpu_percent: Option<f64>,
     /// Distinct pids seen (a restart or relaunch starts a new process).
     pub pids: usize,
+    /// RSS of the first sample taken once the first episode had ended.
+    pub rss_after_first_episode_kib: Option<u64>,
+    /// Largest RSS from then on.
+    pub max_rss_after_first_episode_kib: Option<u64>,
+    /// `max_rss_after_first_episode_kib / rss_after_first_episode_kib − 1`.
+    pub growth_after_first_episode: Option<f64>,
+    /// Whether this process met both targets; `reasons` says why not.
+    pub pass: bool,
+    pub reasons: Vec<String>,
 }
 
 #[derive(Debug, Serialize)]
@@ -76,6 +100,11 @@ pub struct SoakReport {
     /// Episode results written (result.json appearing or being rewritten).
     pub episodes_completed: u32,
     pub relaunches: u32,
+    /// Seconds into the soak when the first episode ended (`None`: none ended).
+    pub first_episode_end_s: Option<f64>,
+    pub targets: SoakTargets,
+    /// Every process met both targets and at least one episode ended.
+    pub pass: bool,
     pub summary: Vec<ProcessSummary>,
     pub samples: Vec<Sample>,
 }
@@ -109,7 +138,15 @@ pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
     (sxx > 0.0).then(|| sxy / sxx)
 }
 
-pub fn summarize(samples: &[Sample], duration_s: f64) -> Vec<ProcessSummary> {
+/// Per-process summary of `samples` and its verdict against `targets`; the growth is
+/// measured from the first sample at or after `first_episode_end_s` (the start-up and
+/// the first episode fill caches that are bounded, so growth before that is not a leak).
+pub fn summarize(
+    samples: &[Sample],
+    duration_s: f64,
+    first_episode_end_s: Option<f64>,
+    targets: SoakTargets,
+) -> Vec<ProcessSummary> {
     let mut names: Vec<&str> = Vec::new();
     for s in samples {
         if !names.contains(&s.process.as_str()) {
@@ -131,16 +168,52 @@ pub fn summarize(samples: &[Sample], duration_s: f64) -> Vec<ProcessSummary> {
             let mut pids: Vec<u32> = mine.iter().map(|s| s.pid).collect();
             pids.sort_unstable();
             pids.dedup();
+            let slope_kib_per_min = slope(&second_half);
+            let after: Vec<u64> = first_episode_end_s.map_or_else(Vec::new, |t0| {
+                mine.iter()
+                    .filter(|s| s.t_s >= t0)
+                    .map(|s| s.rss_kib)
+                    .collect()
+            });
+            let rss_after = after.first().copied();
+            let max_after = after.iter().copied().max();
+            let growth = rss_after
+                .zip(max_after)
+                .filter(|(r, _)| *r > 0)
+                .map(|(r, m)| m as f64 / r as f64 - 1.0);
+            let mut reasons = Vec::new();
+            match slope_kib_per_min {
+                Some(v) if v > targets.max_slope_kib_per_min => reasons.push(format!(
+                    "RSS slope over the second half {v:.1} KiB/min > {:.1}",
+                    targets.max_slope_kib_per_min
+                )),
+                Some(_) => {}
+                None => reasons.push("too few samples in the second half for a slope".into()),
+            }
+            match growth {
+                Some(g) if g > targets.max_growth => reasons.push(format!(
+                    "max RSS after the first episode {:.1} % above its RSS then (> {:.1} %)",
+                    g * 100.0,
+                    targets.max_growth * 100.0
+                )),
+                Some(_) => {}
+                None => reasons.push("no sample after the first episode ended".into()),
+            }
             Some(ProcessSummary {
                 process: name.to_owned(),
                 samples: mine.len(),
                 start_rss_kib: first.rss_kib,
                 end_rss_kib: last.rss_kib,
                 max_rss_kib: mine.iter().map(|s| s.rss_kib).max().unwrap_or(0),
-                slope_kib_per_min: slope(&second_half),
+                slope_kib_per_min,
                 mean_cpu_percent: (!cpu.is_empty())
                     .then(|| cpu.iter().sum::<f64>() / cpu.len() as f64),
                 pids: pids.len(),
+                rss_after_first_episode_kib: rss_after,
+                max_rss_after_first_episode_kib: max_after,
+                growth_after_first_episode: growth,
+                pass: reasons.is_empty(),
+                reasons,
             })
         })
         .collect()
@@ -192,6 +265,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut episodes_of_ended_graphs = 0u32;
     let mut relaunches = 0u32;
     let mut result_stamp: Option<std::time::SystemTime> = None;
+    let mut first_episode_end_s: Option<f64> = None;
     // The simulator's messages_out and when it last grew: a finished episode stops it.
     let mut sim_progress: (u64, Instant) = (0, Instant::now());
     let mut next_sample = Instant::now();
@@ -244,6 +318,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 text.lines().filter(|l| !l.trim().is_empty()).count() as u32
             });
         episodes_completed = episodes_before_graph + lines.max(episodes_of_ended_graphs);
+        if episodes_completed > 0 && first_episode_end_s.is_none() {
+            first_episode_end_s = Some(t_s);
+        }
         let sim_out = status
             .as_ref()
             .and_then(|s| crate::drill::stage(s, "sim"))
@@ -281,7 +358,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     drop(graph);
 
     let elapsed_s = started.elapsed().as_secs_f64();
-    let summary = summarize(&samples, elapsed_s);
+    let targets = SoakTargets {
+        max_slope_kib_per_min: args.max_slope_kib_per_min,
+        max_growth: args.max_growth,
+    };
+    let summary = summarize(&samples, elapsed_s, first_episode_end_s, targets);
+    let pass = first_episode_end_s.is_some() && summary.iter().all(|s| s.pass);
     let report = SoakReport {
         config: args.config.display().to_string(),
         duration_s: elapsed_s,
@@ -294,11 +376,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .to_owned(),
         episodes_completed,
         relaunches,
+        first_episode_end_s,
+        targets,
+        pass,
         summary,
         samples,
     };
     write_outputs(&out, &report)?;
     print_summary(&report);
+    if !report.pass {
+        anyhow::bail!(
+            "soak: memory targets MISSED (slope ≤ {:.1} KiB/min, growth ≤ {:.1} % after the first episode{}); see {}",
+            targets.max_slope_kib_per_min,
+            targets.max_growth * 100.0,
+            if first_episode_end_s.is_none() {
+                "; no episode ended"
+            } else {
+                ""
+            },
+            out.join("soak.json").display()
+        );
+    }
     Ok(())
 }
 
@@ -352,24 +450,41 @@ fn print_summary(report: &SoakReport) {
         report.relaunches
     );
     println!(
-        "| process | samples | pids | start RSS MiB | end RSS MiB | max RSS MiB | slope 2nd half KiB/min | mean CPU % |"
+        "| process | samples | pids | start RSS MiB | end RSS MiB | max RSS MiB | RSS after 1st episode MiB | growth after it % | slope 2nd half KiB/min | mean CPU % | verdict |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     let mib = |kib: u64| kib as f64 / 1024.0;
     for s in &report.summary {
         println!(
-            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} |",
             s.process,
             s.samples,
             s.pids,
             mib(s.start_rss_kib),
             mib(s.end_rss_kib),
             mib(s.max_rss_kib),
+            s.rss_after_first_episode_kib
+                .map_or("-".into(), |v| format!("{:.1}", mib(v))),
+            s.growth_after_first_episode
+                .map_or("-".into(), |g| format!("{:.1}", g * 100.0)),
             s.slope_kib_per_min
                 .map_or("-".into(), |v| format!("{v:.1}")),
-            s.mean_cpu_percent.map_or("-".into(), |v| format!("{v:.1}"))
+            s.mean_cpu_percent.map_or("-".into(), |v| format!("{v:.1}")),
+            if s.pass {
+                "met".to_owned()
+            } else {
+                format!("MISSED: {}", s.reasons.join("; "))
+            }
         );
     }
+    println!(
+        "soak: {}",
+        if report.pass {
+            "memory targets met"
+        } else {
+            "memory targets MISSED"
+        }
+    );
 }
 
 /// A minimal line plot into a PNG: axes with ticks and numbers, one colour per series,
@@ -560,7 +675,7 @@ mod tests {
                 cpu_percent: Some(50.0),
             });
         }
-        let summary = summarize(&samples, 120.0);
+        let summary = summarize(&samples, 120.0, Some(60.0), TARGETS);
         assert_eq!(summary.len(), 1);
         let s = &summary[0];
         assert_eq!(
@@ -570,6 +685,61 @@ mod tests {
         assert_eq!(s.slope_kib_per_min, Some(0.0));
         assert_eq!(s.mean_cpu_percent, Some(50.0));
         assert_eq!(s.pids, 1);
+        assert_eq!(s.rss_after_first_episode_kib, Some(2000));
+        assert_eq!(s.growth_after_first_episode, Some(0.0));
+        assert!(s.pass, "{:?}", s.reasons);
+    }
+
+    const TARGETS: SoakTargets = SoakTargets {
+        max_slope_kib_per_min: 10.0,
+        max_growth: 0.10,
+    };
+
+    fn series(rss: impl Fn(f64) -> u64) -> Vec<Sample> {
+        (0..=60)
+            .map(|i| {
+                let t_s = i as f64 * 60.0; // an hour, a sample a minute
+                Sample {
+                    t_s,
+                    process: "mapping".into(),
+                    pid: 9,
+                    rss_kib: rss(t_s),
+                    cpu_percent: None,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_slow_leak_misses_the_slope_target() {
+        // 20 KiB a minute on 100 MiB: 1.2 % growth in the hour, but twice the slope bound.
+        let samples = series(|t_s| 102_400 + (t_s / 60.0 * 20.0) as u64);
+        let s = &summarize(&samples, 3600.0, Some(120.0), TARGETS)[0];
+        assert!(!s.pass);
+        assert_eq!(s.reasons.len(), 1, "{:?}", s.reasons);
+        assert!(s.reasons[0].contains("slope"), "{:?}", s.reasons);
+    }
+
+    #[test]
+    fn a_step_after_the_first_episode_misses_the_growth_target() {
+        // Flat, but one step of 20 % at half an hour that then stays: the slope over the
+        // second half is 0, the growth is not.
+        let samples = series(|t_s| if t_s < 1700.0 { 100_000 } else { 120_000 });
+        let s = &summarize(&samples, 3600.0, Some(120.0), TARGETS)[0];
+        assert_eq!(s.slope_kib_per_min, Some(0.0));
+        assert!(!s.pass);
+        assert!(s.reasons[0].contains("20.0 %"), "{:?}", s.reasons);
+        // Start-up growth before the first episode ended does not count.
+        let samples = series(|t_s| if t_s < 100.0 { 50_000 } else { 100_000 });
+        assert!(summarize(&samples, 3600.0, Some(120.0), TARGETS)[0].pass);
+    }
+
+    #[test]
+    fn no_episode_is_no_verdict_of_bounded_memory() {
+        let samples = series(|_| 100_000);
+        let s = &summarize(&samples, 3600.0, None, TARGETS)[0];
+        assert!(!s.pass);
+        assert!(s.reasons[0].contains("first episode"), "{:?}", s.reasons);
     }
 
     #[test]

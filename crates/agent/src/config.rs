@@ -120,17 +120,24 @@ impl Default for AgentConfig {
                 ..GraphConfig::default()
             },
             // Nodes radiate by room context too (w_c = 1): direct MiniLM similarity
-            // barely tells a goal's room apart (docs/agent.md, tuning).
+            // barely tells a goal's room apart (docs/agent.md, tuning). K_s = 1: a cell
+            // holds its strongest source, not the sum of three, so a cluster of weakly
+            // related objects does not light a room as much as one related object
+            // (docs/agent.md, fifth round).
             field: FieldConfig {
                 context_weight: 1.0,
+                top_k: 1,
                 ..FieldConfig::default()
             },
             frontier: FrontierConfig::default(),
             // Frontiers by information gain with the field as a bonus (κ = 2): the
             // paper's U(f|q) with a nearest-frontier fallback explored worse than the
-            // field-free size/distance rule.
+            // field-free size/distance rule. The bonus is full at S̄ = 0.1 and scales
+            // down below it, so a weak field leaves the choice to information gain
+            // instead of tripling its best frontier (docs/agent.md, fifth round).
             scoring: ScoringConfig {
                 gain_bonus: 2.0,
+                gain_reference: 0.1,
                 ..ScoringConfig::default()
             },
             // A robot wedged in the inflated margin drives out of it first.

@@ -17,8 +17,11 @@
 //! - *Lossless*: a queue of `queue_len` messages without overflow. When a reader's queue
 //!   is full the writer retries for at most `max_block_ms`, then drops the message for that
 //!   reader only and [`BusError::Undelivered`] is returned (the other readers got it). A
-//!   SIGKILLed reader thus costs the writer at most `max_block_ms` per send until the
-//!   launcher removes the dead node's resources.
+//!   reader given up on is not waited for again for [`STALL_HOLD`] (1 s): messages that
+//!   find its queue full in that time are dropped for it at once (and reported
+//!   undelivered). A stopped or SIGKILLed reader thus costs the writer at most
+//!   `max_block_ms` per second, not per send, until it reads again or the launcher
+//!   removes the dead node's resources.
 
 pub mod bench;
 mod cleanup;
@@ -41,7 +44,9 @@ pub use cleanup::{NodeEntry, NodeLiveness, list_nodes, list_services, remove_sta
 pub use clock::monotonic_now_ns;
 pub use fixed::{FramePublisher, FrameSample, FrameSubscriber, Shm};
 pub use looping::{LoopExit, Wake, Wakeable, event_loop};
-pub use message::{BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber};
+pub use message::{
+    BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber, STALL_HOLD,
+};
 pub use permissions::{Restricted, restrict_own_files};
 pub use process::{die_with_parent, die_with_parent_by};
 pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};

@@ -71,7 +71,7 @@ pub fn event_loop(
     }
 
     let mut stopped = false;
-    let result = waitset.wait_and_process(|attachment| {
+    let mut process = |attachment: iceoryx2::waitset::WaitSetAttachmentId<ipc::Service>| {
         for (index, guard) in input_guards.iter().enumerate() {
             if attachment.has_event_from(guard) {
                 // Consume the notifications so the listener's descriptor is quiet again.
@@ -89,11 +89,19 @@ pub fn event_loop(
             }
         }
         CallbackProgression::Continue
-    });
-    match result {
-        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
-            Ok(LoopExit::TerminationRequested)
+    };
+    let result = loop {
+        match waitset.wait_and_process(&mut process) {
+            // The wait returned early because *some* signal arrived (EINTR): SIGCONT after
+            // a SIGSTOP, SIGCHLD, SIGWINCH… Waiting again is right for all of them; when it
+            // was SIGINT or SIGTERM, iceoryx2's handler recorded it and the next wait
+            // returns `TerminationRequest` before blocking.
+            Ok(WaitSetRunResult::Interrupt) => continue,
+            other => break other,
         }
+    };
+    match result {
+        Ok(WaitSetRunResult::TerminationRequest) => Ok(LoopExit::TerminationRequested),
         Ok(WaitSetRunResult::StopRequest) if stopped => Ok(LoopExit::Stopped),
         Ok(other) => Err(BusError::iceoryx(
             "waitset run",

@@ -1,7 +1,9 @@
 //! Channels of variable messages: enveloped bincode bytes in an iceoryx2 `[u8]` slice.
 
+use std::collections::HashMap;
 use std::marker::PhantomData;
-use std::time::Duration;
+use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use cgfm_wire::{Channel, DecodeError, Delivery, Message};
 use iceoryx2::port::BackpressureAction;
@@ -52,6 +54,40 @@ fn open_service(
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(|e| BusError::iceoryx("publish-subscribe service", name.as_str(), e))
+}
+
+/// How long a Lossless writer, once it gave up on a reader whose queue stayed full for
+/// `max_block_ms`, drops messages for that reader at once instead of waiting again:
+/// a reader that stopped reading (SIGSTOP, a debugger, a stuck handler) costs the writer
+/// at most `max_block_ms` per `STALL_HOLD + max_block_ms`, not `max_block_ms` per message
+/// (which would slow the writer, and every stage downstream of it, to 1 / `max_block_ms`).
+/// Messages for the reader that find room in its queue are delivered as always.
+pub const STALL_HOLD: Duration = Duration::from_millis(1000);
+
+/// The readers of one publisher that were given up on, and when.
+#[derive(Default)]
+struct StalledReaders {
+    since: Mutex<HashMap<u128, Instant>>,
+}
+
+impl StalledReaders {
+    /// What to do about reader `receiver` whose queue has been full for `waited`.
+    fn action(&self, receiver: u128, waited: Duration, max_block: Duration) -> BackpressureAction {
+        let mut since = self.since.lock().unwrap_or_else(PoisonError::into_inner);
+        let now = Instant::now();
+        since.retain(|_, t| now.duration_since(*t) < STALL_HOLD);
+        if since.contains_key(&receiver) {
+            return BackpressureAction::DiscardDataAndFail;
+        }
+        if waited < max_block {
+            drop(since);
+            std::thread::sleep(Duration::from_micros(200));
+            BackpressureAction::Retry
+        } else {
+            since.insert(receiver, now);
+            BackpressureAction::DiscardDataAndFail
+        }
+    }
 }
 
 /// Publishes already-enveloped bytes on one channel.
@@ -178,15 +214,12 @@ impl Bus {
             Delivery::LatestOnly => builder,
             Delivery::Lossless { max_block_ms, .. } => {
                 let max_block = Duration::from_millis(max_block_ms);
+                let stalled = StalledReaders::default();
                 // Bounded blocking (see the crate docs): retry a full reader, yielding the
                 // CPU, until `max_block` has passed, then drop for that reader and fail.
+                // A reader given up on is not waited for again during `STALL_HOLD`.
                 builder.set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
-                    if info.elapsed_time < max_block {
-                        std::thread::sleep(Duration::from_micros(200));
-                        BackpressureAction::Retry
-                    } else {
-                        BackpressureAction::DiscardDataAndFail
-                    }
+                    stalled.action(info.receiver_port_id, info.elapsed_time, max_block)
                 })
             }
         };

@@ -90,7 +90,7 @@ fn latest_only_skips_stale_frames() {
 }
 
 #[test]
-fn lossless_keeps_order_and_a_stalled_reader_blocks_the_writer_only_boundedly() {
+fn lossless_keeps_order_and_a_stalled_reader_blocks_the_writer_only_boundedly_and_once() {
     let domain = domain("lossless");
     let launcher = Bus::open(&domain, "launcher").expect("node");
     let stage = Bus::open(&domain, "stage").expect("node");
@@ -125,6 +125,34 @@ fn lossless_keeps_order_and_a_stalled_reader_blocks_the_writer_only_boundedly() 
     assert!(
         blocked < Duration::from_millis(max_block_ms + 500),
         "{blocked:?}"
+    );
+    // Given up on, the stalled reader is not waited for again during STALL_HOLD: the
+    // next messages that find its queue full are dropped for it at once.
+    let again_at = Instant::now();
+    for _ in 0..5 {
+        let overflow = publisher.publish(&LauncherEvent::Shutdown);
+        assert!(
+            matches!(overflow, Err(BusError::Undelivered { .. })),
+            "{overflow:?}"
+        );
+    }
+    let again = again_at.elapsed();
+    assert!(
+        again < Duration::from_millis(max_block_ms) && again < cgfm_bus::STALL_HOLD,
+        "five sends to a stalled reader took {again:?}"
+    );
+    // After the hold the writer waits for it again (it may have started reading).
+    std::thread::sleep(cgfm_bus::STALL_HOLD.saturating_sub(again) + Duration::from_millis(50));
+    let retry_at = Instant::now();
+    let overflow = publisher.publish(&LauncherEvent::Shutdown);
+    assert!(
+        matches!(overflow, Err(BusError::Undelivered { .. })),
+        "{overflow:?}"
+    );
+    assert!(
+        retry_at.elapsed() >= Duration::from_millis(max_block_ms),
+        "{:?}",
+        retry_at.elapsed()
     );
 
     let mut seen = Vec::new();

@@ -54,7 +54,10 @@ fn sim_action(a: AgentAction) -> Action {
 
 #[test]
 fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
-    let (scene, episode) = support::house_and_episode(3, 3, 60);
+    // Seed 2's five subtasks reject nodes (checked at the end): most short episodes
+    // reject none and would check nothing.
+    let n = 5;
+    let (scene, episode) = support::house_and_episode(2, n, 200);
     let mut sim = Simulator::new(scene.clone(), support::small_sim_config()).expect("sim");
     sim.start_episode(episode.clone()).expect("start");
     let mut agent = Agent::new(
@@ -69,6 +72,9 @@ fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
         .expect("begin");
     let mut subtask = 0usize;
     let mut ended = 0;
+    let mut rejections_checked = 0usize;
+    // Nodes rejected in this subtask as of the previous frame.
+    let mut rejected: Vec<u64> = Vec::new();
     loop {
         let obs = sim.observe();
         let action = agent
@@ -83,10 +89,22 @@ fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
                 detections: &obs.detections,
             })
             .expect("handle");
+        // Reasoning's verdicts reach the graph with the next frame: the nodes rejected
+        // before this frame now carry the rejection.
+        for id in &rejected {
+            if let Some(node) = agent.graph().node(cgfm_core::graph::NodeId(*id)) {
+                assert!(
+                    node.is_rejected_for(GoalId(subtask as u64)),
+                    "node {id}'s rejection is not stored in the node"
+                );
+                rejections_checked += 1;
+            }
+        }
         // A node rejected for this goal is never the destination of a later decision.
         let records = agent.memory().records();
         for (i, r) in records.iter().enumerate() {
             if r.outcome == VisitOutcome::Rejected {
+                assert_eq!(r.kind, DestinationKind::Object, "only objects are rejected");
                 assert!(
                     records[i + 1..]
                         .iter()
@@ -94,14 +112,10 @@ fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
                     "node {:?} chosen again after its rejection: {records:?}",
                     r.node_id
                 );
-                let node = agent
-                    .graph()
-                    .node(cgfm_core::graph::NodeId(r.node_id.expect("object")))
-                    .expect("node kept");
-                assert!(
-                    node.is_rejected_for(GoalId(subtask as u64)),
-                    "rejection stored in the node"
-                );
+                let id = r.node_id.expect("an object has a node");
+                if !rejected.contains(&id) {
+                    rejected.push(id);
+                }
             }
         }
         let StepEvent::SubtaskEnded { next_goal, .. } = sim.act(sim_action(action)).expect("act")
@@ -123,6 +137,7 @@ fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
             "the agent decided something in subtask {subtask}"
         );
         subtask += 1;
+        rejected.clear();
         agent
             .begin_subtask(
                 GoalId(subtask as u64),
@@ -138,15 +153,13 @@ fn graph_persists_memory_resets_and_rejected_nodes_stay_rejected() {
             agent.memory().is_empty(),
             "decision memory reset per subtask"
         );
-        assert!(
-            agent
-                .memory()
-                .records()
-                .iter()
-                .all(|r| r.kind != DestinationKind::Object)
-        );
     }
-    assert_eq!(ended, 3);
+    assert_eq!(ended, n);
+    // The property above holds vacuously without a rejection: this episode has some.
+    assert!(
+        rejections_checked > 0,
+        "no node was rejected in this episode, so nothing above was checked"
+    );
 }
 
 #[test]

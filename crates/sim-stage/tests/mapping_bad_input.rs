@@ -2,7 +2,9 @@
 //! impossible size, a frame whose checksum lies, undecodable messages and detections at
 //! NaN positions each get a typed `BadInput` error or are counted, and the good frames
 //! around them are integrated as if nothing happened. NaN and infinite depth are
-//! counted, never written.
+//! counted, never written. In lock-step, mapping integrates frame N + 1 only once
+//! reasoning's verdicts for frame N are in (the verdict gate), and a verdict sent again is
+//! not recorded twice.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
@@ -16,7 +18,9 @@ use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_stages::{MappingStage, MappingStageConfig};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch};
 use cgfm_wire::map::{MAX_CELLS, OccupancyGrid, OccupancyHeader};
+use cgfm_wire::nav::{ACTION, Action, NavAction};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
+use cgfm_wire::reason::{VERDICT, Verdict};
 use cgfm_wire::sensor::{MAX_PIXELS, ODOMETRY, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::{Channel, decode, encode};
 use std::sync::Arc;
@@ -91,8 +95,8 @@ fn bad_frames_and_messages_are_refused_and_counted_good_ones_integrate() {
         .expect("test passed");
 }
 
-fn run() {
-    let embedder = Arc::new(
+fn embedder() -> Arc<TextEmbedder> {
+    Arc::new(
         TextEmbedder::new(
             &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
             EmbedderOptions {
@@ -101,7 +105,11 @@ fn run() {
             },
         )
         .expect("embedder"),
-    );
+    )
+}
+
+fn run() {
+    let embedder = embedder();
     let demo = demo_episode(1, (1, 1), 50).expect("episode");
     let mut sim = SimStage::new(
         demo.scene,
@@ -208,4 +216,112 @@ fn run() {
     // No cell of the grid holds an invalid byte.
     let grid = map_out.grid.to_core().expect("the published grid is valid");
     assert!(!grid.is_empty());
+}
+
+#[test]
+fn lockstep_mapping_waits_for_the_verdicts_of_the_previous_frame() {
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(verdict_gate)
+        .expect("spawn")
+        .join()
+        .expect("test passed");
+}
+
+/// Hands everything the simulator published since the last call to mapping.
+fn forward(sim_out: &mut Recorder, mapping: &mut MappingStage, map_out: &mut Recorder) {
+    for (channel, bytes) in std::mem::take(&mut sim_out.messages) {
+        mapping
+            .handle(message(channel, &bytes), map_out)
+            .unwrap_or_else(|e| panic!("{}: {e}", channel.name));
+    }
+    mapping
+        .handle(Input::Frame(&sim_out.frame), map_out)
+        .expect("frame");
+}
+
+fn verdict_gate() {
+    let demo = demo_episode(1, (1, 1), 50).expect("episode");
+    let mut sim = SimStage::new(
+        demo.scene,
+        demo.episode,
+        demo.run.sim,
+        SimStageConfig::default(),
+    )
+    .expect("sim");
+    let mut mapping = MappingStage::new(
+        MapBuilder::new(AgentConfig::default(), embedder()),
+        MappingStageConfig {
+            lockstep: true,
+            ..MappingStageConfig::default()
+        },
+    )
+    .expect("mapping");
+    let (mut sim_out, mut map_out) = (Recorder::new(), Recorder::new());
+    let verdict = |frame_seq: u64| {
+        encode(&Verdict {
+            frame_seq,
+            subtask_index: 0,
+            records: Vec::new(),
+        })
+        .expect("encode")
+    };
+    let act = |sim: &mut SimStage, sim_out: &mut Recorder, seq: u64, frame_seq: u64| {
+        let action = NavAction {
+            seq,
+            frame_seq,
+            action: Action::TurnLeft,
+        };
+        sim.handle(message(ACTION, &encode(&action).expect("encode")), sim_out)
+            .expect("action");
+    };
+
+    // Frame 1: nothing to wait for.
+    sim.tick(Duration::ZERO, &mut sim_out).expect("first frame");
+    let first = sim_out.frame.header.seq;
+    forward(&mut sim_out, &mut mapping, &mut map_out);
+    assert_eq!(map_out.grids, 1, "the first frame integrates at once");
+
+    // Frame 2 with its detections and odometry, but no verdicts for frame 1 yet: held,
+    // also across ticks.
+    act(&mut sim, &mut sim_out, 1, first);
+    let second = sim_out.frame.header.seq;
+    assert!(second > first, "the simulator rendered the next frame");
+    forward(&mut sim_out, &mut mapping, &mut map_out);
+    mapping
+        .tick(Duration::from_millis(50), &mut map_out)
+        .expect("tick");
+    assert_eq!(map_out.grids, 1, "frame 2 waits for frame 1's verdicts");
+
+    // Frame 1's verdicts (none reached): frame 2 integrates.
+    mapping
+        .handle(message(VERDICT, &verdict(first)), &mut map_out)
+        .expect("verdict");
+    assert_eq!(map_out.grids, 2, "frame 2 integrated once its gate opened");
+
+    // Frame 3: frame 1's verdicts sent again (a restarted reasoning) do not open the gate
+    // for it; frame 2's do.
+    act(&mut sim, &mut sim_out, 2, second);
+    forward(&mut sim_out, &mut mapping, &mut map_out);
+    mapping
+        .handle(message(VERDICT, &verdict(first)), &mut map_out)
+        .expect("repeated verdict");
+    assert_eq!(
+        map_out.grids, 2,
+        "an old verdict does not stand for frame 2's"
+    );
+    mapping
+        .handle(message(VERDICT, &verdict(second)), &mut map_out)
+        .expect("verdict");
+    assert_eq!(map_out.grids, 3);
+    let seqs: Vec<u64> = map_out
+        .take(DELTA)
+        .iter()
+        .map(|b| decode::<GraphDeltaBatch>(b).expect("batch").frame_seq)
+        .collect();
+    assert_eq!(
+        seqs,
+        vec![first, second, sim_out.frame.header.seq],
+        "one batch per frame, in order"
+    );
 }
