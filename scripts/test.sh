@@ -27,6 +27,18 @@ cargo build --workspace --bins
 step "lint"
 cargo clippy --workspace --all-targets -- -D warnings
 
+step "python tests (crates/py/tests)"
+# The cgfm Python package's own tests (scripts/setup.sh built and installed it). Exit
+# code 5 is pytest's "collected no tests": a failure here, since the folder has tests.
+pytest_rc=0
+PYTHONPATH=crates/py/python .venv/bin/python -m pytest -q -p no:cacheprovider crates/py/tests || pytest_rc=$?
+if [ "$pytest_rc" -eq 5 ]; then
+  echo "pytest collected no tests in crates/py/tests" >&2
+  exit 1
+elif [ "$pytest_rc" -ne 0 ]; then
+  exit "$pytest_rc"
+fi
+
 step "test"
 if cargo nextest --version >/dev/null 2>&1; then
   cargo nextest run --workspace --no-fail-fast

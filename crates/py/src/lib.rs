@@ -95,6 +95,23 @@ message_types! {
     task::SubtaskResult => "SubtaskResult",
 }
 
+/// Channels that carry a message type other than on its own channel: the type's name.
+const EXTRA_CHANNELS: &[(cgfm_wire::Channel, &str)] =
+    &[(perception::RAW_DETECTIONS, "DetectionBatch")];
+
+fn delivery_entry(entry: &Bound<'_, PyDict>, delivery: Delivery) -> PyResult<()> {
+    let (lossless, queue_len, max_block_ms) = match delivery {
+        Delivery::LatestOnly => (false, 0, 0),
+        Delivery::Lossless {
+            queue_len,
+            max_block_ms,
+        } => (true, queue_len, max_block_ms),
+    };
+    entry.set_item("lossless", lossless)?;
+    entry.set_item("queue_len", queue_len)?;
+    entry.set_item("max_block_ms", max_block_ms)
+}
+
 fn by_name(name: &str) -> PyResult<&'static MessageType> {
     MESSAGE_TYPES
         .iter()
@@ -169,17 +186,24 @@ fn message_types(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
         entry.set_item("schema_id", t.schema_id)?;
         entry.set_item("version", t.version)?;
         entry.set_item("channel", t.channel.name)?;
-        let (lossless, queue_len, max_block_ms) = match t.channel.delivery {
-            Delivery::LatestOnly => (false, 0, 0),
-            Delivery::Lossless {
-                queue_len,
-                max_block_ms,
-            } => (true, queue_len, max_block_ms),
-        };
-        entry.set_item("lossless", lossless)?;
-        entry.set_item("queue_len", queue_len)?;
-        entry.set_item("max_block_ms", max_block_ms)?;
+        delivery_entry(&entry, t.channel.delivery)?;
         all.set_item(t.name, entry)?;
+    }
+    Ok(all)
+}
+
+/// Every variable-message channel: `name → {type_name, lossless, queue_len,
+/// max_block_ms}` (each type's own channel, and channels that carry a type one hop
+/// earlier, such as `perception/raw_detections`).
+#[pyfunction]
+fn channels(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let all = PyDict::new(py);
+    let own = MESSAGE_TYPES.iter().map(|t| (t.channel, t.name));
+    for (channel, type_name) in own.chain(EXTRA_CHANNELS.iter().copied()) {
+        let entry = PyDict::new(py);
+        entry.set_item("type_name", type_name)?;
+        delivery_entry(&entry, channel.delivery)?;
+        all.set_item(channel.name, entry)?;
     }
     Ok(all)
 }
@@ -239,6 +263,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(decode, m)?)?;
     m.add_function(wrap_pyfunction!(encode, m)?)?;
     m.add_function(wrap_pyfunction!(message_types, m)?)?;
+    m.add_function(wrap_pyfunction!(channels, m)?)?;
     m.add_function(wrap_pyfunction!(fixed_layouts, m)?)?;
     Ok(())
 }

@@ -5,7 +5,16 @@ Rust), zero-copy numpy views of ``sensor/rgbd`` frames and ``map/occupancy`` gri
 See docs/python.md.
 """
 
-from ._native import HEADER_BYTES, MAX_BODY_BYTES, DecodeError, EncodeError, decode, encode, message_types
+from ._native import (
+    HEADER_BYTES,
+    MAX_BODY_BYTES,
+    DecodeError,
+    EncodeError,
+    channels,
+    decode,
+    encode,
+    message_types,
+)
 from .frames import (
     OCCUPANCY_GRID_BYTES,
     RGBD_FRAME_BYTES,
@@ -27,6 +36,7 @@ __all__ = [
     "decode",
     "encode",
     "message_types",
+    "channels",
     "OCCUPANCY_GRID_BYTES",
     "RGBD_FRAME_BYTES",
     "FrameError",

@@ -32,5 +32,14 @@ def encode(type_name: str, value: Any) -> bytes:
 def message_types() -> dict[str, MessageTypeInfo]:
     """Every wire message type by name."""
 
+class ChannelInfo(TypedDict):
+    type_name: str
+    lossless: bool
+    queue_len: int
+    max_block_ms: int
+
+def channels() -> dict[str, ChannelInfo]:
+    """Every variable-message channel by name, with the message type it carries."""
+
 def fixed_layouts() -> dict[str, dict[str, Any]]:
     """Sizes, alignments and field offsets of ``RgbdFrame`` and ``OccupancyGrid``."""

@@ -46,8 +46,8 @@ INITIAL_SLICE_BYTES = 4096
 RATE_WINDOW_S = 2.0
 MAX_FRAME_AGE_S = 60.0
 
-MESSAGE_TYPES: dict[str, dict[str, Any]] = _native.message_types()
-TYPE_OF_CHANNEL: dict[str, str] = {info["channel"]: name for name, info in MESSAGE_TYPES.items()}
+CHANNELS: dict[str, Any] = _native.channels()
+TYPE_OF_CHANNEL: dict[str, str] = {name: info["type_name"] for name, info in CHANNELS.items()}
 
 
 class StageError(Exception):
@@ -109,11 +109,10 @@ class Input:
 
 def channel_info(channel: str) -> tuple[bool, int, int]:
     """``(lossless, queue_len, max_block_ms)`` of a variable-message channel."""
-    type_name = TYPE_OF_CHANNEL.get(channel)
-    if type_name is None:
-        known = ", ".join(sorted([*TYPE_OF_CHANNEL, RGBD, OCCUPANCY]))
+    info = CHANNELS.get(channel)
+    if info is None:
+        known = ", ".join(sorted([*CHANNELS, RGBD, OCCUPANCY]))
         raise StageError(f"unknown channel `{channel}`; known: {known}")
-    info = MESSAGE_TYPES[type_name]
     return bool(info["lossless"]), int(info["queue_len"]), int(info["max_block_ms"])
 
 
@@ -124,9 +123,6 @@ def iceoryx_config() -> Any:
     node = config.global_cfg.node
     node.cleanup_dead_nodes_on_creation = False
     node.cleanup_dead_nodes_on_destruction = False
-    global_cfg = config.global_cfg
-    global_cfg.node = node
-    config.global_cfg = global_cfg
     return config
 
 
