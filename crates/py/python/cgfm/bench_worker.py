@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import os
 import sys
 import time
 
@@ -39,7 +40,7 @@ def main(argv: list[str]) -> int:
 
     node = (
         iox2.NodeBuilder.new()
-        .name(iox2.NodeName.new(f"{args.domain}/bench-py-{__import__('os').getpid()}"))
+        .name(iox2.NodeName.new(f"{args.domain}/bench-py-{os.getpid()}"))
         .config(iceoryx_config())
         .create(iox2.ServiceType.Ipc)
     )

@@ -259,7 +259,7 @@ class GridView:
 
     def state(self) -> npt.NDArray[np.uint8]:
         """Cell states (0 unknown, 1 free, 2 obstacle), a new array."""
-        return self.cells & 0b11
+        return np.bitwise_and(self.cells, np.uint8(0b11))
 
     def explored(self) -> npt.NDArray[np.bool_]:
         return (self.cells & 0x80) != 0

@@ -415,9 +415,12 @@ class _Runtime:
         channel = self.inputs[index]
         reader.drain_wakeups()
         if reader.port.fixed is not None:
-            latest = None
-            while (sample := reader.receive()) is not None:
-                latest = sample
+            # Release each stale sample before taking the next: the subscriber lends two,
+            # and the stage may still hold the previous frame's view.
+            latest = reader.receive()
+            while latest is not None and reader.subscriber.has_samples():
+                latest.delete()
+                latest = reader.receive()
             if latest is None:
                 return
             self.in_counts[index] += 1
