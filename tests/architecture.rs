@@ -83,6 +83,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("cgfm-frame-sink", &["cgfm-stage"]),
     ("cgfm-bridge", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
     ("cgfm-record", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
+    ("cgfm-py", &["cgfm-wire"]),
 ];
 
 /// Crates that may use anything (the CLI and the process tests).
@@ -105,6 +106,7 @@ const ROBOT: &[&str] = &[
     "cgfm-picture",
     "cgfm-bridge",
     "cgfm-record",
+    "cgfm-py",
 ];
 const SIMULATOR: &[&str] = &["cgfm-sim", "cgfm-eval", "cgfm-sim-stage"];
 

@@ -4,7 +4,9 @@
 //! CLOCK_MONOTONIC stamp taken just before send (one clock for the whole machine), and
 //! the subscribers report when it was (a) available and (b) fully read and checked.
 //! The iceoryx2 loops live in `cgfm_bus::bench`; this module orchestrates, runs the socket
-//! baseline and computes statistics.
+//! baseline and computes statistics. With `--python PY` a third row per size has Python
+//! subscribers (`PY -m cgfm.bench_worker`, iceoryx2's Python bindings): "available" there
+//! is a numpy array over the sample's shared memory, "read" numpy's check of every byte.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -46,6 +48,10 @@ pub struct Args {
     /// Subscribers spin on receive instead of blocking on an event (one core each).
     #[arg(long)]
     busy_poll: bool,
+    /// Also measure Python subscribers run by this interpreter (one with the `cgfm`
+    /// package: the project's `.venv/bin/python`); transport `iceoryx2-python`.
+    #[arg(long, env = "CGFM_BENCH_PYTHON")]
+    python: Option<PathBuf>,
     /// Write the rows as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -152,9 +158,33 @@ struct Worker {
 impl Worker {
     fn start(args: &[String]) -> anyhow::Result<Self> {
         let exe = std::env::current_exe().context("locating the cgfm binary")?;
-        let mut child = Command::new(exe)
-            .args(["bench", "bus-worker"])
-            .args(args)
+        let mut command = Command::new(exe);
+        command.args(["bench", "bus-worker"]).args(args);
+        Self::spawn(command)
+    }
+
+    /// `python -m cgfm.bench_worker` with the iceoryx2 worker's arguments.
+    fn start_python(python: &Path, args: &[String]) -> anyhow::Result<Self> {
+        let mut command = Command::new(python);
+        command.args(["-m", "cgfm.bench_worker"]);
+        // The Python worker takes the iceoryx2 worker's arguments, less transport/size.
+        let mut rest = args.iter();
+        while let Some(arg) = rest.next() {
+            match arg.as_str() {
+                "--transport" | "--size-bytes" => {
+                    rest.next();
+                }
+                "--busy-poll" => {}
+                _ => {
+                    command.arg(arg);
+                }
+            }
+        }
+        Self::spawn(command).with_context(|| format!("running {}", python.display()))
+    }
+
+    fn spawn(mut command: Command) -> anyhow::Result<Self> {
+        let mut child = command
             .stdout(Stdio::piped())
             .spawn()
             .context("starting a bench subscriber")?;
@@ -219,12 +249,21 @@ fn paced_sends(
     Ok(costs)
 }
 
-fn run_iceoryx2(args: &Args, size: usize, row: usize) -> anyhow::Result<(Vec<u64>, Vec<Worker>)> {
+fn run_iceoryx2(
+    args: &Args,
+    size: usize,
+    row: usize,
+    python: Option<&Path>,
+) -> anyhow::Result<(Vec<u64>, Vec<Worker>)> {
     let domain = format!("bench-bus-{}", std::process::id());
     let service = format!("bench/row{row}");
     let mut workers = Vec::new();
     for _ in 0..args.subscribers {
-        let mut worker = Worker::start(&worker_args(args, "iceoryx2", &domain, &service, size))?;
+        let worker_args = worker_args(args, "iceoryx2", &domain, &service, size);
+        let mut worker = match python {
+            Some(python) => Worker::start_python(python, &worker_args)?,
+            None => Worker::start(&worker_args)?,
+        };
         worker.wait_ready()?;
         workers.push(worker);
     }
@@ -295,7 +334,11 @@ fn worker_args(
 
 fn measure(args: &Args, transport: &'static str, size: usize, row: usize) -> anyhow::Result<Row> {
     let (mut costs, workers) = match transport {
-        "iceoryx2" => run_iceoryx2(args, size, row)?,
+        "iceoryx2" => run_iceoryx2(args, size, row, None)?,
+        "iceoryx2-python" => {
+            let python = args.python.as_deref().context("--python is not set")?;
+            run_iceoryx2(args, size, row, Some(python))?
+        }
         _ => run_socket(args, size, row)?,
     };
     let (mut available, mut read, mut lost, mut corrupt) = (Vec::new(), Vec::new(), 0, 0);
@@ -316,7 +359,12 @@ fn measure(args: &Args, transport: &'static str, size: usize, row: usize) -> any
     Ok(Row {
         transport,
         size_bytes: size,
-        mode: if args.busy_poll { "busy-poll" } else { "event" },
+        // Python subscribers always wait on the event.
+        mode: if args.busy_poll && transport != "iceoryx2-python" {
+            "busy-poll"
+        } else {
+            "event"
+        },
         subscribers: args.subscribers,
         rate_hz: args.rate_hz,
         sent: args.count,
@@ -349,7 +397,7 @@ fn size_label(bytes: usize) -> String {
 
 fn print_table(rows: &[Row]) {
     println!(
-        "{:<12} {:>8} {:<9} {:>4} {:>6} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} | {:>7} {:>7}",
+        "{:<15} {:>8} {:<9} {:>4} {:>6} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} | {:>7} {:>7}",
         "transport",
         "size",
         "mode",
@@ -368,7 +416,7 @@ fn print_table(rows: &[Row]) {
     );
     for r in rows {
         println!(
-            "{:<12} {:>8} {:<9} {:>4} {:>6} {:>5} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} | {:>8.1} {:>8.1} | {:>7.1} {:>7.1}",
+            "{:<15} {:>8} {:<9} {:>4} {:>6} {:>5} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} | {:>8.1} {:>8.1} | {:>7.1} {:>7.1}",
             r.transport,
             size_label(r.size_bytes),
             r.mode,
@@ -469,9 +517,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|s| parse_size(s))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut transports = vec!["iceoryx2", "unix-socket"];
+    if args.python.is_some() {
+        transports.push("iceoryx2-python");
+    }
     let mut rows = Vec::new();
     for (index, size) in sizes.iter().enumerate() {
-        for (offset, transport) in ["iceoryx2", "unix-socket"].into_iter().enumerate() {
+        for (offset, transport) in transports.iter().copied().enumerate() {
             eprintln!(
                 "{transport} {}: {} messages at {} Hz to {} subscriber(s)…",
                 size_label(*size),
@@ -479,7 +531,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.rate_hz,
                 args.subscribers
             );
-            rows.push(measure(&args, transport, *size, index * 2 + offset)?);
+            rows.push(measure(&args, transport, *size, index * 3 + offset)?);
         }
     }
     print_table(&rows);

@@ -47,6 +47,10 @@ struct Args {
     /// $CGFM_RUN_DIR/result.json when CGFM_RUN_DIR is set).
     #[arg(long)]
     result: Option<PathBuf>,
+    /// Publish the simulated detector's batches on `perception/raw_detections` instead of
+    /// `perception/detections`, for a stage in between (e.g. examples/python's relay).
+    #[arg(long, env = "CGFM_SIM_RAW_DETECTIONS")]
+    raw_detections: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -74,6 +78,11 @@ fn main() -> std::process::ExitCode {
                     .or_else(|| run_dir.as_ref().map(|d| d.join("result.json"))),
                 episodes_path: run_dir.as_ref().map(|d| d.join("episodes.jsonl")),
                 free_running: args.mode == RunMode::Free,
+                detections_channel: if args.raw_detections {
+                    cgfm_wire::perception::RAW_DETECTIONS
+                } else {
+                    cgfm_wire::perception::DETECTIONS
+                },
                 ..SimStageConfig::default()
             },
         )

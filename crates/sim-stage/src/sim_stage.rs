@@ -39,6 +39,9 @@ pub struct SimStageConfig {
     /// Free-running: render a frame every tick (the camera rate) and apply the newest
     /// action that arrived since the last one.
     pub free_running: bool,
+    /// Where the simulated detector's batches go: `perception/detections` (mapping reads
+    /// them), or `perception/raw_detections` for a stage in between (docs/python.md).
+    pub detections_channel: Channel,
 }
 
 /// The next episode after `index` episodes ran: scene, episode and simulator settings,
@@ -53,6 +56,7 @@ impl Default for SimStageConfig {
             result_path: None,
             episodes_path: None,
             free_running: false,
+            detections_channel: DETECTIONS,
         }
     }
 }
@@ -245,11 +249,20 @@ impl SimStage {
             return Ok(());
         };
         let stamp_ns = cgfm_stage::monotonic_now_ns();
-        out.message(&DetectionBatch {
+        let batch = DetectionBatch {
             frame_seq: obs.frame_seq,
             stamp_ns,
             detections: obs.detections.clone(),
-        })?;
+        };
+        if self.config.detections_channel == DETECTIONS {
+            out.message(&batch)?;
+        } else {
+            let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
+                stage: String::new(),
+                reason: format!("encoding for {}: {e}", self.config.detections_channel.name),
+            })?;
+            out.bytes(self.config.detections_channel, &bytes)?;
+        }
         out.message(&Odometry {
             frame_seq: obs.frame_seq,
             subtask_index: self.subtask as u32,
@@ -413,7 +426,7 @@ impl Stage for SimStage {
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![GOAL, RESULT, DETECTIONS, ODOMETRY, RGBD]
+        vec![GOAL, RESULT, self.config.detections_channel, ODOMETRY, RGBD]
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

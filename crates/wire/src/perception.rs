@@ -15,6 +15,16 @@ pub const DETECTIONS: Channel = Channel {
     },
 };
 
+/// `perception/raw_detections` — the same `DetectionBatch`es one hop earlier: a
+/// detector that publishes here instead of on [`DETECTIONS`] leaves room for a stage in
+/// between (a filter, a relay, a Python stage: docs/python.md) that reads these and
+/// publishes on [`DETECTIONS`]. Lossless, like [`DETECTIONS`]. Only the simulator's
+/// `--raw-detections` writes it; no Rust stage reads it.
+pub const RAW_DETECTIONS: Channel = Channel {
+    name: "perception/raw_detections",
+    delivery: DETECTIONS.delivery,
+};
+
 /// Every detection of one frame (possibly none: "looked, saw nothing" is information).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DetectionBatch {

@@ -1,5 +1,5 @@
 """Test stage: publishes bytes that are not a valid ``DetectionBatch`` on
-``perception/detections``, one a second (``CGFM_MALFORMED_COUNT`` in all), to check
+``perception/detections``, two a second (``CGFM_MALFORMED_COUNT`` in all), to check
 that the Rust readers refuse them with a count and go on (tests/python_stage.rs)."""
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ class MalformedDetections(cgfm.Stage):
             good[:6] + b"\x09\x00" + good[8:],  # wrong version
         ]
         self.left = count
-        self.next_s = 1.0
+        self.next_s = 0.5
 
     def tick(self, now_s: float, out: cgfm.Outbox) -> None:
         if self.left > 0 and now_s >= self.next_s:
             self.left -= 1
-            self.next_s = now_s + 1.0
+            self.next_s = now_s + 0.5
             out.publish_bytes("perception/detections", self.kinds[self.left % len(self.kinds)])
 
     def gauges(self) -> dict[str, float]:
