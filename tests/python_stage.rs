@@ -31,8 +31,8 @@ use cgfm_system_tests::{Scratch, binary, kill_9, unique_domain};
 use cgfm_wire::Message;
 use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
+use serde::Serialize;
 use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize};
 
 fn workspace_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
