@@ -18,6 +18,12 @@ if [ -x scripts/setup.sh ]; then
   scripts/setup.sh
 fi
 
+# PyO3's build script (crates/py) uses the interpreter maturin built the package with, so
+# the workspace's builds and setup's `maturin develop` agree on it.
+if [ -x .venv/bin/python ]; then
+  export PYO3_PYTHON="$(pwd)/.venv/bin/python"
+fi
+
 step "format"
 cargo fmt --all -- --check
 
