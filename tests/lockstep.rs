@@ -10,13 +10,11 @@
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::sync::Arc;
 
 use cgfm_agent::Policy;
-use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::runner::run_episode;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Scratch, binary, unique_domain};
+use cgfm_system_tests::{Scratch, binary, test_embedder, unique_domain};
 
 const SUBTASKS: usize = 2;
 const MAX_STEPS: u32 = 80;
@@ -31,16 +29,7 @@ fn workspace_root() -> PathBuf {
 #[test]
 fn lock_step_graph_matches_in_process_run_for_two_episodes() {
     let scratch = Scratch::new(&unique_domain("lockstep"));
-    let embedder = Arc::new(
-        TextEmbedder::new(
-            &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
-            EmbedderOptions {
-                max_batch: 1,
-                ..EmbedderOptions::default()
-            },
-        )
-        .expect("load the text embedder"),
-    );
+    let embedder = test_embedder();
     for seed in [1u64, 2] {
         let out = scratch.path(&format!("demo-{seed}"));
         let output = Command::new(binary("cgfm"))

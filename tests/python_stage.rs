@@ -19,15 +19,13 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use cgfm_agent::Policy;
-use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::runner::run_episode;
 use cgfm_launch::control::StageStatus;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Scratch, binary, kill_9, unique_domain};
+use cgfm_system_tests::{Scratch, binary, kill_9, test_embedder, unique_domain};
 use cgfm_wire::Message;
 use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
@@ -604,16 +602,7 @@ fn in_process(
     subtasks: usize,
     max_steps: u32,
 ) -> Vec<cgfm_eval::report::SubtaskOutcome> {
-    let embedder = Arc::new(
-        TextEmbedder::new(
-            &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
-            EmbedderOptions {
-                max_batch: 1,
-                ..EmbedderOptions::default()
-            },
-        )
-        .expect("load the text embedder"),
-    );
+    let embedder = test_embedder();
     let demo = demo_episode(seed, (subtasks, subtasks), max_steps).expect("episode");
     run_episode(
         &demo.scene,

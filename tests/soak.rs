@@ -1,8 +1,10 @@
 //! A short `cgfm soak` of the demo graph: every stage and the launcher are sampled about
 //! once a second, the RSS and CPU values are plausible, soak.json, soak.csv and the PNG
 //! plot agree, and memory stays within bounds sized for a short run (one-subtask
-//! episodes end every second or so; a slope bound of 8 MiB/min over the second half
-//! catches, e.g., an image kept per episode). A soak that misses its targets exits
+//! episodes end every second or so; a slope bound of 32 MiB/min over the second half
+//! catches, e.g., a 640×480 RGB-D frame kept per episode, about 140 MiB/min, while the
+//! field stage's RSS, which rises and falls by a few MiB with every building, measured
+//! up to 15 MiB/min over such a short half). A soak that misses its targets exits
 //! non-zero and says so.
 
 use std::path::PathBuf;
@@ -10,29 +12,42 @@ use std::process::Command;
 
 use cgfm_system_tests::{Scratch, binary, unique_domain};
 
+fn demo_graph() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml")
+}
+
+/// `cgfm soak` of the demo graph with one-subtask episodes, a sample a second, and `args`.
+fn soak(out: &std::path::Path, args: &[&str]) -> std::process::Output {
+    Command::new(binary("cgfm"))
+        .args(["soak", "--sample-every-s", "1"])
+        .args(["--min-subtasks", "1", "--max-subtasks", "1"])
+        .args(args)
+        .arg("--config")
+        .arg(demo_graph())
+        .arg("--out")
+        .arg(out)
+        .env("CGFM_LOG", "warn")
+        .output()
+        .expect("run cgfm soak")
+}
+
 #[test]
 fn short_soak_samples_every_stage() {
     let scratch = Scratch::new(&unique_domain("soak"));
     let out = scratch.path("soak");
-    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
-    let output = Command::new(binary("cgfm"))
-        .args(["soak", "--duration-s", "30", "--sample-every-s", "1"])
-        .args([
-            "--min-subtasks",
-            "1",
-            "--max-subtasks",
-            "1",
+    let output = soak(
+        &out,
+        &[
+            "--duration-s",
+            "30",
             "--max-steps",
             "40",
-        ])
-        .args(["--max-slope-kib-per-min", "8192", "--max-growth", "0.25"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .env("CGFM_LOG", "warn")
-        .output()
-        .expect("run cgfm soak");
+            "--max-slope-kib-per-min",
+            "32768",
+            "--max-growth",
+            "0.25",
+        ],
+    );
     eprintln!("{}", String::from_utf8_lossy(&output.stdout));
     assert!(
         output.status.success(),
@@ -44,7 +59,7 @@ fn short_soak_samples_every_stage() {
             .expect("JSON");
 
     // Every stage of the graph file, plus the launcher, has a summary.
-    let graph = cgfm_launch::GraphConfig::load(&config).expect("graph file");
+    let graph = cgfm_launch::GraphConfig::load(&demo_graph()).expect("graph file");
     let summary = report["summary"].as_array().expect("summary");
     let mut expected: Vec<String> = graph.stages.iter().map(|s| s.name.clone()).collect();
     expected.push("launcher".into());
@@ -77,14 +92,14 @@ fn short_soak_samples_every_stage() {
         .as_f64()
         .expect("an episode ended");
     assert!(first_end < 15.0, "first episode ended at {first_end} s");
-    assert_eq!(report["targets"]["max_slope_kib_per_min"], 8192.0);
+    assert_eq!(report["targets"]["max_slope_kib_per_min"], 32768.0);
     for s in summary {
         assert_eq!(s["pass"], true, "{s}");
         assert!(s["rss_after_first_episode_kib"].as_u64().is_some(), "{s}");
         let growth = s["growth_after_first_episode"].as_f64().expect("growth");
         assert!((0.0..=0.25).contains(&growth), "{s}");
         let slope = s["slope_kib_per_min"].as_f64().expect("slope");
-        assert!(slope <= 8192.0, "{s}");
+        assert!(slope <= 32768.0, "{s}");
     }
     let samples = report["samples"].as_array().expect("samples");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
@@ -123,26 +138,11 @@ fn short_soak_samples_every_stage() {
 fn a_soak_that_misses_its_targets_fails() {
     let scratch = Scratch::new(&unique_domain("soak-miss"));
     let out = scratch.path("soak");
-    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
     // No process can keep its RSS 100 % below where it was: every one misses.
-    let output = Command::new(binary("cgfm"))
-        .args(["soak", "--duration-s", "6", "--sample-every-s", "1"])
-        .args([
-            "--min-subtasks",
-            "1",
-            "--max-subtasks",
-            "1",
-            "--max-steps",
-            "20",
-        ])
-        .arg("--max-growth=-1")
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .env("CGFM_LOG", "warn")
-        .output()
-        .expect("run cgfm soak");
+    let output = soak(
+        &out,
+        &["--duration-s", "6", "--max-steps", "20", "--max-growth=-1"],
+    );
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(

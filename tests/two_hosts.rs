@@ -11,15 +11,15 @@
 
 use std::ffi::OsStr;
 use std::path::Path;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use cgfm_agent::Policy;
-use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 use cgfm_eval::runner::run_episode;
 use cgfm_launch::control::StageStatus;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain};
+use cgfm_system_tests::{
+    Launcher, Scratch, binary, kill_9, stage_toml, test_embedder, unique_domain,
+};
 
 const SUBTASKS: usize = 2;
 const MAX_STEPS: u32 = 80;
@@ -165,16 +165,7 @@ fn wait_for_result(hosts: &TwoHosts, result: &Path, timeout: Duration) -> Episod
 #[test]
 fn two_domains_joined_by_zenoh_bridges_match_the_in_process_run_bit_for_bit() {
     let scratch = Scratch::new(&unique_domain("two-hosts"));
-    let embedder = Arc::new(
-        TextEmbedder::new(
-            &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
-            EmbedderOptions {
-                max_batch: 1,
-                ..EmbedderOptions::default()
-            },
-        )
-        .expect("load the text embedder"),
-    );
+    let embedder = test_embedder();
     let seed = 1u64;
     let run_dir = scratch.path("run");
     std::fs::create_dir_all(&run_dir).unwrap();

@@ -371,3 +371,19 @@ pub fn channel_messages(
         })
         .map_or(0, |c| c.messages)
 }
+
+/// The text embedder the in-process comparisons use (one session, batches of one: the
+/// stages' settings, so embeddings are bit-identical to theirs).
+pub fn test_embedder() -> std::sync::Arc<cgfm_embed::TextEmbedder> {
+    std::sync::Arc::new(
+        cgfm_embed::TextEmbedder::new(
+            &cgfm_embed::ModelPaths::discover()
+                .expect("text embedder (scripts/setup.sh installs it)"),
+            cgfm_embed::EmbedderOptions {
+                max_batch: 1,
+                ..cgfm_embed::EmbedderOptions::default()
+            },
+        )
+        .expect("load the text embedder"),
+    )
+}
