@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use cgfm_scene_import::{CategoryMap, model_scene, read_model, resolve_mesh_files};
 use cgfm_sim::ai2thor::import_metadata;
 use cgfm_sim::body::BodyConfig;
 use cgfm_sim::generate::{GeneratorConfig, generate_house};
@@ -58,6 +59,20 @@ enum SceneCommand {
         /// Convert only the first N scenes.
         #[arg(long)]
         limit: Option<usize>,
+    },
+    /// Convert an OBJ/glTF/GLB model into a one-room scene: the elements named in the
+    /// category map become mesh objects or mesh structure (docs/simulator.md).
+    ImportMesh {
+        file: PathBuf,
+        /// TOML: [objects] element = "category", structure = [elements], up_axis, room_kind,
+        /// room_margin_m.
+        #[arg(long)]
+        category_map: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene id (default: the file stem).
+        #[arg(long)]
+        scene_id: Option<String>,
     },
     /// Draw a top-down plan of a scene, optionally with one episode's start, goals and
     /// viewpoints.
@@ -137,6 +152,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out_dir,
             limit,
         } => import_ai2thor(&file, &out_dir, limit),
+        SceneCommand::ImportMesh {
+            file,
+            category_map,
+            out,
+            scene_id,
+        } => {
+            let map_text = std::fs::read_to_string(&category_map)
+                .with_context(|| format!("reading {}", category_map.display()))?;
+            let map = CategoryMap::from_toml(&category_map.display().to_string(), &map_text)?;
+            let elements = read_model(&file, map.up_axis.as_deref().unwrap_or("y"))?;
+            let id = scene_id.unwrap_or_else(|| {
+                file.file_stem()
+                    .map_or_else(|| "mesh".into(), |s| s.to_string_lossy().into_owned())
+            });
+            let scene = model_scene(&file.display().to_string(), &id, elements, &map)?;
+            write_text(&out, &scene.to_json())?;
+            let triangles: usize = scene.meshes().map(|m| m.triangle_count()).sum();
+            println!(
+                "wrote {}: {} mesh objects, {} structure meshes, {triangles} triangles",
+                out.display(),
+                scene.objects.len(),
+                scene.structure_meshes.len()
+            );
+            Ok(())
+        }
         SceneCommand::Topdown {
             scene,
             png,
@@ -180,10 +220,14 @@ fn parse_pose(text: &str) -> anyhow::Result<[f64; 3]> {
     Ok(out)
 }
 
+/// Reads a scene file and inlines its mesh file references (relative to the file).
 pub fn read_scene(path: &Path) -> anyhow::Result<Scene> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading scene {}", path.display()))?;
-    Scene::from_json(&text).with_context(|| format!("scene {}", path.display()))
+    let mut scene = Scene::from_json(&text).with_context(|| format!("scene {}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    resolve_mesh_files(&mut scene, dir).with_context(|| format!("scene {}", path.display()))?;
+    Ok(scene)
 }
 
 /// Every `*.json` scene in `dir`, in file-name order (the `--scenes DIR` of eval and

@@ -565,6 +565,7 @@ mod tests {
             room: "kitchen".into(),
             parent: None,
             shape,
+            mesh: None,
         }
     }
 
@@ -631,6 +632,7 @@ mod tests {
                 object("mug_1", "mug", mug),
                 object("chair_1", "chair", chair),
             ],
+            structure_meshes: vec![],
         }
     }
 

@@ -295,6 +295,7 @@ fn convert(group: &str, index: usize, objects: &[ThorObject]) -> Result<Scene, I
             room: room_name.clone(),
             parent,
             shape: object_box(o),
+            mesh: None,
         });
     }
     let scene = Scene {
@@ -308,6 +309,7 @@ fn convert(group: &str, index: usize, objects: &[ThorObject]) -> Result<Scene, I
         walls,
         doors: Vec::new(),
         objects: out,
+        structure_meshes: vec![],
     };
     scene
         .validate()

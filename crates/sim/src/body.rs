@@ -6,6 +6,7 @@
 
 use std::f64::consts::PI;
 
+use crate::mesh::{FootprintIndex, MeshGeometry};
 use crate::scene::{OrientedBox, Scene};
 
 /// Sub-step length: well below the radius, so the centre never enters a footprint.
@@ -87,18 +88,37 @@ pub struct StepOutcome {
 pub struct AgentBody {
     config: BodyConfig,
     obstacles: Vec<OrientedBox>,
+    /// Mesh triangles sliced to the body's height band (`MeshGeometry::footprints`).
+    mesh_obstacles: FootprintIndex,
 }
 
 impl AgentBody {
     pub fn new(scene: &Scene, config: BodyConfig) -> Self {
+        Self::with_meshes(scene, &MeshGeometry::new(scene), config)
+    }
+
+    /// `new` with the scene's meshes already prepared (the simulator shares the
+    /// renderer's).
+    pub fn with_meshes(scene: &Scene, meshes: &MeshGeometry, config: BodyConfig) -> Self {
         let obstacles = scene
             .walls
             .iter()
             .map(|w| w.shape)
-            .chain(scene.objects.iter().map(|o| o.shape))
+            .chain(
+                scene
+                    .objects
+                    .iter()
+                    .filter(|o| o.mesh.is_none())
+                    .map(|o| o.shape),
+            )
             .filter(|s| config.blocks(s))
             .collect();
-        Self { config, obstacles }
+        let mesh_obstacles = FootprintIndex::new(meshes.footprints(&config), config.radius_m);
+        Self {
+            config,
+            obstacles,
+            mesh_obstacles,
+        }
     }
 
     pub fn config(&self) -> &BodyConfig {
@@ -147,6 +167,13 @@ impl AgentBody {
                 s * local_normal[0] + c * local_normal[1],
             ];
             if deepest.is_none_or(|(d, _)| depth > d) {
+                deepest = Some((depth, normal));
+            }
+        }
+        for footprint in self.mesh_obstacles.near(p) {
+            if let Some((depth, normal)) = footprint.contact(p, r)
+                && deepest.is_none_or(|(d, _)| depth > d)
+            {
                 deepest = Some((depth, normal));
             }
         }
@@ -269,6 +296,7 @@ mod tests {
             ],
             doors: vec![],
             objects: vec![],
+            structure_meshes: vec![],
         }
     }
 

@@ -900,6 +900,7 @@ mod tests {
             room: "room".into(),
             parent: None,
             shape,
+            mesh: None,
         };
         Scene {
             format_version: SCENE_FORMAT_VERSION,
@@ -930,6 +931,7 @@ mod tests {
                     OrientedBox::resting(2.45, 2.0, 0.0, [0.1, 3.0, 2.0], 0.0),
                 ),
             ],
+            structure_meshes: vec![],
         }
     }
 

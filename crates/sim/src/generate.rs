@@ -915,6 +915,7 @@ fn generate_small(config: &GeneratorConfig) -> Scene {
         walls,
         doors,
         objects,
+        structure_meshes: vec![],
     }
 }
 
@@ -1178,6 +1179,7 @@ fn generate_stacked(config: &GeneratorConfig) -> Scene {
         walls,
         doors,
         objects,
+        structure_meshes: vec![],
     }
 }
 
@@ -1250,6 +1252,7 @@ fn place_furniture(b: &mut Builder, room: &Room, keep_out: &[([f64; 2], [f64; 2]
                     room: room.name.clone(),
                     parent: None,
                     shape,
+                    mesh: None,
                 });
                 break;
             }
@@ -1441,6 +1444,7 @@ fn place_on(b: &mut Builder, spec: &SmallSpec, surface_index: usize, category: &
             room: surface.room.clone(),
             parent: Some(surface.id.clone()),
             shape,
+            mesh: None,
         });
         return true;
     }

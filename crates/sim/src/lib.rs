@@ -17,6 +17,7 @@ pub mod colour;
 pub mod episode;
 pub mod error;
 pub mod generate;
+pub mod mesh;
 pub mod metrics;
 pub mod navgrid;
 pub mod oracle;
@@ -24,6 +25,7 @@ pub mod perception;
 pub mod picture;
 pub mod render;
 pub mod scene;
+pub mod shapes;
 pub mod simulator;
 
 pub use error::{EpisodeError, ImportError, SceneError, SimError};

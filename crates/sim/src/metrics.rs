@@ -138,6 +138,7 @@ mod tests {
             ],
             doors: vec![],
             objects: vec![],
+            structure_meshes: vec![],
         }
     }
 

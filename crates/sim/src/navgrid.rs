@@ -4,7 +4,8 @@
 //! Rasterisation: a cell is an obstacle if it lies outside every room or its centre is
 //! within the robot radius of a blocking footprint (the exact inflation the body's
 //! collision uses), so `traversable(0)` of that grid is the set of cells the body's
-//! centre may occupy.
+//! centre may occupy. Mesh objects and mesh structure count by their triangles sliced to
+//! the body's height band (`MeshGeometry::footprints`, the body's own obstacles).
 
 use cgfm_core::{
     CellIndex, CellState, DistanceField, OccupancyGrid, TraversableMask, UnknownCells,
@@ -13,6 +14,7 @@ use cgfm_core::{
 
 use crate::body::BodyConfig;
 use crate::error::SceneError;
+use crate::mesh::MeshGeometry;
 use crate::scene::Scene;
 
 /// Cell size of the ground-truth grid.
@@ -34,6 +36,15 @@ pub struct GoalDistance {
 
 impl NavGrid {
     pub fn build(scene: &Scene, body: &BodyConfig) -> Result<Self, SceneError> {
+        Self::build_with_meshes(scene, &MeshGeometry::new(scene), body)
+    }
+
+    /// `build` with the scene's meshes already prepared.
+    pub fn build_with_meshes(
+        scene: &Scene,
+        meshes: &MeshGeometry,
+        body: &BodyConfig,
+    ) -> Result<Self, SceneError> {
         let (lo, hi) = scene.bounds_m();
         let res = NAV_RESOLUTION_M;
         let origin = [lo[0] - 2.0 * res, lo[1] - 2.0 * res];
@@ -54,11 +65,13 @@ impl NavGrid {
             }
         }
         let r = body.radius_m;
-        let solids = scene
-            .walls
-            .iter()
-            .map(|w| &w.shape)
-            .chain(scene.objects.iter().map(|o| &o.shape));
+        let solids = scene.walls.iter().map(|w| &w.shape).chain(
+            scene
+                .objects
+                .iter()
+                .filter(|o| o.mesh.is_none())
+                .map(|o| &o.shape),
+        );
         for shape in solids.filter(|s| body.blocks(s)) {
             let (a, b) = shape.footprint_aabb();
             let c0 = (((a[0] - r - origin[0]) / res).floor().max(0.0) as u32).min(width - 1);
@@ -68,6 +81,20 @@ impl NavGrid {
             for row in r0..=r1 {
                 for col in c0..=c1 {
                     if shape.footprint_distance_m(centre(col, row)) < r {
+                        cells[row as usize * width as usize + col as usize] = CellState::Obstacle;
+                    }
+                }
+            }
+        }
+        for footprint in meshes.footprints(body) {
+            let (a, b) = (footprint.min, footprint.max);
+            let c0 = (((a[0] - r - origin[0]) / res).floor().max(0.0) as u32).min(width - 1);
+            let c1 = (((b[0] + r - origin[0]) / res).ceil().max(0.0) as u32).min(width - 1);
+            let r0 = (((a[1] - r - origin[1]) / res).floor().max(0.0) as u32).min(height - 1);
+            let r1 = (((b[1] + r - origin[1]) / res).ceil().max(0.0) as u32).min(height - 1);
+            for row in r0..=r1 {
+                for col in c0..=c1 {
+                    if footprint.distance_m(centre(col, row)) < r {
                         cells[row as usize * width as usize + col as usize] = CellState::Obstacle;
                     }
                 }
@@ -204,6 +231,7 @@ mod tests {
             walls: vec![wall(4.0, 1.5, 0.1, 3.0)],
             doors: vec![],
             objects: vec![],
+            structure_meshes: vec![],
         }
     }
 

@@ -278,6 +278,7 @@ mod tests {
             room: "room".into(),
             parent: None,
             shape,
+            mesh: None,
         };
         Scene {
             format_version: SCENE_FORMAT_VERSION,
@@ -307,6 +308,7 @@ mod tests {
                     OrientedBox::resting(3.0, 1.5, 0.0, [0.4, 0.4, 1.6], 0.0),
                 ),
             ],
+            structure_meshes: vec![],
         }
     }
 

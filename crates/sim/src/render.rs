@@ -7,10 +7,16 @@
 //! as soon as the nearest hit so far lies before the current cell's exit, or the ray
 //! reaches the floor or ceiling. `Raycaster::cast_brute_force` tests every box and is the
 //! baseline that `cgfm bench render` and the tests compare against.
+//!
+//! Triangle meshes (mesh objects and mesh structure) are not binned: every caster asks
+//! `MeshGeometry::cast` (parry3d's BVH) for the nearest triangle before the nearest box
+//! or plane hit, and takes it if it is nearer. A scene without meshes never reaches that
+//! code, so box scenes render exactly as they did before meshes existed.
 
 use cgfm_core::camera::PinholeIntrinsics;
 
 use crate::colour::colour_rgb;
+use crate::mesh::MeshGeometry;
 use crate::scene::{OrientedBox, Scene};
 
 /// Label of floor, ceiling and "nothing hit".
@@ -272,6 +278,7 @@ pub struct Raycaster {
     cell_items: Vec<u32>,
     wall_height_m: f64,
     floors: Vec<FloorPatch>,
+    meshes: MeshGeometry,
 }
 
 fn albedo_of(name: &str) -> [f32; 3] {
@@ -289,7 +296,15 @@ impl Raycaster {
                 albedo_of(&wall.colour),
             ));
         }
-        for (i, object) in scene.objects.iter().enumerate() {
+        // Mesh objects are drawn by their mesh, not by their bounding box.
+        let box_objects = || {
+            scene
+                .objects
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.mesh.is_none())
+        };
+        for (i, object) in box_objects() {
             let label = u32::try_from(i + 1).unwrap_or(LABEL_STRUCTURE - 1);
             boxes.push(PreparedBox::new(
                 &object.shape,
@@ -303,7 +318,7 @@ impl Raycaster {
             .walls
             .iter()
             .map(|w| w.shape.footprint_aabb())
-            .chain(scene.objects.iter().map(|o| o.shape.footprint_aabb()))
+            .chain(box_objects().map(|(_, o)| o.shape.footprint_aabb()))
             .collect();
         for (a, b) in &footprints {
             for k in 0..2 {
@@ -352,6 +367,32 @@ impl Raycaster {
             cell_items,
             wall_height_m: scene.wall_height_m,
             floors,
+            meshes: MeshGeometry::new(scene),
+        }
+    }
+
+    /// The scene's meshes (empty for a box scene).
+    pub fn meshes(&self) -> &MeshGeometry {
+        &self.meshes
+    }
+
+    /// The nearer of a box/plane result and the nearest mesh triangle. Ties go to the
+    /// box or plane (a mesh floor at z = 0 coincides with the analytic floor; its f32
+    /// hit lands within 1e-5 of it either side), so labels do not flicker.
+    #[inline]
+    fn nearer_mesh(&self, o: [f64; 3], d: [f64; 3], t_limit: f64, hit: Option<Hit>) -> Option<Hit> {
+        if self.meshes.is_empty() {
+            return hit;
+        }
+        let bound = hit.map_or(t_limit, |h| h.t * (1.0 - 1e-5));
+        match self.meshes.cast(o, d, bound) {
+            Some(m) if m.t < bound => Some(Hit {
+                t: m.t,
+                label: m.label,
+                normal: m.normal,
+                albedo: m.albedo,
+            }),
+            _ => hit,
         }
     }
 
@@ -424,6 +465,12 @@ impl Raycaster {
 
     /// Nearest surface along `origin + t·dir` for `0 < t <= t_limit`.
     pub fn cast(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
+        let hit = self.cast_boxes(o, d, t_limit);
+        self.nearer_mesh(o, d, t_limit, hit)
+    }
+
+    /// `cast` without the meshes: the 2-D grid walk over the boxes.
+    fn cast_boxes(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
         let plane = self.plane_crossing(o, d, t_limit);
         let t_stop = plane.map_or(t_limit, |h| h.t);
         let mut best_t = t_stop;
@@ -567,8 +614,20 @@ impl Raycaster {
         }
     }
 
-    /// One ray of a column: the vertical slab against the column's candidates.
+    /// One ray of a column: the vertical slab against the column's candidates, then the
+    /// meshes.
     fn cast_column_pixel(
+        &self,
+        o: [f64; 3],
+        d: [f64; 3],
+        t_limit: f64,
+        candidates: &[ColumnCandidate],
+    ) -> Option<Hit> {
+        let hit = self.cast_column_boxes(o, d, t_limit, candidates);
+        self.nearer_mesh(o, d, t_limit, hit)
+    }
+
+    fn cast_column_boxes(
         &self,
         o: [f64; 3],
         d: [f64; 3],
@@ -612,8 +671,14 @@ impl Raycaster {
         }
     }
 
-    /// The same query testing every box: the baseline for tests and benchmarks.
+    /// The same query testing every box (and the meshes through their BVH): the
+    /// baseline for tests and benchmarks.
     pub fn cast_brute_force(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
+        let hit = self.cast_brute_force_boxes(o, d, t_limit);
+        self.nearer_mesh(o, d, t_limit, hit)
+    }
+
+    fn cast_brute_force_boxes(&self, o: [f64; 3], d: [f64; 3], t_limit: f64) -> Option<Hit> {
         let plane = self.plane_crossing(o, d, t_limit);
         let mut best_t = plane.map_or(t_limit, |h| h.t);
         let mut best = None;
@@ -802,7 +867,9 @@ mod tests {
                 room: "room".into(),
                 parent: None,
                 shape,
+                mesh: None,
             }],
+            structure_meshes: vec![],
         }
     }
 
@@ -919,6 +986,60 @@ mod tests {
     }
 
     #[test]
+    fn a_box_as_a_mesh_renders_like_the_box() {
+        use crate::scene::{MeshPose, MeshShape, MeshSource};
+        let shape = OrientedBox::resting(2.5, 0.3, 0.0, [1.0, 2.0, 1.0], 0.4);
+        let boxed = box_scene(shape);
+        let mut meshed = boxed.clone();
+        meshed.objects[0].mesh = Some(MeshShape {
+            source: MeshSource::Inline(crate::shapes::box_mesh(
+                shape.half_extents_m.map(|h| h * 0.99999),
+                3,
+            )),
+            pose: MeshPose {
+                translation_m: shape.centre_m,
+                yaw_rad: shape.yaw_rad,
+                scale: [1.0; 3],
+            },
+        });
+        let camera = CameraConfig {
+            width: 120,
+            height: 90,
+            ..CameraConfig::default()
+        };
+        let (mut a, mut b) = (RgbdImage::new(1, 1), RgbdImage::new(1, 1));
+        let (mut la, mut lb) = (LabelImage::new(1, 1), LabelImage::new(1, 1));
+        Renderer::new(&boxed, camera).render(0.0, 0.0, 0.1, &mut a, &mut la);
+        let renderer = Renderer::new(&meshed, camera);
+        assert_eq!(renderer.raycaster().box_count(), 0);
+        renderer.render(0.0, 0.0, 0.1, &mut b, &mut lb);
+        let mut object_px = 0;
+        let mut differing = 0;
+        for i in 0..la.labels.len() {
+            if la.labels[i] == 1 {
+                object_px += 1;
+            }
+            if la.labels[i] != lb.labels[i] {
+                differing += 1;
+                continue;
+            }
+            assert!((a.depth_m[i] - b.depth_m[i]).abs() < 1e-3, "pixel {i}");
+            if la.labels[i] == 1 {
+                // Same face, same normal up to f32: same shade within one step.
+                for k in 0..3 {
+                    assert!(
+                        a.rgb[3 * i + k].abs_diff(b.rgb[3 * i + k]) <= 1,
+                        "pixel {i}"
+                    );
+                }
+            }
+        }
+        assert!(object_px > 1000, "{object_px}");
+        // Only silhouette pixels may flip (the mesh is 10 µm smaller).
+        assert!(differing < 60, "{differing} of {object_px}");
+    }
+
+    #[test]
     fn turned_box_is_hit_at_its_rotated_face() {
         // A 2 m cube turned by 45° at x = 4: the corner points at the camera, 4 − √2 away.
         let shape =
@@ -1028,5 +1149,59 @@ mod column_identity {
             [0, 0, 0],
             "of {total} pixels (depth, rgb, label)"
         );
+    }
+}
+
+#[cfg(test)]
+mod box_scene_golden {
+    use super::*;
+
+    /// `box_render_hash()` of the renderer at db4fa7c, before mesh support.
+    const BOX_RENDER_HASH_BEFORE_MESHES: u64 = 0x36e3_8077_7352_7ba9;
+
+    /// FNV-1a over RGB, depth bits and labels of a few frames of generated box houses.
+    pub(super) fn box_render_hash() -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for seed in [2u64, 5] {
+            let scene = crate::generate::generate_house(&crate::generate::GeneratorConfig {
+                seed,
+                ..Default::default()
+            });
+            let camera = CameraConfig {
+                width: 160,
+                height: 120,
+                ..CameraConfig::default()
+            };
+            let renderer = Renderer::new(&scene, camera);
+            let (lo, hi) = scene.bounds_m();
+            let (mut image, mut labels) = (RgbdImage::new(1, 1), LabelImage::new(1, 1));
+            for i in 0..8 {
+                let t = f64::from(i) / 8.0;
+                let x = lo[0] + 0.5 + ((t * 7.3) % 1.0) * (hi[0] - lo[0] - 1.0);
+                let y = lo[1] + 0.5 + ((t * 3.1) % 1.0) * (hi[1] - lo[1] - 1.0);
+                renderer.render(x, y, t * 37.0, &mut image, &mut labels);
+                eat(&image.rgb);
+                for d in &image.depth_m {
+                    eat(&d.to_bits().to_le_bytes());
+                }
+                for l in &labels.labels {
+                    eat(&l.to_le_bytes());
+                }
+            }
+        }
+        h
+    }
+
+    /// Box scenes render bit-identically to the renderer before mesh support (the hash
+    /// was taken with that build): meshes must never touch the box path.
+    #[test]
+    fn box_scenes_render_as_before_meshes() {
+        assert_eq!(box_render_hash(), BOX_RENDER_HASH_BEFORE_MESHES);
     }
 }

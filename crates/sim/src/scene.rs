@@ -1,5 +1,9 @@
 //! The scene format: a building as axis-aligned rooms, walls and objects, every solid an
-//! oriented box (yaw about the world z axis). Serialised as JSON (`docs/simulator.md`
+//! oriented box (yaw about the world z axis) or, optionally, a triangle mesh (`MeshShape`:
+//! inline vertices and triangles, or a file reference that the loader inlines) placed by a
+//! pose and a scale. A mesh object keeps its `shape` box as its bounding box (what the
+//! detector and the episode generator reason about); the renderer, the body and the
+//! navigable grid use the mesh. Serialised as JSON (`docs/simulator.md`
 //! documents every field); `Scene::from_json` refuses malformed or inconsistent files with
 //! a message that names the offending element.
 //!
@@ -206,6 +210,128 @@ pub struct SceneObject {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parent: Option<String>,
     pub shape: OrientedBox,
+    /// The object's real shape; `shape` is then its bounding box (the mesh must lie inside
+    /// it). Absent in box scenes, which therefore read and write exactly as before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshShape>,
+}
+
+/// Largest triangle count of one scene (all meshes together): bounds memory (≈ 60 bytes
+/// a triangle once prepared) and the BVH build.
+pub const MAX_SCENE_TRIANGLES: usize = 20_000_000;
+
+/// Triangles in the mesh's own frame (z up, metres before `MeshPose::scale`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshData {
+    pub vertices: Vec<[f32; 3]>,
+    /// Vertex indices, counter-clockwise seen from outside (both sides render).
+    pub triangles: Vec<[u32; 3]>,
+    /// sRGB albedo per triangle (from OBJ/glTF materials); empty: the owner's palette
+    /// colour everywhere.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub triangle_rgb: Vec<[u8; 3]>,
+}
+
+/// Where a mesh's triangles come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum MeshSource {
+    Inline(MeshData),
+    /// An OBJ, glTF or GLB file, relative to the scene file. This crate does no I/O: the
+    /// loader (`cgfm_scene_import::resolve_mesh_files`, which `cgfm` calls for every scene
+    /// it reads) replaces it by `Inline`; an unresolved reference renders and blocks
+    /// nothing, and `Scene::unresolved_mesh_files` lists them.
+    File(MeshFile),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshFile {
+    pub path: String,
+    /// The file's up axis: "y" (glTF's convention and most OBJ exporters') or "z".
+    #[serde(default = "default_up_axis")]
+    pub up_axis: String,
+}
+
+fn default_up_axis() -> String {
+    "y".into()
+}
+
+/// Mesh frame to world: `p_world = R_z(yaw) · (scale ⊙ p_mesh) + translation`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshPose {
+    #[serde(default)]
+    pub translation_m: [f64; 3],
+    #[serde(default)]
+    pub yaw_rad: f64,
+    #[serde(default = "unit_scale")]
+    pub scale: [f64; 3],
+}
+
+impl Default for MeshPose {
+    fn default() -> Self {
+        Self {
+            translation_m: [0.0; 3],
+            yaw_rad: 0.0,
+            scale: unit_scale(),
+        }
+    }
+}
+
+fn unit_scale() -> [f64; 3] {
+    [1.0; 3]
+}
+
+impl MeshPose {
+    pub fn apply(&self, p: [f32; 3]) -> [f64; 3] {
+        let (s, c) = self.yaw_rad.sin_cos();
+        let q = [0, 1, 2].map(|k| f64::from(p[k]) * self.scale[k]);
+        [
+            c * q[0] - s * q[1] + self.translation_m[0],
+            s * q[0] + c * q[1] + self.translation_m[1],
+            q[2] + self.translation_m[2],
+        ]
+    }
+}
+
+/// A placed mesh.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshShape {
+    pub source: MeshSource,
+    #[serde(default)]
+    pub pose: MeshPose,
+}
+
+impl MeshShape {
+    /// World-frame vertices and the triangles (empty for an unresolved file).
+    pub fn world_triangles(&self) -> (Vec<[f64; 3]>, &[[u32; 3]]) {
+        match &self.source {
+            MeshSource::Inline(data) => (
+                data.vertices.iter().map(|&v| self.pose.apply(v)).collect(),
+                &data.triangles,
+            ),
+            MeshSource::File(_) => (Vec::new(), &[]),
+        }
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        match &self.source {
+            MeshSource::Inline(data) => data.triangles.len(),
+            MeshSource::File(_) => 0,
+        }
+    }
+}
+
+/// Mesh walls, floors and ceilings (an HM3D building's shell): structure, never a goal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StructureMesh {
+    pub mesh: MeshShape,
+    /// Palette colour where the mesh has no per-triangle colours.
+    pub colour: String,
 }
 
 /// A whole building.
@@ -223,6 +349,9 @@ pub struct Scene {
     #[serde(default)]
     pub doors: Vec<Door>,
     pub objects: Vec<SceneObject>,
+    /// Mesh walls/floors; absent in box scenes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub structure_meshes: Vec<StructureMesh>,
 }
 
 impl Scene {
@@ -340,8 +469,65 @@ impl Scene {
             {
                 return invalid(format!("object '{name}': unknown parent '{parent}'"));
             }
+            if let Some(mesh) = &object.mesh {
+                check_mesh(mesh, Some(&object.shape))
+                    .map_err(|e| SceneError::Invalid(format!("object '{name}': mesh: {e}")))?;
+            }
+        }
+        for (i, structure) in self.structure_meshes.iter().enumerate() {
+            check_mesh(&structure.mesh, None)
+                .map_err(|e| SceneError::Invalid(format!("structure mesh {i}: {e}")))?;
+            if colour_rgb(&structure.colour).is_none() {
+                return invalid(format!(
+                    "structure mesh {i}: unknown colour '{}'",
+                    structure.colour
+                ));
+            }
+            let (vertices, _) = structure.mesh.world_triangles();
+            if vertices.iter().any(|v| {
+                v[0] < lo[0] - SOLID_MARGIN_M
+                    || v[1] < lo[1] - SOLID_MARGIN_M
+                    || v[0] > hi[0] + SOLID_MARGIN_M
+                    || v[1] > hi[1] + SOLID_MARGIN_M
+            }) {
+                return invalid(format!(
+                    "structure mesh {i} lies more than {SOLID_MARGIN_M} m outside the rooms"
+                ));
+            }
+        }
+        let triangles: usize = self.meshes().map(MeshShape::triangle_count).sum();
+        if triangles > MAX_SCENE_TRIANGLES {
+            return invalid(format!(
+                "the meshes hold {triangles} triangles; at most {MAX_SCENE_TRIANGLES} are supported"
+            ));
         }
         Ok(())
+    }
+
+    /// Every mesh of the scene (objects' first, then structure).
+    pub fn meshes(&self) -> impl Iterator<Item = &MeshShape> {
+        self.objects
+            .iter()
+            .filter_map(|o| o.mesh.as_ref())
+            .chain(self.structure_meshes.iter().map(|s| &s.mesh))
+    }
+
+    /// Every mesh, mutable (the loader inlines file references through this).
+    pub fn meshes_mut(&mut self) -> impl Iterator<Item = &mut MeshShape> {
+        self.objects
+            .iter_mut()
+            .filter_map(|o| o.mesh.as_mut())
+            .chain(self.structure_meshes.iter_mut().map(|s| &mut s.mesh))
+    }
+
+    /// Paths of mesh files not yet inlined.
+    pub fn unresolved_mesh_files(&self) -> Vec<String> {
+        self.meshes()
+            .filter_map(|m| match &m.source {
+                MeshSource::File(f) => Some(f.path.clone()),
+                MeshSource::Inline(_) => None,
+            })
+            .collect()
     }
 
     /// Floor-plan bounds over all rooms: `([x_min, y_min], [x_max, y_max])`.
@@ -397,6 +583,86 @@ fn check_box(b: &OrientedBox) -> Result<(), String> {
     Ok(())
 }
 
+/// Checks an inline mesh (file references are checked when the loader inlines them):
+/// finite pose and vertices, at least one triangle, indices in range, colours per
+/// triangle if any, and every vertex inside `bounds` (an object's box, 1 mm slack).
+fn check_mesh(mesh: &MeshShape, bounds: Option<&OrientedBox>) -> Result<(), String> {
+    let pose = &mesh.pose;
+    let pose_finite = pose
+        .translation_m
+        .iter()
+        .chain(&pose.scale)
+        .all(|v| v.is_finite())
+        && pose.yaw_rad.is_finite();
+    if !pose_finite {
+        return Err("pose has a non-finite number".into());
+    }
+    if pose.scale.iter().any(|&k| k <= 0.0) {
+        return Err(format!("scale must be positive, got {:?}", pose.scale));
+    }
+    let data = match &mesh.source {
+        MeshSource::Inline(data) => data,
+        MeshSource::File(file) => {
+            if file.path.trim().is_empty() {
+                return Err("file path is empty".into());
+            }
+            if file.up_axis != "y" && file.up_axis != "z" {
+                return Err(format!(
+                    "file '{}': up_axis must be \"y\" or \"z\", got '{}'",
+                    file.path, file.up_axis
+                ));
+            }
+            return Ok(());
+        }
+    };
+    if data.triangles.is_empty() {
+        return Err("has 0 triangles".into());
+    }
+    if let Some(i) = data
+        .vertices
+        .iter()
+        .position(|v| v.iter().any(|c| !c.is_finite()))
+    {
+        return Err(format!("vertex {i} is not finite: {:?}", data.vertices[i]));
+    }
+    let n = data.vertices.len();
+    if let Some(i) = data
+        .triangles
+        .iter()
+        .position(|t| t.iter().any(|&k| k as usize >= n))
+    {
+        return Err(format!(
+            "triangle {i} {:?} indexes past the {n} vertices",
+            data.triangles[i]
+        ));
+    }
+    if !data.triangle_rgb.is_empty() && data.triangle_rgb.len() != data.triangles.len() {
+        return Err(format!(
+            "triangle_rgb has {} colours for {} triangles",
+            data.triangle_rgb.len(),
+            data.triangles.len()
+        ));
+    }
+    if let Some(b) = bounds {
+        // The box grown by 1 mm; vertices on its faces are inside.
+        let slack = OrientedBox {
+            half_extents_m: b.half_extents_m.map(|h| h + 1e-3),
+            ..*b
+        };
+        if let Some(i) = data
+            .vertices
+            .iter()
+            .position(|&v| !slack.contains(pose.apply(v)))
+        {
+            return Err(format!(
+                "vertex {i} lies at {:?}, outside the object's shape box",
+                pose.apply(data.vertices[i])
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -427,7 +693,9 @@ mod tests {
                 room: "kitchen".into(),
                 parent: None,
                 shape: OrientedBox::resting(1.0, 1.0, 0.0, [0.1, 0.1, 0.1], 0.0),
+                mesh: None,
             }],
+            structure_meshes: vec![],
         }
     }
 
@@ -475,6 +743,74 @@ mod tests {
             .replace("\"scene_id\"", "\"scene_idx\"");
         let err = Scene::from_json(&text).expect_err("unknown key");
         assert!(err.to_string().contains("scene_idx"), "{err}");
+    }
+
+    fn mesh_scene() -> Scene {
+        let mut scene = tiny_scene();
+        scene.objects[0].mesh = Some(MeshShape {
+            source: MeshSource::Inline(crate::shapes::box_mesh([0.05; 3], 1)),
+            pose: MeshPose {
+                translation_m: [1.0, 1.0, 0.05],
+                ..MeshPose::default()
+            },
+        });
+        scene
+    }
+
+    #[test]
+    fn box_scenes_write_no_mesh_keys_and_mesh_scenes_round_trip() {
+        let text = tiny_scene().to_json();
+        assert!(!text.contains("mesh"), "{text}");
+        let scene = mesh_scene();
+        let back = Scene::from_json(&scene.to_json()).expect("valid");
+        assert_eq!(scene, back);
+    }
+
+    #[test]
+    fn refuses_bad_meshes_naming_the_element() {
+        let with = |f: &dyn Fn(&mut MeshShape)| {
+            let mut scene = mesh_scene();
+            if let Some(m) = scene.objects[0].mesh.as_mut() {
+                f(m);
+            }
+            Scene::from_json(&scene.to_json())
+                .expect_err("bad mesh")
+                .to_string()
+        };
+        fn data(m: &mut MeshShape) -> Option<&mut MeshData> {
+            match &mut m.source {
+                MeshSource::Inline(d) => Some(d),
+                MeshSource::File(_) => None,
+            }
+        }
+        let err = with(&|m| {
+            if let Some(d) = data(m) {
+                d.triangles.clear();
+            }
+        });
+        assert!(
+            err.contains("mug_1") && err.contains("0 triangles"),
+            "{err}"
+        );
+        let err = with(&|m| {
+            if let Some(d) = data(m) {
+                d.triangles[3] = [0, 1, 99];
+            }
+        });
+        assert!(err.contains("triangle 3") && err.contains("99"), "{err}");
+        let err = with(&|m| m.pose.translation_m[0] = 2.0);
+        assert!(err.contains("outside the object's shape box"), "{err}");
+        let err = with(&|m| m.pose.scale = [1.0, 0.0, 1.0]);
+        assert!(err.contains("scale"), "{err}");
+        let err = with(&|m| {
+            if let Some(d) = data(m) {
+                d.triangle_rgb = vec![[1, 2, 3]];
+            }
+        });
+        assert!(err.contains("triangle_rgb"), "{err}");
+        // JSON has no NaN: a non-finite vertex arrives as null and fails to parse.
+        let text = mesh_scene().to_json().replacen("-0.05,", "null,", 1);
+        assert!(Scene::from_json(&text).is_err());
     }
 
     #[test]

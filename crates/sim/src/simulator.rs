@@ -101,9 +101,10 @@ pub struct Simulator {
 impl Simulator {
     pub fn new(scene: Scene, config: SimConfig) -> Result<Self, SceneError> {
         scene.validate()?;
-        let nav = NavGrid::build(&scene, &config.body)?;
         let renderer = Renderer::new(&scene, config.camera);
-        let body = AgentBody::new(&scene, config.body);
+        let meshes = renderer.raycaster().meshes();
+        let nav = NavGrid::build_with_meshes(&scene, meshes, &config.body)?;
+        let body = AgentBody::with_meshes(&scene, meshes, config.body);
         let detector = SimulatedDetector::new(&scene, config.detector.clone());
         let labels = LabelImage::new(config.camera.width, config.camera.height);
         Ok(Self {
