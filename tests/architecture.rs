@@ -34,6 +34,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         ],
     ),
     ("cgfm-sim", &["cgfm-core", "cgfm-picture"]),
+    ("cgfm-scene-import", &["cgfm-sim"]),
     (
         "cgfm-eval",
         &[

@@ -134,7 +134,7 @@ pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, 
                 Some(ix) => ix.into_u32().collect(),
                 None => (0..positions.len() as u32).collect(),
             };
-            if indices.len() % 3 != 0 {
+            if !indices.len().is_multiple_of(3) {
                 return Err(bad(format!(
                     "{what}: {} indices are not whole triangles",
                     indices.len()

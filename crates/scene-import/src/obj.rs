@@ -56,8 +56,9 @@ pub fn parse_obj(
     let mut vertices: Vec<[f32; 3]> = Vec::new();
     let mut materials: BTreeMap<String, [u8; 3]> = BTreeMap::new();
     let mut colour = [200u8, 200, 200];
-    // Element name → (triangles as global vertex indices, colours).
-    let mut elements: Vec<(String, Vec<[u32; 3]>, Vec<[u8; 3]>)> = Vec::new();
+    // Element name, triangles (global vertex indices), their colours.
+    type Group = (String, Vec<[u32; 3]>, Vec<[u8; 3]>);
+    let mut elements: Vec<Group> = Vec::new();
     let mut current: Option<usize> = None;
     for (n, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("");
@@ -69,10 +70,10 @@ pub fn parse_obj(
                     return Err(bad(n, "a vertex needs three coordinates".into()));
                 }
                 let mut v = [0f32; 3];
-                for k in 0..3 {
-                    v[k] = values[k]
+                for (slot, text) in v.iter_mut().zip(&values) {
+                    *slot = text
                         .parse()
-                        .map_err(|_| bad(n, format!("'{}' is not a number", values[k])))?;
+                        .map_err(|_| bad(n, format!("'{text}' is not a number")))?;
                 }
                 if v.iter().any(|c| !c.is_finite()) {
                     return Err(bad(

@@ -1,6 +1,8 @@
 //! Mesh scenes end to end: a room with a table on legs and a chair, written by the test
 //! as OBJ (+MTL) and as GLB, imported, rendered, driven through; bad files refused.
 
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::{Path, PathBuf};
 
 use cgfm_scene_import::{CategoryMap, model_scene, read_model, resolve_mesh_files};
@@ -76,8 +78,11 @@ fn cuboid_mesh(c: &Cuboid, offset: [f64; 3]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     (v, t)
 }
 
+/// A fresh directory per test and process (tests of one binary run in parallel).
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("cgfm-mesh-{name}-{}", std::process::id()));
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("cgfm-mesh-{name}-{}-{n}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
 }
@@ -197,10 +202,10 @@ fn glb_bytes() -> Vec<u8> {
         bin.len()
     );
     let mut json = json.into_bytes();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();
@@ -235,7 +240,9 @@ fn scenes() -> Vec<Scene> {
     let obj = write_obj(&dir);
     let glb = dir.join("room.glb");
     std::fs::write(&glb, glb_bytes()).expect("glb");
-    vec![import(&obj), import(&glb)]
+    let scenes = vec![import(&obj), import(&glb)];
+    std::fs::remove_dir_all(&dir).ok();
+    scenes
 }
 
 /// Distance from `p` to the surface of the cuboid (negative: inside, by the depth).
@@ -510,6 +517,7 @@ fn a_scene_references_a_model_file_by_path_pose_and_scale() {
     }
     let err = resolve_mesh_files(&mut missing, &dir).expect_err("missing");
     assert!(err.to_string().contains("nope.glb"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -557,4 +565,5 @@ fn bad_files_are_refused_naming_file_and_element() {
     let bin_start = 20 + json_len + 8;
     nan[bin_start..bin_start + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     check("nan.glb", &nan, &["node 'floor'", "vertex 0", "not finite"]);
+    std::fs::remove_dir_all(&dir).ok();
 }
