@@ -7,6 +7,10 @@
 //! up to 15 MiB/min over such a short half). A soak that misses its targets exits
 //! non-zero and says so.
 
+// Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
+// covers only the test functions themselves.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 use std::path::PathBuf;
 use std::process::Command;
 
