@@ -86,17 +86,12 @@ fn is_bad_input(result: &Result<(), StageError>) -> bool {
 
 #[test]
 fn bad_frames_and_messages_are_refused_and_counted_good_ones_integrate() {
-    // Frames are 2 MiB values: build them on a thread with room for them.
-    std::thread::Builder::new()
-        .stack_size(64 << 20)
-        .spawn(run)
-        .expect("spawn")
-        .join()
-        .expect("test passed");
+    on_a_big_stack(run);
 }
 
-fn embedder() -> Arc<TextEmbedder> {
-    Arc::new(
+/// The demo simulator of seed 1 (one subtask) and a mapping stage with `config`.
+fn sim_and_mapping(config: MappingStageConfig) -> (SimStage, MappingStage) {
+    let embedder = Arc::new(
         TextEmbedder::new(
             &ModelPaths::discover().expect("text embedder (scripts/setup.sh installs it)"),
             EmbedderOptions {
@@ -105,24 +100,32 @@ fn embedder() -> Arc<TextEmbedder> {
             },
         )
         .expect("embedder"),
-    )
-}
-
-fn run() {
-    let embedder = embedder();
+    );
     let demo = demo_episode(1, (1, 1), 50).expect("episode");
-    let mut sim = SimStage::new(
+    let sim = SimStage::new(
         demo.scene,
         demo.episode,
         demo.run.sim,
         SimStageConfig::default(),
     )
     .expect("sim");
-    let mut mapping = MappingStage::new(
-        MapBuilder::new(AgentConfig::default(), embedder),
-        MappingStageConfig::default(),
-    )
-    .expect("mapping");
+    let mapping = MappingStage::new(MapBuilder::new(AgentConfig::default(), embedder), config)
+        .expect("mapping");
+    (sim, mapping)
+}
+
+/// Frames are 2 MiB values: runs `test` on a thread with room for them.
+fn on_a_big_stack(test: fn()) {
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(test)
+        .expect("spawn")
+        .join()
+        .expect("test passed");
+}
+
+fn run() {
+    let (mut sim, mut mapping) = sim_and_mapping(MappingStageConfig::default());
     let mut sim_out = Recorder::new();
     let mut map_out = Recorder::new();
     sim.tick(Duration::ZERO, &mut sim_out).expect("first frame");
@@ -220,12 +223,7 @@ fn run() {
 
 #[test]
 fn lockstep_mapping_waits_for_the_verdicts_of_the_previous_frame() {
-    std::thread::Builder::new()
-        .stack_size(64 << 20)
-        .spawn(verdict_gate)
-        .expect("spawn")
-        .join()
-        .expect("test passed");
+    on_a_big_stack(verdict_gate);
 }
 
 /// Hands everything the simulator published since the last call to mapping.
@@ -241,22 +239,10 @@ fn forward(sim_out: &mut Recorder, mapping: &mut MappingStage, map_out: &mut Rec
 }
 
 fn verdict_gate() {
-    let demo = demo_episode(1, (1, 1), 50).expect("episode");
-    let mut sim = SimStage::new(
-        demo.scene,
-        demo.episode,
-        demo.run.sim,
-        SimStageConfig::default(),
-    )
-    .expect("sim");
-    let mut mapping = MappingStage::new(
-        MapBuilder::new(AgentConfig::default(), embedder()),
-        MappingStageConfig {
-            lockstep: true,
-            ..MappingStageConfig::default()
-        },
-    )
-    .expect("mapping");
+    let (mut sim, mut mapping) = sim_and_mapping(MappingStageConfig {
+        lockstep: true,
+        ..MappingStageConfig::default()
+    });
     let (mut sim_out, mut map_out) = (Recorder::new(), Recorder::new());
     let verdict = |frame_seq: u64| {
         encode(&Verdict {

@@ -64,6 +64,25 @@ pub struct RenderBenchReport {
     pub meets_target: bool,
 }
 
+const NO_FLOOR: &str = "the house has no navigable floor";
+
+/// `frames` poses spread over the navigable floor, headings cycling through 30° steps;
+/// `None` when there is no navigable floor.
+fn bench_poses(nav: &NavGrid, frames: usize) -> Option<Vec<[f64; 3]>> {
+    let cells: Vec<_> = nav.navigable_cells().collect();
+    if cells.is_empty() {
+        return None;
+    }
+    Some(
+        (0..frames)
+            .map(|i| {
+                let p = nav.cell_centre(cells[(i * 7919) % cells.len()]);
+                [p[0], p[1], (i % 12) as f64 * 30f64.to_radians()]
+            })
+            .collect(),
+    )
+}
+
 pub fn run_render_bench(config: &RenderBenchConfig) -> Result<RenderBenchReport, SceneError> {
     let bad = |what: &str| SceneError::Invalid(format!("render bench: {what}"));
     if config.frames == 0 || config.baseline_frames == 0 || config.width == 0 || config.height == 0
@@ -82,17 +101,7 @@ pub fn run_render_bench(config: &RenderBenchConfig) -> Result<RenderBenchReport,
     };
     let renderer = Renderer::new(&scene, camera);
     let nav = NavGrid::build(&scene, &BodyConfig::default())?;
-    // Poses spread over the navigable floor, headings cycling through 30° steps.
-    let cells: Vec<_> = nav.navigable_cells().collect();
-    if cells.is_empty() {
-        return Err(bad("the house has no navigable floor"));
-    }
-    let poses: Vec<[f64; 3]> = (0..config.frames)
-        .map(|i| {
-            let p = nav.cell_centre(cells[(i * 7919) % cells.len()]);
-            [p[0], p[1], (i % 12) as f64 * 30f64.to_radians()]
-        })
-        .collect();
+    let poses = bench_poses(&nav, config.frames).ok_or_else(|| bad(NO_FLOOR))?;
     let mut image = RgbdImage::new(config.width, config.height);
     let mut labels = LabelImage::new(config.width, config.height);
     let mut time = |method: CastMethod, n: usize| {
@@ -264,16 +273,7 @@ pub fn run_mesh_render_bench(config: &MeshBenchConfig) -> Result<Vec<MeshRenderR
         ..Default::default()
     });
     let nav = NavGrid::build(&box_scene, &BodyConfig::default())?;
-    let cells: Vec<_> = nav.navigable_cells().collect();
-    if cells.is_empty() {
-        return Err(bad("the house has no navigable floor"));
-    }
-    let poses: Vec<[f64; 3]> = (0..config.frames)
-        .map(|i| {
-            let p = nav.cell_centre(cells[(i * 7919) % cells.len()]);
-            [p[0], p[1], (i % 12) as f64 * 30f64.to_radians()]
-        })
-        .collect();
+    let poses = bench_poses(&nav, config.frames).ok_or_else(|| bad(NO_FLOOR))?;
     let camera = CameraConfig {
         width: config.width,
         height: config.height,

@@ -72,33 +72,27 @@ impl NavGrid {
                 .filter(|o| o.mesh.is_none())
                 .map(|o| &o.shape),
         );
+        // Every cell within the body's radius of a blocking footprint (bounds `a`–`b`,
+        // distance `dist`) is an obstacle.
+        let mut block = |a: [f64; 2], b: [f64; 2], dist: &dyn Fn([f64; 2]) -> f64| {
+            let c0 = (((a[0] - r - origin[0]) / res).floor().max(0.0) as u32).min(width - 1);
+            let c1 = (((b[0] + r - origin[0]) / res).ceil().max(0.0) as u32).min(width - 1);
+            let r0 = (((a[1] - r - origin[1]) / res).floor().max(0.0) as u32).min(height - 1);
+            let r1 = (((b[1] + r - origin[1]) / res).ceil().max(0.0) as u32).min(height - 1);
+            for row in r0..=r1 {
+                for col in c0..=c1 {
+                    if dist(centre(col, row)) < r {
+                        cells[row as usize * width as usize + col as usize] = CellState::Obstacle;
+                    }
+                }
+            }
+        };
         for shape in solids.filter(|s| body.blocks(s)) {
             let (a, b) = shape.footprint_aabb();
-            let c0 = (((a[0] - r - origin[0]) / res).floor().max(0.0) as u32).min(width - 1);
-            let c1 = (((b[0] + r - origin[0]) / res).ceil().max(0.0) as u32).min(width - 1);
-            let r0 = (((a[1] - r - origin[1]) / res).floor().max(0.0) as u32).min(height - 1);
-            let r1 = (((b[1] + r - origin[1]) / res).ceil().max(0.0) as u32).min(height - 1);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if shape.footprint_distance_m(centre(col, row)) < r {
-                        cells[row as usize * width as usize + col as usize] = CellState::Obstacle;
-                    }
-                }
-            }
+            block(a, b, &|p| shape.footprint_distance_m(p));
         }
         for footprint in meshes.footprints(body) {
-            let (a, b) = (footprint.min, footprint.max);
-            let c0 = (((a[0] - r - origin[0]) / res).floor().max(0.0) as u32).min(width - 1);
-            let c1 = (((b[0] + r - origin[0]) / res).ceil().max(0.0) as u32).min(width - 1);
-            let r0 = (((a[1] - r - origin[1]) / res).floor().max(0.0) as u32).min(height - 1);
-            let r1 = (((b[1] + r - origin[1]) / res).ceil().max(0.0) as u32).min(height - 1);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if footprint.distance_m(centre(col, row)) < r {
-                        cells[row as usize * width as usize + col as usize] = CellState::Obstacle;
-                    }
-                }
-            }
+            block(footprint.min, footprint.max, &|p| footprint.distance_m(p));
         }
         let grid = OccupancyGrid::from_cells(origin[0], origin[1], res, width, height, cells)
             .map_err(|e| {
