@@ -11,8 +11,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use cgfm_launch::control::StageStatus;
-use cgfm_system_tests::{Scratch, binary, dead_nodes, unique_domain, wait_until};
+use cgfm_system_tests::{Scratch, binary, ctl_status, dead_nodes, unique_domain, wait_until};
 use nix::sys::signal::{Signal, kill, killpg};
 use nix::unistd::Pid;
 
@@ -47,18 +46,6 @@ fn launch(domain: &str, scratch: &Scratch, log_name: &str, extra: &[&str]) -> Gr
     Group(child)
 }
 
-fn status(domain: &str) -> Option<Vec<StageStatus>> {
-    let output = Command::new(binary("cgfm"))
-        .args(["ctl", "--domain", domain, "status", "--json"])
-        .output()
-        .ok()?;
-    if !output.status.success() {
-        return None;
-    }
-    let value: serde_json::Value = serde_json::from_slice(&output.stdout).ok()?;
-    serde_json::from_value(value["stages"].clone()).ok()
-}
-
 /// Gone, or a zombie waiting for whoever adopted it to reap it: either way not running.
 fn process_ended(pid: u32) -> bool {
     if kill(Pid::from_raw(pid as i32), None).is_err() {
@@ -82,7 +69,7 @@ fn stages_die_with_a_sigkilled_launcher_and_the_next_launcher_cleans_up() {
     let scratch = Scratch::new(&domain);
     let mut launcher = launch(&domain, &scratch, "first.log", &[]);
     let stages = wait_until(Duration::from_secs(10), "every stage running", || {
-        status(&domain).filter(|s| s.len() == 2 && s.iter().all(|s| s.state == "running"))
+        ctl_status(&domain).filter(|s| s.len() == 2 && s.iter().all(|s| s.state == "running"))
     });
     let stage_pids: Vec<u32> = stages.iter().filter_map(|s| s.pid).collect();
     assert_eq!(stage_pids.len(), 2, "{stages:?}");

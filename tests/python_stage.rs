@@ -25,7 +25,7 @@ use cgfm_agent::Policy;
 use cgfm_eval::runner::run_episode;
 use cgfm_launch::control::StageStatus;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Scratch, binary, kill_9, test_embedder, unique_domain};
+use cgfm_system_tests::{Scratch, binary, ctl_status, kill_9, test_embedder, unique_domain};
 use cgfm_wire::Message;
 use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
@@ -629,19 +629,6 @@ fn assert_same_outcomes(graph: &EpisodeResult, in_process: &[cgfm_eval::report::
         assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
         assert!(g.actions > 0, "{what}: the agent acted");
     }
-}
-
-/// `cgfm ctl --domain D status --json`'s stages, or `None` while no launcher answers.
-fn ctl_status(domain: &str) -> Option<Vec<StageStatus>> {
-    let output = Command::new(binary("cgfm"))
-        .args(["ctl", "--domain", domain, "status", "--json"])
-        .output()
-        .ok()?;
-    if !output.status.success() {
-        return None;
-    }
-    let value: serde_json::Value = serde_json::from_slice(&output.stdout).ok()?;
-    serde_json::from_value(value["stages"].clone()).ok()
 }
 
 fn poll_status(

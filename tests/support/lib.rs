@@ -202,12 +202,7 @@ impl Launcher {
     }
 
     fn try_status(&self) -> Option<Vec<StageStatus>> {
-        let output = self.ctl(&["status", "--json"]);
-        if !output.status.success() {
-            return None;
-        }
-        let value: serde_json::Value = serde_json::from_slice(&output.stdout).ok()?;
-        serde_json::from_value(value["stages"].clone()).ok()
+        ctl_status(&self.domain)
     }
 
     pub fn log_text(&self) -> String {
@@ -386,4 +381,17 @@ pub fn test_embedder() -> std::sync::Arc<cgfm_embed::TextEmbedder> {
         )
         .expect("load the text embedder"),
     )
+}
+
+/// `cgfm ctl --domain D status --json`'s stages, or `None` while no launcher answers.
+pub fn ctl_status(domain: &str) -> Option<Vec<StageStatus>> {
+    let output = Command::new(binary("cgfm"))
+        .args(["ctl", "--domain", domain, "status", "--json"])
+        .output()
+        .ok()?;
+    if !output.status.success() {
+        return None;
+    }
+    let value: serde_json::Value = serde_json::from_slice(&output.stdout).ok()?;
+    serde_json::from_value(value["stages"].clone()).ok()
 }
