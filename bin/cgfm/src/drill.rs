@@ -359,6 +359,20 @@ fn gauge_nodes(status: &Value) -> Option<u64> {
         .max()
 }
 
+/// The node count after a kill, counting what the new mapping process removed itself:
+/// `graph_nodes + nodes_removed` (pruning and merges remove nodes by design; a kill must
+/// not lose any, so the restored graph plus what was pruned since is compared with the
+/// count before the kill).
+fn gauge_nodes_kept_or_removed(status: &Value) -> Option<u64> {
+    stages(status)
+        .iter()
+        .filter_map(|s| {
+            gauge(s, "graph_nodes").map(|n| n + gauge(s, "nodes_removed").unwrap_or(0.0))
+        })
+        .map(|n| n as u64)
+        .max()
+}
+
 /// When mapping reports no gauge (it is down): its checkpoint file and when it was written.
 fn checkpoint_nodes(run_dir: &Path) -> Option<(u64, SystemTime)> {
     let path = run_dir.join("mapping-checkpoint.bin");
@@ -592,7 +606,7 @@ fn kill_and_watch(
         let waited = Instant::now();
         while nodes_after.is_none() && waited.elapsed() < Duration::from_secs(5) {
             nodes_after = match nodes_source {
-                Some("gauge") => graph.status().and_then(|s| gauge_nodes(&s)),
+                Some("gauge") => graph.status().and_then(|s| gauge_nodes_kept_or_removed(&s)),
                 Some(_) => checkpoint_nodes(&graph.run_dir)
                     .filter(|(_, written)| *written > killed_wall)
                     .map(|(n, _)| n),
