@@ -84,6 +84,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("cgfm-frame-sink", &["cgfm-stage"]),
     ("cgfm-bridge", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
     ("cgfm-record", &["cgfm-core", "cgfm-wire", "cgfm-stage"]),
+    (
+        "cgfm-view",
+        &["cgfm-core", "cgfm-wire", "cgfm-stage", "cgfm-record"],
+    ),
     ("cgfm-py", &["cgfm-wire"]),
 ];
 
@@ -107,6 +111,7 @@ const ROBOT: &[&str] = &[
     "cgfm-picture",
     "cgfm-bridge",
     "cgfm-record",
+    "cgfm-view",
     "cgfm-py",
 ];
 const SIMULATOR: &[&str] = &["cgfm-sim", "cgfm-eval", "cgfm-sim-stage"];

@@ -48,6 +48,13 @@ pub struct Args {
     /// Record every channel of the run into this MCAP file (`cgfm record --all`).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Show the run live: `cgfm view` (a Foxglove WebSocket server on 127.0.0.1) for
+    /// the length of the demo; open ws://127.0.0.1:PORT in Foxglove.
+    #[arg(long)]
+    view: bool,
+    /// The viewer's port.
+    #[arg(long, default_value_t = cgfm_view::ViewConfig::DEFAULT_PORT)]
+    view_port: u16,
 }
 
 /// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
@@ -117,10 +124,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.display()
     );
-    // The recorder subscribes before the graph starts, so it sees the first frame.
+    // The recorder and the viewer subscribe before the graph starts, so they see the
+    // first frame.
     let recorder = match &args.record {
-        Some(path) => Some(Recorder::start(&domain, path, &out)?),
+        Some(path) => {
+            let mut command = vec!["record".into(), "--all".into(), "--out".into()];
+            command.push(path.clone().into_os_string());
+            let side = SideStage::start("recorder", &command, &domain, &out)?;
+            eprintln!("demo: recording into {}", path.display());
+            Some(side)
+        }
         None => None,
+    };
+    let viewer = if args.view {
+        let port = args.view_port.to_string();
+        let side = SideStage::start(
+            "view",
+            &["view".into(), "--port".into(), port.into()],
+            &domain,
+            &out,
+        )?;
+        eprintln!(
+            "demo: live view on ws://127.0.0.1:{} (Foxglove: Open connection → Foxglove WebSocket; layout config/foxglove-layout.json; the port is in {} when --view-port is 0)",
+            args.view_port,
+            out.join("view.log").display()
+        );
+        Some(side)
+    } else {
+        None
     };
     let log_path = out.join("launcher.log");
     let mut launcher = Launcher::start(&args.config, &domain, &env, &log_path)?;
@@ -148,6 +179,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     drop(launcher);
     if let Some(recorder) = recorder {
         recorder.stop()?;
+        if let Some(path) = &args.record {
+            eprintln!("demo: recorded {}", path.display());
+        }
+    }
+    if let Some(viewer) = viewer {
+        viewer.stop()?;
     }
     let elapsed_s = started.elapsed().as_secs_f64();
     let command = format!(
@@ -217,85 +254,92 @@ impl Launcher {
     }
 }
 
-/// `cgfm record --all` on the demo's domain, started before the graph and stopped
-/// (SIGTERM: it writes what it holds and closes the file) after it.
-struct Recorder {
+/// A `cgfm` subcommand run as a stage on the demo's domain beside the graph (the
+/// recorder, the viewer): started before the graph, once its heartbeat shows, and
+/// stopped after it (SIGTERM: it closes what it holds).
+struct SideStage {
     child: Child,
-    path: PathBuf,
+    stage: &'static str,
     log_path: PathBuf,
 }
 
-/// How long the recorder may take to subscribe, and to close its file.
-const RECORDER_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long a side stage may take to come up, and to stop.
+const SIDE_STAGE_TIMEOUT: Duration = Duration::from_secs(30);
 
-impl Recorder {
-    fn start(domain: &str, path: &Path, run_dir: &Path) -> anyhow::Result<Self> {
+impl SideStage {
+    fn start(
+        stage: &'static str,
+        args: &[std::ffi::OsString],
+        domain: &str,
+        run_dir: &Path,
+    ) -> anyhow::Result<Self> {
         let bus = cgfm_bus::Bus::open(domain, "demo").context("opening the demo's bus node")?;
         let heartbeats = bus.subscriber::<cgfm_wire::status::Heartbeat>()?;
-        let log_path = run_dir.join("recorder.log");
+        let log_path = run_dir.join(format!("{stage}.log"));
         let log = std::fs::File::create(&log_path)
             .with_context(|| format!("creating {}", log_path.display()))?;
         let exe = std::env::current_exe().context("finding the cgfm executable")?;
         let mut command = Command::new(exe);
         command
-            .args(["record", "--all", "--domain", domain, "--out"])
-            .arg(path)
-            .env("CGFM_STAGE", "recorder")
+            .args(args)
+            .args(["--domain", domain])
+            .env("CGFM_STAGE", stage)
             .stdin(Stdio::null())
-            .stdout(log.try_clone().context("recorder log")?)
+            .stdout(log.try_clone().with_context(|| format!("{stage} log"))?)
             .stderr(log);
         cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
-        let mut child = command.spawn().context("starting cgfm record")?;
+        let mut child = command
+            .spawn()
+            .with_context(|| format!("starting the {stage}"))?;
         let started = Instant::now();
         loop {
             let mut up = false;
             heartbeats.receive_all(|beat| {
-                up |= beat.is_ok_and(|b| b.stage == "recorder");
+                up |= beat.is_ok_and(|b| b.stage == stage);
             })?;
             if up {
                 break;
             }
             if let Some(exit) = child.try_wait()? {
                 anyhow::bail!(
-                    "cgfm record ended ({exit}) before recording; the end of {}:\n{}",
+                    "the {stage} ended ({exit}) before it started; the end of {}:\n{}",
                     log_path.display(),
                     crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
                 );
             }
-            if started.elapsed() > RECORDER_TIMEOUT {
+            if started.elapsed() > SIDE_STAGE_TIMEOUT {
                 let _ = child.kill();
-                anyhow::bail!("cgfm record did not come up within {RECORDER_TIMEOUT:?}");
+                anyhow::bail!("the {stage} did not come up within {SIDE_STAGE_TIMEOUT:?}");
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        eprintln!("demo: recording into {}", path.display());
         Ok(Self {
             child,
-            path: path.to_path_buf(),
+            stage,
             log_path,
         })
     }
 
     fn stop(mut self) -> anyhow::Result<()> {
+        let stage = self.stage;
         let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
         let started = Instant::now();
         let exit = loop {
             if let Some(exit) = self.child.try_wait()? {
                 break exit;
             }
-            if started.elapsed() > RECORDER_TIMEOUT {
+            if started.elapsed() > SIDE_STAGE_TIMEOUT {
                 let _ = self.child.kill();
-                anyhow::bail!("cgfm record did not close {} in time", self.path.display());
+                anyhow::bail!("the {stage} did not stop within {SIDE_STAGE_TIMEOUT:?}");
             }
             std::thread::sleep(Duration::from_millis(20));
         };
         anyhow::ensure!(
             exit.success(),
-            "cgfm record failed ({exit}); the end of {}:\n{}",
+            "the {stage} failed ({exit}); the end of {}:\n{}",
             self.log_path.display(),
             crate::drill::log_tail(&self.log_path, LAUNCHER_TAIL_LINES).join("\n")
         );
-        eprintln!("demo: recorded {}", self.path.display());
         Ok(())
     }
 }

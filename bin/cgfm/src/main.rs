@@ -19,6 +19,7 @@ mod record;
 mod replay;
 mod scene;
 mod soak;
+mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -41,6 +42,8 @@ enum Command {
     Launch(launch::Args),
     /// Record channels of a running graph into an MCAP file (raw and viewer channels).
     Record(record::Args),
+    /// A live Foxglove WebSocket server with the viewer channels of a running graph.
+    View(view::Args),
     /// Publish a recording's goal, detection, odometry and frame channels again.
     Replay(replay::Args),
     /// Talk to a running launcher: status, restart, stop, replace a stage.
@@ -99,6 +102,7 @@ fn main() -> std::process::ExitCode {
         Command::Launch(args) => launch::run(args),
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::View(args) => view::run(args),
         Command::Ctl(args) => ctl::run(args),
         Command::Goal(args) => goal::run(args),
         Command::Drill(args) => drill::run(args),

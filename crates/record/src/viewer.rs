@@ -13,7 +13,7 @@
 
 use std::collections::BTreeMap;
 
-use cgfm_core::graph::{GraphDelta, NodeId};
+use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph};
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::GraphDeltaBatch;
 use cgfm_wire::map::{CellState, OCCUPANCY, decode_cell};
@@ -140,6 +140,9 @@ fn log(ns: u64, name: &str, message: String) -> Log {
 #[derive(Default)]
 pub struct ViewerState {
     node_positions: BTreeMap<NodeId, [f64; 3]>,
+    /// The scene as a viewer holds it after every update so far (entity id → entity), so
+    /// that a viewer connecting late gets the whole scene ([`Self::scene_snapshot`]).
+    entities: BTreeMap<String, SceneEntity>,
     /// Also write the camera's colour and depth images (most of a recording's bytes).
     pub images: bool,
 }
@@ -147,9 +150,32 @@ pub struct ViewerState {
 impl ViewerState {
     pub fn new(images: bool) -> Self {
         Self {
-            node_positions: BTreeMap::new(),
             images,
+            ..Self::default()
         }
+    }
+
+    /// The whole scene as one `SceneUpdate` (clear, then every entity), `None` before the
+    /// first graph message.
+    pub fn scene_snapshot(&self, ns: u64) -> Option<ViewerMessage> {
+        let update = SceneUpdate {
+            deletions: vec![delete_all(ns)],
+            entities: self.entities.values().cloned().collect(),
+        };
+        encoded(ViewerTopic::Scene, &update)
+    }
+
+    /// Replaces the scene with `graph` (a snapshot from mapping, for a viewer that started
+    /// late or lost a batch): the same update a reset batch holding every node and edge
+    /// gives.
+    pub fn scene_of_graph(&mut self, graph: &SceneGraph, ns: u64) -> Vec<ViewerMessage> {
+        let deltas: Vec<GraphDelta> = graph
+            .nodes()
+            .cloned()
+            .map(GraphDelta::UpsertNode)
+            .chain(graph.edges().cloned().map(GraphDelta::UpsertEdge))
+            .collect();
+        self.scene(true, &deltas, ns)
     }
 
     /// The viewer messages for one raw message of `channel` received at `ns` (wall clock);
@@ -170,7 +196,7 @@ impl ViewerState {
         } else if channel == GraphDeltaBatch::CHANNEL {
             decode::<GraphDeltaBatch>(bytes)
                 .map_err(|e| e.to_string())
-                .map(|batch| self.scene(&batch, ns))
+                .map(|batch| self.scene(batch.reset, &batch.deltas, ns))
         } else if channel == NavDestination::CHANNEL {
             decode::<NavDestination>(bytes)
                 .map_err(|e| e.to_string())
@@ -230,17 +256,14 @@ impl ViewerState {
         Ok(out)
     }
 
-    fn scene(&mut self, batch: &GraphDeltaBatch, ns: u64) -> Vec<ViewerMessage> {
+    fn scene(&mut self, reset: bool, deltas: &[GraphDelta], ns: u64) -> Vec<ViewerMessage> {
         let mut update = SceneUpdate::default();
-        if batch.reset {
+        if reset {
             self.node_positions.clear();
-            update.deletions.push(SceneEntityDeletion {
-                timestamp: timestamp(ns),
-                r#type: foxglove::schemas::scene_entity_deletion::Type::All as i32,
-                id: String::new(),
-            });
+            self.entities.clear();
+            update.deletions.push(delete_all(ns));
         }
-        for delta in &batch.deltas {
+        for delta in deltas {
             match delta {
                 GraphDelta::UpsertNode(node) => {
                     let p = node.position_m;
@@ -283,11 +306,23 @@ impl ViewerState {
                 }
                 GraphDelta::RemoveNode(id) => {
                     self.node_positions.remove(id);
-                    update.deletions.push(SceneEntityDeletion {
-                        timestamp: timestamp(ns),
-                        r#type: foxglove::schemas::scene_entity_deletion::Type::MatchingId as i32,
-                        id: format!("node-{}", id.0),
-                    });
+                    // The node's edges go with it (as in the graph).
+                    let gone: Vec<String> = self
+                        .entities
+                        .keys()
+                        .filter(|entity| edge_touches(entity, *id))
+                        .cloned()
+                        .chain([format!("node-{}", id.0)])
+                        .collect();
+                    for entity in gone {
+                        self.entities.remove(&entity);
+                        update.deletions.push(SceneEntityDeletion {
+                            timestamp: timestamp(ns),
+                            r#type: foxglove::schemas::scene_entity_deletion::Type::MatchingId
+                                as i32,
+                            id: entity,
+                        });
+                    }
                 }
                 GraphDelta::UpsertEdge(edge) => {
                     let (Some(a), Some(b)) = (
@@ -328,7 +363,26 @@ impl ViewerState {
         if update.entities.is_empty() && update.deletions.is_empty() {
             return Vec::new();
         }
+        for entity in &update.entities {
+            self.entities.insert(entity.id.clone(), entity.clone());
+        }
         encoded(ViewerTopic::Scene, &update).into_iter().collect()
+    }
+}
+
+/// Whether `entity` is an edge (`edge-A-B`) with `node` at one end.
+fn edge_touches(entity: &str, node: NodeId) -> bool {
+    entity
+        .strip_prefix("edge-")
+        .and_then(|ends| ends.split_once('-'))
+        .is_some_and(|(a, b)| [a, b].contains(&node.0.to_string().as_str()))
+}
+
+fn delete_all(ns: u64) -> SceneEntityDeletion {
+    SceneEntityDeletion {
+        timestamp: timestamp(ns),
+        r#type: foxglove::schemas::scene_entity_deletion::Type::All as i32,
+        id: String::new(),
     }
 }
 
@@ -504,4 +558,90 @@ fn log_line(channel: Channel, bytes: &[u8], ns: u64) -> Result<Option<Log>, Stri
     } else {
         return Ok(None);
     }))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use cgfm_core::graph::{SceneEdge, SceneNode, SpatialRelation};
+    use foxglove::Decode;
+
+    fn node(id: u64) -> GraphDelta {
+        let mut node = SceneNode {
+            id: NodeId(id),
+            category: "chair".into(),
+            category_votes: BTreeMap::new(),
+            attributes: Vec::new(),
+            position_m: Default::default(),
+            extent_m: Default::default(),
+            feature: Vec::new(),
+            views: Vec::new(),
+            observation_count: 1,
+            first_seen_seq: 1,
+            last_seen_seq: 1,
+            verification: BTreeMap::new(),
+        };
+        node.position_m.x = id as f64;
+        GraphDelta::UpsertNode(node)
+    }
+
+    fn edge(a: u64, b: u64) -> GraphDelta {
+        GraphDelta::UpsertEdge(SceneEdge {
+            source: NodeId(a),
+            target: NodeId(b),
+            relation: SpatialRelation::Near,
+            distance_m: 1.0,
+        })
+    }
+
+    fn ids(state: &ViewerState) -> Vec<String> {
+        let message = state.scene_snapshot(0).expect("a scene");
+        let update = SceneUpdate::decode(message.data.as_slice()).expect("a SceneUpdate");
+        assert_eq!(update.deletions.len(), 1, "a snapshot clears first");
+        update.entities.into_iter().map(|e| e.id).collect()
+    }
+
+    #[test]
+    fn a_removed_node_takes_its_edges_out_of_the_scene() {
+        let mut state = ViewerState::new(false);
+        let deltas = [
+            node(1),
+            node(2),
+            node(13),
+            edge(1, 2),
+            edge(2, 13),
+            edge(1, 13),
+        ];
+        assert_eq!(state.scene(true, &deltas, 0).len(), 1);
+        assert_eq!(
+            ids(&state),
+            [
+                "edge-1-13",
+                "edge-1-2",
+                "edge-2-13",
+                "node-1",
+                "node-13",
+                "node-2"
+            ]
+        );
+        let update = state.scene(false, &[GraphDelta::RemoveNode(NodeId(1))], 0);
+        let update = SceneUpdate::decode(update[0].data.as_slice()).unwrap();
+        let deleted: Vec<&str> = update.deletions.iter().map(|d| d.id.as_str()).collect();
+        assert_eq!(deleted, ["edge-1-13", "edge-1-2", "node-1"]);
+        // Node 13's id holds a 1 but is not node 1: its edge with 2 stays.
+        assert_eq!(ids(&state), ["edge-2-13", "node-13", "node-2"]);
+    }
+
+    #[test]
+    fn the_scene_of_a_graph_is_the_graph_and_nothing_before_it() {
+        let mut state = ViewerState::new(false);
+        state.scene(true, &[node(5)], 0);
+        let mut graph = SceneGraph::new();
+        for delta in [node(1), node(2), edge(1, 2)] {
+            graph.apply(&delta).unwrap();
+        }
+        state.scene_of_graph(&graph, 0);
+        assert_eq!(ids(&state), ["edge-1-2", "node-1", "node-2"]);
+    }
 }
