@@ -213,6 +213,37 @@ fn a_recorded_demo_reads_back_replays_to_the_same_report_and_a_cut_copy_fails() 
     let dropped = &seen["metadata"]["cgfm.recorder"];
     assert!(dropped.is_object(), "recorder statistics: {seen}");
 
+    // The recording's own viewer channels, drawn: the map the Python reader decoded,
+    // scene-graph nodes and the robot's path.
+    let picture = scratch.path("glance.png");
+    let output = Command::new(binary("cgfm"))
+        .arg("replay")
+        .arg(&recording)
+        .arg("--picture")
+        .arg(&picture)
+        .output()
+        .expect("run cgfm replay --picture");
+    let said = text(&output);
+    assert!(output.status.success(), "cgfm replay --picture:\n{said}");
+    let png = std::fs::read(&picture).expect("the picture");
+    assert!(png.starts_with(b"\x89PNG"), "not a PNG");
+    let number_before = |word: &str| -> u64 {
+        let at = said
+            .find(word)
+            .unwrap_or_else(|| panic!("no `{word}` in {said}"));
+        said[..at]
+            .split_whitespace()
+            .last()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no number before `{word}` in {said}"))
+    };
+    assert!(
+        said.contains(&format!("map {}×", grid["columns"])),
+        "{said} vs {grid}"
+    );
+    assert!(number_before(" nodes") > 0, "{said}");
+    assert!(number_before(" poses") > 1, "{said}");
+
     // Lock-step replay through the robot's stages: the same report, bit for bit.
     let replay_dir = scratch.path("replay");
     let output = replay(&recording, &replay_dir);

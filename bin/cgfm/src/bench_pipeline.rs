@@ -48,6 +48,14 @@ pub struct Args {
     /// Also write the JSON report here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Run a recorder stage (`cgfm record --all`) in the graph, writing this MCAP file:
+    /// its CPU, RSS and the file's size join the report, so that a run with and one
+    /// without show what recording costs.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// With --record: leave the camera images out of the viewer channels.
+    #[arg(long, requires = "record")]
+    record_no_images: bool,
 }
 
 /// One stage at the end of the run.
@@ -92,13 +100,20 @@ pub struct PipelineReport {
     pub frames_mapped: f64,
     pub stages: Vec<StageRow>,
     pub samples: Vec<Sample>,
+    /// With --record: the file's size, and per minute of the run.
+    pub recording_mb: Option<f64>,
+    pub recording_mb_per_min: Option<f64>,
 }
 
-const OUTPUTS: [(&str, &str); 4] = [
+/// The recorder stage --record adds.
+const RECORDER: &str = "recorder";
+
+const OUTPUTS: [(&str, &str); 5] = [
     ("mapping", "frame → graph/delta"),
     ("field", "frame → field/frontiers"),
     ("reasoning", "frame → nav/destination"),
     ("planner", "frame → nav/action"),
+    (RECORDER, "(records every channel)"),
 ];
 
 fn channel_messages(stage: &StageStatus, channel: &str) -> u64 {
@@ -111,13 +126,44 @@ fn channel_messages(stage: &StageStatus, channel: &str) -> u64 {
         .sum()
 }
 
-/// The graph file with the `sim` stage's rate set to the camera rate.
-fn graph_with_camera_rate(text: &str, camera_hz: f64) -> anyhow::Result<String> {
+/// The graph file with the `sim` stage's rate set to the camera rate, and a recorder
+/// stage writing `record` (`(file, images)`) when given.
+fn graph_with_camera_rate(
+    text: &str,
+    camera_hz: f64,
+    record: Option<(&std::path::Path, bool)>,
+) -> anyhow::Result<String> {
     let mut value: toml::Value = toml::from_str(text).context("parsing the graph file")?;
     let stages = value
         .get_mut("stage")
         .and_then(|s| s.as_array_mut())
         .context("the graph file has no [[stage]]")?;
+    if let Some((file, images)) = record {
+        let mut args = vec!["record", "--all", "--out"];
+        let file = file.to_str().context("--record: the path is not UTF-8")?;
+        args.push(file);
+        if !images {
+            args.push("--no-images");
+        }
+        let stage = toml::toml! {
+            name = "recorder"
+            command = "cgfm"
+            rate_hz = 20
+            restart = "never"
+        };
+        let mut stage = toml::Value::Table(stage);
+        if let Some(table) = stage.as_table_mut() {
+            table.insert(
+                "args".to_owned(),
+                toml::Value::Array(
+                    args.into_iter()
+                        .map(|a| toml::Value::String(a.into()))
+                        .collect(),
+                ),
+            );
+        }
+        stages.push(stage);
+    }
     let sim = stages
         .iter_mut()
         .find(|s| s.get("name").and_then(|n| n.as_str()) == Some("sim"))
@@ -155,8 +201,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("reading {}", args.config.display()))?;
     let graph = out.join("graph.toml");
-    std::fs::write(&graph, graph_with_camera_rate(&text, args.camera_hz)?)
-        .with_context(|| format!("writing {}", graph.display()))?;
+    let record = match &args.record {
+        Some(path) => {
+            let _ = std::fs::remove_file(path);
+            Some(std::path::absolute(path).context("--record")?)
+        }
+        None => None,
+    };
+    let recorder = record.as_deref().map(|p| (p, !args.record_no_images));
+    std::fs::write(
+        &graph,
+        graph_with_camera_rate(&text, args.camera_hz, recorder)?,
+    )
+    .with_context(|| format!("writing {}", graph.display()))?;
     // Relative commands resolve next to cgfm; the config's own directory is not needed.
     let mut env = vec![
         ("CGFM_MODE", "free".to_owned()),
@@ -264,6 +321,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let _ = h.join();
     }
     run.stop(Duration::from_secs(5))?;
+    let recording_mb = match &record {
+        Some(path) => Some(
+            std::fs::metadata(path)
+                .with_context(|| format!("the recording {}", path.display()))?
+                .len() as f64
+                / 1e6,
+        ),
+        None => None,
+    };
 
     let stage_of = |name: &str| last_status.iter().find(|s| s.name == name);
     let rows: Vec<StageRow> = OUTPUTS
@@ -309,6 +375,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .unwrap_or(0.0),
         stages: rows,
         samples,
+        recording_mb,
+        recording_mb_per_min: recording_mb.map(|mb| mb / (args.duration_s / 60.0)),
     };
     print_table(&report);
     let json = serde_json::to_string_pretty(&report)?;
@@ -354,6 +422,9 @@ fn print_table(report: &PipelineReport) {
             String::new()
         }
     );
+    if let (Some(mb), Some(per_min)) = (report.recording_mb, report.recording_mb_per_min) {
+        println!("recording: {mb:.1} MB, {per_min:.1} MB/min");
+    }
     println!(
         "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | skipped | in Hz | CPU % | RSS MiB |"
     );
@@ -384,11 +455,27 @@ mod tests {
     #[test]
     fn camera_rate_is_set_on_the_sim_stage_only() {
         let text = "domain = \"d\"\n[[stage]]\nname = \"sim\"\ncommand = \"cgfm-sim-stage\"\nrate_hz = 20\n[[stage]]\nname = \"planner\"\ncommand = \"cgfm-planner\"\nrate_hz = 20\n";
-        let out = graph_with_camera_rate(text, 7.5).expect("rewritten");
+        let out = graph_with_camera_rate(text, 7.5, None).expect("rewritten");
         let value: toml::Value = toml::from_str(&out).expect("valid toml");
         let stages = value["stage"].as_array().expect("stages");
         assert_eq!(stages[0]["rate_hz"].as_float(), Some(7.5));
         assert_eq!(stages[1]["rate_hz"].as_integer(), Some(20));
-        assert!(graph_with_camera_rate("domain = \"d\"\n", 1.0).is_err());
+        assert!(graph_with_camera_rate("domain = \"d\"\n", 1.0, None).is_err());
+        let out =
+            graph_with_camera_rate(text, 7.5, Some((std::path::Path::new("/r/x.mcap"), false)))
+                .expect("rewritten");
+        let value: toml::Value = toml::from_str(&out).expect("valid toml");
+        let recorder = &value["stage"].as_array().expect("stages")[2];
+        assert_eq!(recorder["name"].as_str(), Some("recorder"));
+        let args: Vec<&str> = recorder["args"]
+            .as_array()
+            .expect("args")
+            .iter()
+            .filter_map(|a| a.as_str())
+            .collect();
+        assert_eq!(
+            args,
+            ["record", "--all", "--out", "/r/x.mcap", "--no-images"]
+        );
     }
 }

@@ -12,6 +12,7 @@ mod demo;
 mod drill;
 mod episodes;
 mod eval;
+mod glance_picture;
 mod goal;
 mod launch;
 mod map;

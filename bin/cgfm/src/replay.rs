@@ -44,9 +44,18 @@ pub struct Args {
     /// The graph --out launches: the robot's stages without the simulator.
     #[arg(long, default_value = "config/replay.toml")]
     config: PathBuf,
+    /// Do not replay: draw what a viewer shows at the end of the recording (map, field,
+    /// scene graph, destination, the robot's path; from its viewer channels) into this PNG.
+    #[arg(long, conflicts_with_all = ["lockstep", "out", "domain", "channels"])]
+    picture: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(picture) = &args.picture {
+        let glance = cgfm_record::read_glance(&args.file)?;
+        println!("{}", crate::glance_picture::draw(&glance, picture)?);
+        return Ok(());
+    }
     anyhow::ensure!(
         args.speed.is_finite() && args.speed > 0.0,
         "--speed {}: expected a positive number",

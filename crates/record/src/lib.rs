@@ -14,11 +14,13 @@
 //! It must not contain stage logic other than recording and replaying, nor know the
 //! simulator: scores travel as the `task/result` message.
 
+pub mod glance;
 pub mod raw;
 mod recorder;
 mod replay;
 pub mod viewer;
 
+pub use glance::{Glance, GlanceGrid, GlanceShape, read_glance};
 pub use recorder::{RecorderConfig, RecorderStage};
 pub use replay::{
     Recording, RecordingEnd, ReplayConfig, ReplayMode, ReplayOutcome, ReplayStage, read_recording,
