@@ -1,6 +1,6 @@
 //! [`TextEmbedder`]: tokenizer + ONNX session + pooling, with a small cache by text.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, TryLockError};
 
@@ -27,7 +27,8 @@ pub struct EmbedderOptions {
     pub max_tokens: usize,
     /// Texts per ONNX Runtime call in [`TextEmbedder::embed_batch`].
     pub max_batch: usize,
-    /// Cached embeddings kept; the cache is emptied when it is full. 0 disables it.
+    /// Cached embeddings kept; when it is full the oldest entry makes room (about
+    /// 1.7 kB each: 384 f32 and the text). 0 disables it.
     pub cache_capacity: usize,
     /// ONNX Runtime sessions: threads sharing the embedder (and its cache) run the model
     /// at the same time on different sessions, each costing one copy of the model.
@@ -40,7 +41,8 @@ impl Default for EmbedderOptions {
             intra_threads: 1,
             max_tokens: 128,
             max_batch: 64,
-            cache_capacity: 4096,
+            // A house's detection, context and goal texts (a few hundred) fit; ≈ 1.7 MB.
+            cache_capacity: 1024,
             sessions: 1,
         }
     }
@@ -68,7 +70,24 @@ pub struct TextEmbedder {
 #[derive(Default)]
 struct Cache {
     by_text: HashMap<String, Arc<[f32]>>,
+    /// Insertion order, for evicting the oldest.
+    order: VecDeque<String>,
     stats: CacheStats,
+}
+
+impl Cache {
+    /// Inserts `text`, evicting the oldest entries beyond `capacity`.
+    fn insert(&mut self, text: &str, embedding: Arc<[f32]>, capacity: usize) {
+        if self.by_text.insert(text.to_owned(), embedding).is_none() {
+            self.order.push_back(text.to_owned());
+        }
+        while self.by_text.len() > capacity {
+            let Some(oldest) = self.order.pop_front() else {
+                break;
+            };
+            self.by_text.remove(&oldest);
+        }
+    }
 }
 
 /// ONNX Runtime allows one environment per process; every embedder shares it.
@@ -259,11 +278,11 @@ impl TextEmbedder {
             };
             out.push(embedding.to_vec());
         }
-        for (text, embedding) in fresh_by_text {
-            if cache.by_text.len() >= self.options.cache_capacity {
-                cache.by_text.clear();
+        // In the order the texts came, so that eviction does not depend on hashing.
+        for text in missing {
+            if let Some(embedding) = fresh_by_text.remove(text) {
+                cache.insert(text, embedding, self.options.cache_capacity);
             }
-            cache.by_text.insert(text.to_owned(), embedding);
         }
         Ok(out)
     }
@@ -374,6 +393,23 @@ fn mean_pool(hidden: &[f32], mask: &[i64], batch: usize, sequence: usize) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_full_cache_evicts_its_oldest_entry_only() {
+        let mut cache = Cache::default();
+        let e = |v: f32| -> Arc<[f32]> { Arc::from(vec![v]) };
+        for (i, text) in ["a", "b", "c"].iter().enumerate() {
+            cache.insert(text, e(i as f32), 2);
+        }
+        assert_eq!(cache.by_text.len(), 2);
+        assert!(!cache.by_text.contains_key("a"), "the oldest goes");
+        assert!(cache.by_text.contains_key("b") && cache.by_text.contains_key("c"));
+        // Inserting a text again keeps one entry (and one place in the order).
+        cache.insert("c", e(9.0), 2);
+        cache.insert("d", e(3.0), 2);
+        assert_eq!(cache.order, ["c", "d"]);
+        assert_eq!(cache.by_text["c"].as_ref(), [9.0]);
+    }
 
     #[test]
     fn mean_pool_ignores_padding() {
