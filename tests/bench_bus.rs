@@ -1,6 +1,7 @@
 //! `cgfm bench bus` end to end, tiny: two sizes, both transports, real subscriber
 //! processes. Checks the JSON rows' shape, that nothing was lost or corrupted, and that
-//! the statistics are ordered.
+//! the statistics are ordered; and the mixed profile's rows (every channel, both
+//! transports, all at once).
 
 use std::process::Command;
 
@@ -71,7 +72,62 @@ fn bench_bus_writes_complete_rows_without_losses() {
     let csv = std::fs::read_to_string(&csv).expect("csv file");
     assert_eq!(csv.lines().count(), 5, "{csv}");
     assert!(
-        csv.starts_with("transport,size_bytes,mode,subscribers"),
+        csv.starts_with("channel,transport,size_bytes,mode,subscribers"),
         "{csv}"
+    );
+}
+
+#[test]
+fn the_mixed_profile_runs_every_channel_on_both_transports() {
+    let scratch = Scratch::new(&unique_domain("bench-bus-mixed"));
+    let json = scratch.path("mixed.json");
+    let output = Command::new(binary("cgfm"))
+        .args(["bench", "bus", "--profile", "mixed", "--duration-s", "1"])
+        .args(["--warmup", "3", "--json"])
+        .arg(&json)
+        .output()
+        .expect("run cgfm bench bus --profile mixed");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(&json).expect("json file")).expect("JSON rows");
+    let mut seen: Vec<(String, String, u64, u64, u64)> = rows
+        .iter()
+        .map(|r| {
+            assert_eq!(r["corrupt"], 0, "{r}");
+            (
+                r["transport"].as_str().expect("transport").to_owned(),
+                r["channel"].as_str().expect("channel").to_owned(),
+                r["size_bytes"].as_u64().expect("size"),
+                r["subscribers"].as_u64().expect("subscribers"),
+                r["sent"].as_u64().expect("sent"),
+            )
+        })
+        .collect();
+    seen.sort();
+    let expected: Vec<(String, String, u64, u64, u64)> = ["iceoryx2", "unix-socket"]
+        .iter()
+        .flat_map(|t| {
+            [
+                ("rgbd", 640 * 480 * 7, 3, 30),
+                ("small-1", 256, 1, 100),
+                ("small-2", 256, 1, 100),
+                ("small-3", 256, 1, 100),
+            ]
+            .map(|(c, size, subs, sent)| (t.to_string(), c.to_string(), size, subs, sent))
+        })
+        .collect();
+    assert_eq!(seen, expected);
+    assert!(
+        stdout.contains("target: iceoryx2 RGB-D p99 ≤ 300 µs"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("target: iceoryx2 lost 0 on every channel"),
+        "{stdout}"
     );
 }

@@ -24,8 +24,17 @@ use serde::{Deserialize, Serialize};
 /// A subscriber that heard nothing for this long gives up (the publisher died).
 const IDLE_TIMEOUT: Duration = Duration::from_secs(5);
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct Args {
+    /// `sizes`: one channel at a time, per size (the options below). `mixed`: a robot's
+    /// load, all at once — one 640×480 RGB-D channel at 30 Hz to 3 subscribers and three
+    /// small channels (256 B) at 100 Hz with one subscriber each, for `--duration-s`;
+    /// iceoryx2, then the Unix socket.
+    #[arg(long, default_value = "sizes", value_parser = ["sizes", "mixed"])]
+    profile: String,
+    /// With `--profile mixed`: measured seconds per transport.
+    #[arg(long, default_value_t = 10.0)]
+    duration_s: f64,
     /// Payload sizes, e.g. `1KiB,64KiB,1MiB,6MiB` (B, KiB, MiB; at least 16 bytes).
     #[arg(
         long,
@@ -94,6 +103,9 @@ struct WorkerReport {
 /// One line of the result table.
 #[derive(Debug, Clone, Serialize)]
 struct Row {
+    /// The channel of a mixed run (`rgbd`, `small-1` …); `None` in a sizes run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    channel: Option<&'static str>,
     transport: &'static str,
     size_bytes: usize,
     mode: &'static str,
@@ -357,6 +369,7 @@ fn measure(args: &Args, transport: &'static str, size: usize, row: usize) -> any
     read.sort_unstable();
     costs.sort_unstable();
     Ok(Row {
+        channel: None,
         transport,
         size_bytes: size,
         // Python subscribers always wait on the event.
@@ -489,12 +502,12 @@ fn print_targets(rows: &[Row]) {
 
 fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
     let mut text = String::from(
-        "transport,size_bytes,mode,subscribers,rate_hz,sent,lost,corrupt,p50_us,p90_us,p99_us,p999_us,max_us,read_p50_us,read_p90_us,read_p99_us,read_p999_us,read_max_us,pub_p50_us,pub_p99_us\n",
+        "channel,transport,size_bytes,mode,subscribers,rate_hz,sent,lost,corrupt,p50_us,p90_us,p99_us,p999_us,max_us,read_p50_us,read_p90_us,read_p99_us,read_p999_us,read_max_us,pub_p50_us,pub_p99_us\n",
     );
     for r in rows {
         text.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}\n",
-            r.transport, r.size_bytes, r.mode, r.subscribers, r.rate_hz, r.sent, r.lost, r.corrupt,
+            "{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}\n",
+            r.channel.unwrap_or(""), r.transport, r.size_bytes, r.mode, r.subscribers, r.rate_hz, r.sent, r.lost, r.corrupt,
             r.p50_us, r.p90_us, r.p99_us, r.p999_us, r.max_us, r.read_p50_us, r.read_p90_us,
             r.read_p99_us, r.read_p999_us, r.read_max_us, r.pub_p50_us, r.pub_p99_us
         ));
@@ -502,7 +515,148 @@ fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// A channel of the mixed profile: name, payload bytes, rate, subscribers.
+struct MixedChannel {
+    name: &'static str,
+    size: usize,
+    rate_hz: f64,
+    subscribers: usize,
+}
+
+/// A 640×480 RGB-D frame's payload (3 bytes colour + 4 bytes depth per pixel).
+const RGBD_640X480_BYTES: usize = 640 * 480 * 7;
+
+const MIXED: [MixedChannel; 4] = [
+    MixedChannel {
+        name: "rgbd",
+        size: RGBD_640X480_BYTES,
+        rate_hz: 30.0,
+        subscribers: 3,
+    },
+    MixedChannel {
+        name: "small-1",
+        size: 256,
+        rate_hz: 100.0,
+        subscribers: 1,
+    },
+    MixedChannel {
+        name: "small-2",
+        size: 256,
+        rate_hz: 100.0,
+        subscribers: 1,
+    },
+    MixedChannel {
+        name: "small-3",
+        size: 256,
+        rate_hz: 100.0,
+        subscribers: 1,
+    },
+];
+
+/// Every channel of [`MIXED`] at once on `transport`, each with its own publisher thread
+/// and subscriber processes.
+fn measure_mixed(
+    args: &Args,
+    transport: &'static str,
+    first_row: usize,
+) -> anyhow::Result<Vec<Row>> {
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = MIXED
+            .iter()
+            .enumerate()
+            .map(|(i, channel)| {
+                let mut channel_args = args.clone();
+                channel_args.rate_hz = channel.rate_hz;
+                channel_args.subscribers = channel.subscribers;
+                channel_args.count = (channel.rate_hz * args.duration_s).round().max(1.0) as u64;
+                scope.spawn(move || {
+                    measure(&channel_args, transport, channel.size, first_row + i).map(|row| Row {
+                        channel: Some(channel.name),
+                        ..row
+                    })
+                })
+            })
+            .collect();
+        runs.into_iter()
+            .map(|run| {
+                run.join()
+                    .map_err(|_| anyhow::anyhow!("a mixed-profile publisher thread panicked"))?
+            })
+            .collect()
+    })
+}
+
+/// The mixed profile's targets: nothing lost on any channel, RGB-D p99 ≤ 300 µs.
+fn print_mixed_targets(rows: &[Row]) {
+    let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
+    for transport in ["iceoryx2", "unix-socket"] {
+        let of: Vec<&Row> = rows.iter().filter(|r| r.transport == transport).collect();
+        let lost: u64 = of.iter().map(|r| r.lost).sum();
+        let target = if transport == "iceoryx2" {
+            "target"
+        } else {
+            "baseline"
+        };
+        println!(
+            "{target}: {transport} lost 0 on every channel: {lost}, {}",
+            verdict(lost == 0)
+        );
+        if let Some(rgbd) = of.iter().find(|r| r.channel == Some("rgbd")) {
+            println!(
+                "{target}: {transport} RGB-D p99 ≤ 300 µs: {:.1} µs, {}",
+                rgbd.p99_us,
+                verdict(rgbd.p99_us <= 300.0)
+            );
+        }
+    }
+}
+
+fn run_mixed(args: &Args) -> anyhow::Result<Vec<Row>> {
+    ensure!(
+        args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 3600.0,
+        "--duration-s must be in (0, 3600]"
+    );
+    let mut rows = Vec::new();
+    for (index, transport) in ["iceoryx2", "unix-socket"].into_iter().enumerate() {
+        eprintln!(
+            "{transport}: RGB-D 640×480 at 30 Hz to 3 subscribers + 3 × 256 B at 100 Hz, {} s…",
+            args.duration_s
+        );
+        rows.extend(measure_mixed(args, transport, 100 + index * MIXED.len())?);
+    }
+    for r in &rows {
+        println!(
+            "{:<8} {:<12} {:>9} {:>5.0} Hz {} subs: sent {:>5} lost {:>3} | p50 {:>8.1} p99 {:>8.1} max {:>8.1} µs | read p99 {:>8.1} µs | pub p99 {:>8.1} µs",
+            r.channel.unwrap_or("-"),
+            r.transport,
+            size_label(r.size_bytes),
+            r.rate_hz,
+            r.subscribers,
+            r.sent,
+            r.lost,
+            r.p50_us,
+            r.p99_us,
+            r.max_us,
+            r.read_p99_us,
+            r.pub_p99_us
+        );
+    }
+    print_mixed_targets(&rows);
+    Ok(rows)
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.profile == "mixed" {
+        let rows = run_mixed(&args)?;
+        if let Some(path) = &args.json {
+            std::fs::write(path, serde_json::to_string_pretty(&rows)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        if let Some(path) = &args.csv {
+            write_csv(path, &rows)?;
+        }
+        return Ok(());
+    }
     ensure!(
         args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 100_000.0,
         "--rate-hz must be in (0, 100000]"
