@@ -69,8 +69,17 @@ pub struct StageRow {
     pub p90_ms: Option<f64>,
     pub p99_ms: Option<f64>,
     pub max_ms: Option<f64>,
+    /// The first 3 s of outputs (first field build, caches filling) apart, and the
+    /// steady state after them.
+    pub warmup_max_ms: Option<f64>,
+    pub warmup_outputs: f64,
+    pub steady_p50_ms: Option<f64>,
+    pub steady_p99_ms: Option<f64>,
+    pub steady_max_ms: Option<f64>,
     /// Inputs superseded before they were used (latest-only frames, fields).
     pub skipped: f64,
+    /// Of those, the ones after the first 3 s.
+    pub skipped_steady: f64,
     pub input_rate_hz: f64,
     pub mean_cpu_percent: Option<f64>,
     pub max_rss_kib: u64,
@@ -95,6 +104,8 @@ pub struct PipelineReport {
     pub width: Option<u32>,
     pub height: Option<u32>,
     pub hog_threads: usize,
+    /// From launching the graph to every stage running (model loads included).
+    pub startup_s: f64,
     /// Frames the simulator rendered, and how many mapping integrated.
     pub frames_rendered: u64,
     pub frames_mapped: f64,
@@ -115,6 +126,18 @@ const OUTPUTS: [(&str, &str); 5] = [
     ("planner", "frame → nav/action"),
     (RECORDER, "(records every channel)"),
 ];
+
+/// The warm-up the steady state leaves out (as the stages' latency gauges do).
+const WARMUP_S: f64 = 3.0;
+
+/// Inputs a stage skipped (latest-only frames or batches superseded before use).
+fn skipped_of(stage: &StageStatus) -> f64 {
+    stage
+        .metrics
+        .gauge("skipped_frames")
+        .or_else(|| stage.metrics.gauge("skipped_batches"))
+        .unwrap_or(0.0)
+}
 
 fn channel_messages(stage: &StageStatus, channel: &str) -> u64 {
     stage
@@ -239,7 +262,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
         &env,
     )?;
+    let launched = Instant::now();
     run.wait_all_running(Duration::from_secs(60))?;
+    let startup_s = launched.elapsed().as_secs_f64();
 
     let stop = Arc::new(AtomicBool::new(false));
     let hogs: Vec<_> = (0..args.hog_threads)
@@ -277,6 +302,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut cpu_last: std::collections::BTreeMap<u32, (u64, f64)> = Default::default();
     let mut cpu_sums: std::collections::BTreeMap<String, (f64, usize, u64)> = Default::default();
     let mut last_status = Vec::new();
+    // Each stage's skipped inputs when the warm-up ended.
+    let mut skipped_at_warmup: std::collections::BTreeMap<String, f64> = Default::default();
     while started.elapsed().as_secs_f64() < args.duration_s {
         std::thread::sleep(every);
         run.ensure_alive()?;
@@ -285,6 +312,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             continue;
         };
         for s in &stages {
+            if t_s >= WARMUP_S {
+                skipped_at_warmup
+                    .entry(s.name.clone())
+                    .or_insert_with(|| skipped_of(s));
+            }
             let proc = s.pid.and_then(read_proc);
             let cpu = match (s.pid, proc) {
                 (Some(pid), Some((_, ticks))) => {
@@ -345,11 +377,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 p90_ms: s.metrics.gauge("e2e_p90_ms"),
                 p99_ms: s.metrics.gauge("e2e_p99_ms"),
                 max_ms: s.metrics.gauge("e2e_max_ms"),
-                skipped: s
-                    .metrics
-                    .gauge("skipped_frames")
-                    .or_else(|| s.metrics.gauge("skipped_batches"))
-                    .unwrap_or(0.0),
+                warmup_max_ms: s.metrics.gauge("warmup_max_ms"),
+                warmup_outputs: s.metrics.gauge("warmup_samples").unwrap_or(0.0),
+                steady_p50_ms: s.metrics.gauge("steady_p50_ms"),
+                steady_p99_ms: s.metrics.gauge("steady_p99_ms"),
+                steady_max_ms: s.metrics.gauge("steady_max_ms"),
+                skipped: skipped_of(s),
+                skipped_steady: skipped_of(s)
+                    - skipped_at_warmup.get(*name).copied().unwrap_or(0.0),
                 input_rate_hz: s.metrics.rate_hz,
                 mean_cpu_percent: (cpu_n > 0).then(|| cpu_sum / cpu_n as f64),
                 max_rss_kib: rss,
@@ -369,6 +404,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         width: args.width,
         height: args.height,
         hog_threads: args.hog_threads,
+        startup_s,
         frames_rendered: stage_of("sim").map_or(0, |s| channel_messages(s, "sensor/rgbd")),
         frames_mapped: stage_of("mapping")
             .and_then(|s| s.metrics.gauge("e2e_samples"))
@@ -379,6 +415,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         recording_mb_per_min: recording_mb.map(|mb| mb / (args.duration_s / 60.0)),
     };
     print_table(&report);
+    print_targets(&report);
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(out.join("pipeline.json"), &json)
         .with_context(|| format!("writing {}", out.join("pipeline.json").display()))?;
@@ -408,6 +445,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The targets for the release graph at 15 Hz, 640×480, steady state.
+fn print_targets(report: &PipelineReport) {
+    let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
+    let at = match (report.width, report.height) {
+        (Some(w), Some(h)) => format!("{w}×{h}"),
+        _ => "the default camera".to_owned(),
+    };
+    let note =
+        if (report.width, report.height) == (Some(640), Some(480)) && report.camera_hz == 15.0 {
+            String::new()
+        } else {
+            format!(
+                " (targets are for 640×480 at 15 Hz; this run: {at} at {} Hz)",
+                report.camera_hz
+            )
+        };
+    let row = |stage: &str| report.stages.iter().find(|r| r.stage == stage);
+    if let Some(p99) = row("planner").and_then(|r| r.steady_p99_ms) {
+        println!(
+            "target: steady frame → nav/action p99 ≤ 100 ms: {p99:.1} ms, {}{note}",
+            verdict(p99 <= 100.0)
+        );
+    }
+    if let Some(mapping) = row("mapping") {
+        println!(
+            "target: mapping skips no frame in the steady state: {:.0}, {}{note}",
+            mapping.skipped_steady,
+            verdict(mapping.skipped_steady == 0.0)
+        );
+    }
+}
+
 fn print_table(report: &PipelineReport) {
     let ms = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.1}"));
     println!(
@@ -422,16 +491,20 @@ fn print_table(report: &PipelineReport) {
             String::new()
         }
     );
+    println!(
+        "startup (launch → every stage running, model loads included): {:.1} s; warm-up = each stage's first 3 s of outputs",
+        report.startup_s
+    );
     if let (Some(mb), Some(per_min)) = (report.recording_mb, report.recording_mb_per_min) {
         println!("recording: {mb:.1} MB, {per_min:.1} MB/min");
     }
     println!(
-        "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | skipped | in Hz | CPU % | RSS MiB |"
+        "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | warm-up max ms | steady p50 / p99 / max ms | skipped (steady) | in Hz | CPU % | RSS MiB |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in &report.stages {
         println!(
-            "| {} | {} | {:.0} | {} | {} | {} | {} | {:.0} | {:.1} | {} | {:.1} |",
+            "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} / {} / {} | {:.0} ({:.0}) | {:.1} | {} | {:.1} |",
             r.stage,
             r.output,
             r.outputs,
@@ -439,7 +512,12 @@ fn print_table(report: &PipelineReport) {
             ms(r.p90_ms),
             ms(r.p99_ms),
             ms(r.max_ms),
+            ms(r.warmup_max_ms),
+            ms(r.steady_p50_ms),
+            ms(r.steady_p99_ms),
+            ms(r.steady_max_ms),
             r.skipped,
+            r.skipped_steady,
             r.input_rate_hz,
             r.mean_cpu_percent
                 .map_or("-".to_owned(), |c| format!("{c:.0}")),
