@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geodesic::DistanceField;
-use crate::grid::{CellIndex, CellState, OccupancyGrid, TraversableMask};
+use crate::grid::{CellIndex, CellState, OccupancyGrid, TraversableMask, flood_fill_8};
 
 /// Frontier extraction parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -92,31 +92,19 @@ pub fn extract_frontiers(
     }
     let mut seen = vec![false; w * h];
     let mut out = Vec::new();
-    let mut stack = Vec::new();
     for start in 0..w * h {
         if !is_frontier[start] || seen[start] {
             continue;
         }
         let mut cluster = Vec::new();
-        seen[start] = true;
-        stack.push(start);
-        while let Some(i) = stack.pop() {
-            cluster.push(i);
-            let (c, r) = ((i % w) as i64, (i / w) as i64);
-            for dr in -1..=1 {
-                for dc in -1..=1 {
-                    let (nc, nr) = (c + dc, r + dr);
-                    if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
-                        continue;
-                    }
-                    let j = nr as usize * w + nc as usize;
-                    if is_frontier[j] && !seen[j] {
-                        seen[j] = true;
-                        stack.push(j);
-                    }
-                }
-            }
-        }
+        flood_fill_8(
+            w,
+            h,
+            start,
+            &mut seen,
+            |j| is_frontier[j],
+            |i| cluster.push(i),
+        );
         if cluster.len() < min_cells {
             continue;
         }

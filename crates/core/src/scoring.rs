@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::field::SemanticField;
 use crate::frontier::Frontier;
 use crate::geodesic::DistanceField;
-use crate::grid::{CellIndex, OccupancyGrid, TraversableMask};
+use crate::grid::{CellIndex, OccupancyGrid, TraversableMask, flood_fill_8};
 
 /// Scoring parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -350,30 +350,21 @@ pub fn semantic_peak_target(
     let threshold = peak * config.peak_region_fraction.clamp(0.0, 1.0);
     let values = field.values();
     let mut seen = vec![false; w * h];
-    let mut stack = vec![grid.index(peak_cell)];
-    seen[stack[0]] = true;
     let (mut sx, mut sy, mut sw) = (0f64, 0f64, 0f64);
-    while let Some(i) = stack.pop() {
-        let v = f64::from(values[i]);
-        let (x, y) = grid.cell_center_m(grid.cell_at(i));
-        sx += v * x;
-        sy += v * y;
-        sw += v;
-        let (c, r) = ((i % w) as i64, (i / w) as i64);
-        for dr in -1..=1 {
-            for dc in -1..=1 {
-                let (nc, nr) = (c + dc, r + dr);
-                if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
-                    continue;
-                }
-                let j = nr as usize * w + nc as usize;
-                if !seen[j] && values[j] >= threshold && values[j] > 0.0 {
-                    seen[j] = true;
-                    stack.push(j);
-                }
-            }
-        }
-    }
+    flood_fill_8(
+        w,
+        h,
+        grid.index(peak_cell),
+        &mut seen,
+        |j| values[j] >= threshold && values[j] > 0.0,
+        |i| {
+            let v = f64::from(values[i]);
+            let (x, y) = grid.cell_center_m(grid.cell_at(i));
+            sx += v * x;
+            sy += v * y;
+            sw += v;
+        },
+    );
     let centroid = (sx / sw, sy / sw);
     let r = (config.peak_snap_radius_m / grid.resolution_m()).ceil() as i64;
     let Some(centre) = grid.world_to_cell(centroid.0, centroid.1) else {
