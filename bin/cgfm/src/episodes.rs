@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use cgfm_sim::episode::{EpisodeConfig, EpisodeSet, generate_episodes};
-use cgfm_sim::generate::{GeneratorConfig, generate_house};
+use cgfm_sim::episode::{EpisodeSet, generate_episodes};
+use cgfm_sim::generate::generate_house;
 use cgfm_sim::metrics::summarise;
 use cgfm_sim::oracle::run_oracle;
 use cgfm_sim::render::CameraConfig;
@@ -98,11 +98,8 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             scene_dir.unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("scenes"));
         let mut list = Vec::new();
         for i in 0..n {
-            let scene = generate_house(&GeneratorConfig {
-                seed: seed.wrapping_add(i as u64),
-                target_objects: None,
-                ..Default::default()
-            });
+            // The houses and episodes `cgfm eval --seed S` runs (cgfm_eval::seeding).
+            let scene = generate_house(&cgfm_eval::seeding::house(seed, i));
             let path = dir.join(format!("{}.json", scene.scene_id));
             write_text(&path, &scene.to_json())?;
             eprintln!("wrote {} ({} objects)", path.display(), scene.objects.len());
@@ -118,12 +115,7 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         if n == 0 {
             continue;
         }
-        let config = EpisodeConfig {
-            seed: seed.wrapping_mul(1_000_003).wrapping_add(k as u64),
-            subtasks: (min_subtasks, max_subtasks),
-            max_steps_per_subtask: max_steps,
-            ..EpisodeConfig::default()
-        };
+        let config = cgfm_eval::seeding::episodes(seed, k, (min_subtasks, max_subtasks), max_steps);
         let generated = generate_episodes(scene, n, &config)
             .with_context(|| format!("scene {}", scene.scene_id))?;
         eprintln!("{}: {} episodes", scene.scene_id, generated.len());
