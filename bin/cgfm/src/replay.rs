@@ -209,6 +209,7 @@ fn write_replayed_report(
                 shortest_m: r.shortest_m,
                 end_reason: r.end_reason.clone(),
                 kind: None,
+                goal_rejected: None,
                 stop_miss: r.stop_miss.map(|m| {
                     if m.beside_goal {
                         StopMiss::BesideGoal {

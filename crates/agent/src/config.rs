@@ -324,6 +324,10 @@ impl AgentConfig {
             "actions between re-decisions while exploring",
         ),
         (
+            "max-viewpoints",
+            "viewpoints tried on a candidate before it is rejected",
+        ),
+        (
             "gate-sd",
             "the field steers only above this sd of frontier S̄",
         ),
@@ -480,6 +484,7 @@ impl AgentConfig {
                 }
             }
             "redecide-every" => self.redecide_every = count(value)?,
+            "max-viewpoints" => self.max_viewpoints = count(value)? as u32,
             "gate-sd" => self.scoring.gate_min_sd = number(value)? as f32,
             "gate-ratio" => self.scoring.gate_min_ratio = number(value)? as f32,
             "keep-fraction" => self.scoring.keep_fraction = number(value)? as f32,
@@ -536,6 +541,7 @@ mod tests {
                 "weak-field" => "gain",
                 "idle-turns"
                 | "redecide-every"
+                | "max-viewpoints"
                 | "top-k"
                 | "prune-min-misses"
                 | "prune-single-frames"

@@ -58,6 +58,11 @@ pub struct SubtaskOutcome {
     /// judged against ground truth (`None` for successes and unjudged runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_miss: Option<StopMiss>,
+    /// Whether, when the subtask ended, a node lying on a goal instance had been rejected
+    /// for this goal (a verification that said no to the right object), judged against
+    /// ground truth; `None` for unjudged runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_rejected: Option<bool>,
 }
 
 /// Why a stop that was called failed (ground truth, for the report only).
@@ -182,6 +187,10 @@ pub struct FailureBreakdown {
     pub out_of_steps: usize,
     /// Stopped with nothing left to explore (or no destination).
     pub gave_up: usize,
+    /// Failures (of any kind above) in which a node on a goal instance had been rejected
+    /// for the goal.
+    #[serde(default)]
+    pub goal_rejected: usize,
 }
 
 impl FailureBreakdown {
@@ -190,6 +199,7 @@ impl FailureBreakdown {
         let mut gaps = Vec::new();
         for o in outcomes.into_iter().filter(|o| !o.success) {
             b.failures += 1;
+            b.goal_rejected += usize::from(o.goal_rejected == Some(true));
             match o.stop_miss {
                 Some(StopMiss::BesideGoal { viewpoint_m }) => {
                     b.beside_goal += 1;
@@ -210,14 +220,15 @@ impl FailureBreakdown {
     /// "80 failures: 40 stopped beside the goal (median 0.52 m from a viewpoint), …".
     pub fn line(&self) -> String {
         format!(
-            "{} failures: {} stopped beside the goal (median {} from a viewpoint), {} at another object, {} out of steps, {} gave up",
+            "{} failures: {} stopped beside the goal (median {} from a viewpoint), {} at another object, {} out of steps, {} gave up; in {} a true goal instance had been rejected",
             self.failures,
             self.beside_goal,
             self.beside_goal_median_m
                 .map_or("-".to_owned(), |m| format!("{m:.2} m")),
             self.wrong_object,
             self.out_of_steps,
-            self.gave_up
+            self.gave_up,
+            self.goal_rejected
         )
     }
 }
@@ -578,6 +589,7 @@ mod tests {
             end_reason: "stopped".into(),
             kind: None,
             stop_miss: None,
+            goal_rejected: None,
         }
     }
 
@@ -768,6 +780,7 @@ mod tests {
         let with = |success: bool, end: &str, miss: Option<StopMiss>| SubtaskOutcome {
             end_reason: end.into(),
             stop_miss: miss,
+            goal_rejected: None,
             ..outcome(Modality::Image, success, 0.0)
         };
         let outcomes = [

@@ -255,6 +255,16 @@ pub fn episode_quality<'a>(
     quality
 }
 
+/// Whether a node lying on one of the goal's instances is rejected for `goal`.
+pub fn goal_rejected(graph: &SceneGraph, goal: GoalId, goal_instances: &[&OrientedBox]) -> bool {
+    graph.nodes().any(|n| {
+        n.is_rejected_for(goal)
+            && goal_instances
+                .iter()
+                .any(|shape| lies_on([n.position_m.x, n.position_m.y, n.position_m.z], shape))
+    })
+}
+
 fn node_points(graph: &SceneGraph) -> impl Iterator<Item = [f64; 3]> + '_ {
     graph
         .nodes()
@@ -414,6 +424,11 @@ pub fn run_episode_full(
             shortest_m: record.shortest_path_m,
             end_reason: end_reason.clone(),
             kind: Some(kind),
+            goal_rejected: Some(goal_rejected(
+                agent.graph(),
+                GoalId(subtask as u64),
+                &goal_shapes(scene, episode, subtask),
+            )),
             stop_miss: stop_miss(
                 &goal_shapes(scene, episode, subtask),
                 &record,
@@ -671,6 +686,70 @@ mod tests {
         // counter's: the counter.
         assert_eq!(object_under([1.5, 1.4, 0.9], &scene), Some(0));
         assert_eq!(object_under([4.5, 4.5, 0.5], &scene), None);
+    }
+
+    #[test]
+    fn a_goal_is_rejected_only_by_a_rejected_node_on_its_instance() {
+        use cgfm_core::graph::{SceneNode, VerificationOutcome, VerificationRecord};
+        let scene = kitchen();
+        let mug = [&scene.objects[1].shape];
+        let node = |id: u64, p: [f64; 3], rejected_for: Option<u64>| {
+            let mut node = SceneNode {
+                id: cgfm_core::graph::NodeId(id),
+                category: "mug".into(),
+                category_votes: Default::default(),
+                attributes: Vec::new(),
+                position_m: nalgebra::Point3::new(p[0], p[1], p[2]),
+                extent_m: nalgebra::Vector3::new(0.1, 0.1, 0.1),
+                feature: Vec::new(),
+                views: Vec::new(),
+                observation_count: 2,
+                first_seen_seq: 1,
+                last_seen_seq: 1,
+                verification: Default::default(),
+            };
+            if let Some(goal) = rejected_for {
+                node.verification.insert(
+                    GoalId(goal),
+                    VerificationRecord {
+                        goal: GoalId(goal),
+                        count: 1,
+                        outcome: VerificationOutcome::NoConfirmed,
+                        feedback: Vec::new(),
+                    },
+                );
+            }
+            cgfm_core::graph::GraphDelta::UpsertNode(node)
+        };
+        let graph_of = |nodes: Vec<cgfm_core::graph::GraphDelta>| {
+            let mut graph = SceneGraph::new();
+            for n in &nodes {
+                graph.apply(n).expect("apply");
+            }
+            graph
+        };
+        let on_mug = [2.52, 1.05, 1.0];
+        // Rejected on the mug for this goal: yes; for another goal, or off the mug: no.
+        assert!(goal_rejected(
+            &graph_of(vec![node(1, on_mug, Some(3))]),
+            GoalId(3),
+            &mug
+        ));
+        assert!(!goal_rejected(
+            &graph_of(vec![node(1, on_mug, Some(2))]),
+            GoalId(3),
+            &mug
+        ));
+        assert!(!goal_rejected(
+            &graph_of(vec![node(1, on_mug, None)]),
+            GoalId(3),
+            &mug
+        ));
+        assert!(!goal_rejected(
+            &graph_of(vec![node(1, [2.0, 3.0, 0.5], Some(3))]),
+            GoalId(3),
+            &mug
+        ));
     }
 
     #[test]

@@ -344,6 +344,7 @@ impl SimStage {
                 // Explore / retrieve needs the agent's graph, which lives in another
                 // process.
                 kind: None,
+                goal_rejected: None,
                 // The agent's end reason lives in another process: every stop counts
                 // as a claim here.
                 stop_miss: stop_miss(
