@@ -484,7 +484,7 @@ impl AgentConfig {
                 }
             }
             "redecide-every" => self.redecide_every = count(value)?,
-            "max-viewpoints" => self.max_viewpoints = count(value)? as u32,
+            "max-viewpoints" => self.max_viewpoints = count(value)?,
             "gate-sd" => self.scoring.gate_min_sd = number(value)? as f32,
             "gate-ratio" => self.scoring.gate_min_ratio = number(value)? as f32,
             "keep-fraction" => self.scoring.keep_fraction = number(value)? as f32,

@@ -115,6 +115,9 @@ pub struct RuleConfig {
     /// A candidate needs this many detections behind it (ApexNav and SG-Nav require
     /// repeated observations before a target is believed).
     pub min_observations: u32,
+    /// A candidate not seen at all from its last viewpoint is rejected (else it is left
+    /// uncertain, to be chosen again within `max_visits`).
+    pub unseen_rejects: bool,
 }
 
 impl Default for RuleConfig {
@@ -145,6 +148,7 @@ impl Default for RuleConfig {
             min_relevance: 0.05,
             max_visits: 2,
             min_observations: 1,
+            unseen_rejects: true,
         }
     }
 }
@@ -169,6 +173,10 @@ impl RuleConfig {
             "below this, No-Confirmed on a language goal",
         ),
         ("rule-image-no", "… an image goal"),
+        (
+            "rule-unseen-rejects",
+            "on|off: a candidate not seen from its last viewpoint is rejected",
+        ),
     ];
 
     /// Sets one tunable by name (see [`RuleConfig::TUNABLES`]).
@@ -198,6 +206,13 @@ impl RuleConfig {
             "rule-image-yes" => self.image.verify_yes = number?,
             "rule-language-no" => self.language.verify_no = number?,
             "rule-image-no" => self.image.verify_no = number?,
+            "rule-unseen-rejects" => {
+                self.unseen_rejects = match value {
+                    "on" => true,
+                    "off" => false,
+                    _ => return Err(format!("{key}: expected on or off, got '{value}'")),
+                }
+            }
             _ => return Err(format!("unknown tunable '{key}'")),
         }
         Ok(())
@@ -292,6 +307,13 @@ impl Reasoner for RuleReasoner {
             None if !exhausted => Verdict {
                 outcome: VerificationOutcome::NoUncertain,
                 note: "not seen from this viewpoint".to_owned(),
+            },
+            None if !self.config.unseen_rejects => Verdict {
+                outcome: VerificationOutcome::NoUncertain,
+                note: format!(
+                    "not seen from {} viewpoint(s): left for later",
+                    evidence.viewpoints_tried
+                ),
             },
             _ => Verdict {
                 outcome: VerificationOutcome::NoConfirmed,
@@ -409,6 +431,15 @@ mod tests {
         assert_eq!(
             reasoner.verify(&evidence).outcome,
             VerificationOutcome::NoConfirmed
+        );
+        // Unless an unseen candidate is left for later.
+        let mut lenient = RuleReasoner::new(RuleConfig {
+            unseen_rejects: false,
+            ..RuleConfig::default()
+        });
+        assert_eq!(
+            lenient.verify(&evidence).outcome,
+            VerificationOutcome::NoUncertain
         );
         evidence.viewpoints_tried = 1;
         evidence.best_similarity = Some(0.3);
