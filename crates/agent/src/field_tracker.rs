@@ -3,7 +3,8 @@
 //! It keeps the semantic-frontier field S(x | q) of the current goal consistent with the
 //! graph and the grid: each frame it takes the field sources (nodes with their relevance)
 //! and the changed cells; [`FieldTracker::sync`] then brings the field up to date with
-//! local updates, or rebuilds it after a new goal or grid growth. Local updates equal a
+//! local updates, or rebuilds it after a new goal or grid growth (a rebuild takes the nodes'
+//! geodesic windows from the field's cache where the map around them is unchanged). Local updates equal a
 //! full rebuild bit for bit (core's property), so a tracker synced every frame (the field
 //! stage) and one synced only when a decision needs it (the in-process agent) give the
 //! same values.
@@ -41,8 +42,9 @@ impl FieldTracker {
     /// rebuilds.
     pub fn set_goal(&mut self, query: Option<GoalQuery>) {
         if query.is_none() {
-            // Without a goal the field is empty (not the previous goal's).
-            self.field = SemanticField::new(self.field.config().clone());
+            // Without a goal the field is empty (not the previous goal's); the nodes'
+            // geodesic windows do not depend on the goal and stay cached.
+            self.field.clear();
         }
         self.query = query;
         self.sources.clear();

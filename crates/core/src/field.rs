@@ -22,6 +22,7 @@
 //! list of generic indoor words (docs/design.md, §II-B2).
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -320,48 +321,418 @@ pub fn field_sources_with(
         .collect()
 }
 
-/// One source's s_i·w_i over a rectangle (row-major in the rectangle; 0 = no wave).
-#[derive(Clone, Debug, Default, PartialEq)]
+/// Default bound of a field's window cache, in bytes (64 MiB; docs/core.md, "Window
+/// cache"). 200 nodes at 5 cm with R = 4 m need at most ≈ 26 MiB.
+pub const DEFAULT_WINDOW_CACHE_BYTES: usize = 64 << 20;
+
+/// The id of an empty entry of a top-K list (its value is 0).
+const EMPTY_ID: u32 = u32::MAX;
+
+/// What a window depends on besides the grid, derived from the config and the grid's
+/// resolution (shared by the cached engine and the baseline).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct WindowParams {
+    pub(crate) resolution_bits: u64,
+    /// R in cells: cells at d_geo ≥ this are not entered.
+    pub(crate) cutoff_cells: f32,
+    /// Half-size of the search area in cells (R rounded up, plus the blocked border).
+    pub(crate) reach: i64,
+    /// A cell within √escape_sq cells of the centre may be crossed whatever its state.
+    pub(crate) escape_sq: i64,
+    /// res / λ: w = exp(−d_cells · decay).
+    pub(crate) decay: f32,
+}
+
+impl WindowParams {
+    /// `None` when the field has no wave at all (R or λ not positive and finite).
+    pub(crate) fn of(config: &FieldConfig, resolution_m: f64) -> Option<Self> {
+        let cutoff_cells = (config.cutoff_radius_m / resolution_m) as f32;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(f64::from(cutoff_cells)) || !positive(config.decay_length_m) {
+            return None;
+        }
+        let escape_cells = config.source_escape_m / resolution_m;
+        Some(Self {
+            resolution_bits: resolution_m.to_bits(),
+            cutoff_cells,
+            reach: cutoff_cells.ceil() as i64 + 1,
+            escape_sq: (escape_cells * escape_cells).floor() as i64,
+            decay: (resolution_m / config.decay_length_m) as f32,
+        })
+    }
+
+    /// The search area around `center` on a `width × height` grid: every cell with
+    /// d_geo < R lies within R cells of the centre; clipped to the grid.
+    /// (col0, row0, columns, rows).
+    pub(crate) fn search_area(
+        &self,
+        center: CellIndex,
+        width: u32,
+        height: u32,
+    ) -> (i64, i64, usize, usize) {
+        let (cc, cr) = (i64::from(center.col), i64::from(center.row));
+        let col0 = (cc - self.reach).max(0);
+        let row0 = (cr - self.reach).max(0);
+        let col1 = cc.saturating_add(self.reach + 1).min(i64::from(width));
+        let row1 = cr.saturating_add(self.reach + 1).min(i64::from(height));
+        (col0, row0, (col1 - col0) as usize, (row1 - row0) as usize)
+    }
+}
+
+/// One node's geodesic window, independent of the goal: the weights
+/// w = exp(−d_geo / λ) over the bounding box of the cells its wave reaches, together
+/// with the only grid input they depend on (which cells of the search area are `Free`).
+/// Coordinates are relative to the centre cell, so the window answers for any grid (the
+/// same one, or one grown around it) whose search area around the centre has the same
+/// extent and the same free cells: then the search is the same, and so is its result.
+#[derive(Clone, Debug)]
+struct Window {
+    resolution_bits: u64,
+    /// The search area: `left` columns left of the centre, `below` rows below it,
+    /// `cols × rows` cells.
+    left: u32,
+    below: u32,
+    cols: u32,
+    rows: u32,
+    /// 1 where the search area's cell is `Free`, row-major.
+    free: Vec<u8>,
+    /// Bounding box of the reached cells inside the search area (offsets, size).
+    box_col: u32,
+    box_row: u32,
+    box_cols: u32,
+    box_rows: u32,
+    /// w per cell of the box, row-major; 0 where not reached.
+    weights: Vec<f32>,
+}
+
+impl Window {
+    /// Bytes held (buffers and the struct).
+    fn bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + self.free.capacity() + 4 * self.weights.capacity()
+    }
+
+    /// Computes the window of a source at `center` on `grid` (one bounded Dijkstra).
+    fn compute(
+        grid: &OccupancyGrid,
+        center: CellIndex,
+        p: &WindowParams,
+        scratch: &mut GeodesicScratch,
+    ) -> Self {
+        let (col0, row0, ww, wh) = p.search_area(center, grid.width(), grid.height());
+        let (cc, cr) = (i64::from(center.col), i64::from(center.row));
+        let pw = ww + 2;
+        scratch.reset(pw * (wh + 2));
+        let width = grid.width() as usize;
+        let cells = grid.cells();
+        let mut free = Vec::with_capacity(ww * wh);
+        // Cells the source may cross whatever their state lie within `escape` of it.
+        let escape = if p.escape_sq > 0 {
+            (p.escape_sq as f64).sqrt().ceil() as i64 + 1
+        } else {
+            0
+        };
+        for r in 0..wh {
+            let row = row0 + r as i64;
+            let src = row as usize * width + col0 as usize;
+            free.extend(
+                cells[src..src + ww]
+                    .iter()
+                    .map(|&c| u8::from(c == CellState::Free)),
+            );
+            let dst = (r + 1) * pw + 1;
+            // §II-B2: diffuse through observed non-obstacle cells; the source first
+            // escapes its own footprint.
+            for (d, &f) in scratch.dist[dst..dst + ww]
+                .iter_mut()
+                .zip(&free[r * ww..r * ww + ww])
+            {
+                if f != 0 {
+                    *d = f32::INFINITY;
+                }
+            }
+            let dr = row - cr;
+            if dr.abs() <= escape {
+                let lo = (cc - escape).max(col0);
+                let hi = (cc + escape + 1).min(col0 + ww as i64);
+                for col in lo..hi {
+                    let dc = col - cc;
+                    if dc * dc + dr * dr <= p.escape_sq {
+                        scratch.dist[dst + (col - col0) as usize] = f32::INFINITY;
+                    }
+                }
+            }
+        }
+        let seed_index = ((cr - row0) as usize + 1) * pw + (cc - col0) as usize + 1;
+        padded_dijkstra(pw, &[(seed_index, 0.0)], p.cutoff_cells, scratch);
+        // Bounding box of the reached cells, then w over it.
+        let (mut bc0, mut br0, mut bc1, mut br1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+        let reached = |d: &f32| d.is_finite() && *d >= 0.0;
+        for r in 0..wh {
+            let line = &scratch.dist[(r + 1) * pw + 1..(r + 1) * pw + 1 + ww];
+            if let Some(first) = line.iter().position(reached) {
+                let last = line.iter().rposition(reached).unwrap_or(first);
+                bc0 = bc0.min(first);
+                bc1 = bc1.max(last + 1);
+                br0 = br0.min(r);
+                br1 = br1.max(r + 1);
+            }
+        }
+        let mut window = Self {
+            resolution_bits: p.resolution_bits,
+            left: (cc - col0) as u32,
+            below: (cr - row0) as u32,
+            cols: ww as u32,
+            rows: wh as u32,
+            free,
+            box_col: 0,
+            box_row: 0,
+            box_cols: 0,
+            box_rows: 0,
+            weights: Vec::new(),
+        };
+        if bc0 >= bc1 {
+            return window;
+        }
+        let rw = bc1 - bc0;
+        let mut weights = Vec::with_capacity(rw * (br1 - br0));
+        for r in br0..br1 {
+            let start = (r + 1) * pw + 1 + bc0;
+            weights.extend(scratch.dist[start..start + rw].iter().map(|&d| {
+                if reached(&d) {
+                    (-d * p.decay).exp()
+                } else {
+                    0.0
+                }
+            }));
+        }
+        window.box_col = bc0 as u32;
+        window.box_row = br0 as u32;
+        window.box_cols = rw as u32;
+        window.box_rows = (br1 - br0) as u32;
+        window.weights = weights;
+        window
+    }
+
+    /// Whether this window is what [`Window::compute`] would return for `center` on
+    /// `grid`: same resolution, same search extent, same free cells.
+    fn answers_for(&self, grid: &OccupancyGrid, center: CellIndex, p: &WindowParams) -> bool {
+        if self.resolution_bits != p.resolution_bits {
+            return false;
+        }
+        let (col0, row0, ww, wh) = p.search_area(center, grid.width(), grid.height());
+        if i64::from(self.left) != i64::from(center.col) - col0
+            || i64::from(self.below) != i64::from(center.row) - row0
+            || self.cols as usize != ww
+            || self.rows as usize != wh
+        {
+            return false;
+        }
+        let width = grid.width() as usize;
+        let cells = grid.cells();
+        (0..wh).all(|r| {
+            let src = (row0 as usize + r) * width + col0 as usize;
+            // A branch-free fold, so the comparison vectorises.
+            let diff = cells[src..src + ww]
+                .iter()
+                .zip(&self.free[r * ww..r * ww + ww])
+                .fold(0u8, |acc, (&c, &f)| {
+                    acc | (u8::from(c == CellState::Free) ^ f)
+                });
+            diff == 0
+        })
+    }
+
+    /// The reached box in grid cells for a window centred at `center`.
+    fn rect_at(&self, center: CellIndex) -> CellRect {
+        if self.weights.is_empty() {
+            return CellRect::EMPTY;
+        }
+        let col0 = center.col - self.left + self.box_col;
+        let row0 = center.row - self.below + self.box_row;
+        CellRect {
+            col0,
+            row0,
+            col1: col0 + self.box_cols,
+            row1: row0 + self.box_rows,
+        }
+    }
+
+    /// The search area in grid cells for a window centred at `center`.
+    fn search_at(&self, center: CellIndex) -> CellRect {
+        let col0 = center.col - self.left;
+        let row0 = center.row - self.below;
+        CellRect {
+            col0,
+            row0,
+            col1: col0 + self.cols,
+            row1: row0 + self.rows,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct CacheEntry {
+    window: Arc<Window>,
+    last_used: u64,
+    /// Where the window was last used, for eager invalidation ([`SemanticField::refresh_region`]).
+    center: CellIndex,
+    geometry: Geometry,
+}
+
+/// Counters and size of a field's window cache ([`SemanticField::cache_stats`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WindowCacheStats {
+    /// Nodes with a cached window.
+    pub entries: usize,
+    /// Bytes of all windows the field holds ([`SemanticField::cache_bytes`]).
+    pub bytes: usize,
+    /// The bound on windows kept beyond the live sources' own.
+    pub cap_bytes: usize,
+    /// Lookups answered from the cache (no geodesic computed).
+    pub hits: u64,
+    /// Lookups that computed a geodesic window.
+    pub misses: u64,
+    /// Windows dropped to stay under the cap.
+    pub evictions: u64,
+    /// Windows dropped because a changed grid region touched them.
+    pub invalidations: u64,
+}
+
+/// The nodes' geodesic windows, one per node, kept across goals (a window does not
+/// depend on the goal). A cached window is used only when it answers for the current
+/// grid ([`Window::answers_for`]), so using it gives the bits computing it would.
+#[derive(Clone, Debug)]
+struct WindowCache {
+    cap_bytes: usize,
+    entries: BTreeMap<NodeId, CacheEntry>,
+    bytes: usize,
+    clock: u64,
+    hits: u64,
+    misses: u64,
+    evictions: u64,
+    invalidations: u64,
+}
+
+impl WindowCache {
+    fn new(cap_bytes: usize) -> Self {
+        Self {
+            cap_bytes,
+            entries: BTreeMap::new(),
+            bytes: 0,
+            clock: 0,
+            hits: 0,
+            misses: 0,
+            evictions: 0,
+            invalidations: 0,
+        }
+    }
+
+    /// The window of node `id` at `center` on `grid`: the cached one if it answers for
+    /// this grid, else a new one (cached, then the cache is trimmed to its cap).
+    fn window(
+        &mut self,
+        id: NodeId,
+        center: CellIndex,
+        grid: &OccupancyGrid,
+        p: &WindowParams,
+        scratch: &mut GeodesicScratch,
+    ) -> Arc<Window> {
+        self.clock += 1;
+        let geometry = Geometry::of(grid);
+        if let Some(e) = self.entries.get_mut(&id)
+            && e.window.answers_for(grid, center, p)
+        {
+            e.last_used = self.clock;
+            e.center = center;
+            e.geometry = geometry;
+            self.hits += 1;
+            return Arc::clone(&e.window);
+        }
+        self.misses += 1;
+        let window = Arc::new(Window::compute(grid, center, p, scratch));
+        self.bytes += window.bytes();
+        let entry = CacheEntry {
+            window: Arc::clone(&window),
+            last_used: self.clock,
+            center,
+            geometry,
+        };
+        if let Some(old) = self.entries.insert(id, entry) {
+            self.bytes -= old.window.bytes();
+        }
+        self.trim();
+        window
+    }
+
+    /// Evict least recently used windows no source holds until the cache fits its cap
+    /// (windows held by sources stay: they are the field's contribution maps).
+    fn trim(&mut self) {
+        while self.bytes > self.cap_bytes {
+            let victim = self
+                .entries
+                .iter()
+                .filter(|(_, e)| Arc::strong_count(&e.window) == 1)
+                .min_by_key(|(_, e)| e.last_used)
+                .map(|(id, _)| *id);
+            let Some(id) = victim else { break };
+            if let Some(e) = self.entries.remove(&id) {
+                self.bytes -= e.window.bytes();
+                self.evictions += 1;
+            }
+        }
+    }
+
+    fn remove(&mut self, id: NodeId) {
+        if let Some(e) = self.entries.remove(&id) {
+            self.bytes -= e.window.bytes();
+        }
+    }
+
+    /// Drop the windows whose search area (where last used on a grid of `geometry`)
+    /// meets `changed` and no longer answers for `grid`.
+    fn invalidate(&mut self, grid: &OccupancyGrid, changed: CellRect, p: &WindowParams) {
+        let geometry = Geometry::of(grid);
+        let stale: Vec<NodeId> = self
+            .entries
+            .iter()
+            .filter(|(_, e)| {
+                e.geometry == geometry
+                    && e.window.search_at(e.center).intersects(&changed)
+                    && !e.window.answers_for(grid, e.center, p)
+            })
+            .map(|(id, _)| *id)
+            .collect();
+        for id in stale {
+            self.remove(id);
+            self.invalidations += 1;
+        }
+    }
+}
+
+/// A source's entry in the top-K lists: s_i · w over the reached box of its window.
+#[derive(Clone, Debug)]
 struct Contribution {
     rect: CellRect,
-    values: Vec<f32>,
+    relevance: f32,
+    window: Arc<Window>,
 }
 
 impl Contribution {
-    /// Call `f(col, row, grid_index, value)` for every positive value, row by row.
+    /// The weights of grid row `row` (inside `rect`).
     #[inline]
-    fn for_each_positive(&self, grid_width: usize, f: impl FnMut(u32, u32, usize, f32)) {
-        self.for_each_positive_in_rows(grid_width, 0, u32::MAX, f);
+    fn weights_of_row(&self, row: u32) -> &[f32] {
+        let rw = self.window.box_cols as usize;
+        let start = (row - self.rect.row0) as usize * rw;
+        &self.window.weights[start..start + rw]
     }
 
-    /// [`Contribution::for_each_positive`] restricted to grid rows `[row0, row1)`.
+    /// Call `f(col, row, grid_index, value)` for every positive value, row by row.
     #[inline]
-    fn for_each_positive_in_rows(
-        &self,
-        grid_width: usize,
-        row0: u32,
-        row1: u32,
-        mut f: impl FnMut(u32, u32, usize, f32),
-    ) {
-        if self.rect.is_empty() {
-            return;
-        }
-        let rw = (self.rect.col1 - self.rect.col0) as usize;
-        let first = row0.max(self.rect.row0);
-        let last = row1.min(self.rect.row1);
-        if first >= last {
-            return;
-        }
-        let skip = (first - self.rect.row0) as usize;
-        let rows = self
-            .values
-            .chunks_exact(rw)
-            .skip(skip)
-            .take((last - first) as usize);
-        for (r, row_values) in rows.enumerate() {
-            let row = first + r as u32;
+    fn for_each_positive(&self, grid_width: usize, mut f: impl FnMut(u32, u32, usize, f32)) {
+        for row in self.rect.row0..self.rect.row1 {
             let base = row as usize * grid_width + self.rect.col0 as usize;
-            for (c, &v) in row_values.iter().enumerate() {
+            for (c, &w) in self.weights_of_row(row).iter().enumerate() {
+                let v = self.relevance * w;
                 if v > 0.0 {
                     f(self.rect.col0 + c as u32, row, base + c, v);
                 }
@@ -371,18 +742,18 @@ impl Contribution {
 
     #[inline]
     fn at(&self, col: u32, row: u32) -> f32 {
-        let w = (self.rect.col1 - self.rect.col0) as usize;
-        self.values[(row - self.rect.row0) as usize * w + (col - self.rect.col0) as usize]
+        self.relevance * self.weights_of_row(row)[(col - self.rect.col0) as usize]
     }
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 struct SourceState {
     source: FieldSource,
     /// Dense index used in the per-cell top-K lists (stable while the source lives).
     slot: u32,
     cell: Option<CellIndex>,
-    contribution: Contribution,
+    /// `None`: the source adds nothing (no relevance, outside the grid, no wave).
+    contribution: Option<Contribution>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -414,25 +785,34 @@ pub struct FieldSyncReport {
     pub sources_removed: usize,
 }
 
-/// The semantic field with its per-source contribution maps and per-cell top-K lists.
+/// The semantic field: per-source contributions (s_i times the node's cached geodesic
+/// window) and per-cell top-K lists.
+///
+/// The top-K lists are struct-of-arrays: K planes of one value (and one slot id) per
+/// cell, plane j holding every cell's j-th largest entry, so merging a window row into
+/// them is K passes of branch-free element-wise selects over contiguous memory.
 #[derive(Clone, Debug)]
 pub struct SemanticField {
     config: FieldConfig,
     geometry: Option<Geometry>,
     sources: BTreeMap<NodeId, SourceState>,
     k: usize,
+    /// Plane-major: entry j of cell c at `j * cells + c`; empty = (0, `EMPTY_ID`).
     top_values: Vec<f32>,
     top_ids: Vec<u32>,
     free_slots: Vec<u32>,
     next_slot: u32,
-    top_len: Vec<u8>,
     values: Vec<f32>,
     dirty: Vec<bool>,
     scratch: GeodesicScratch,
+    cache: WindowCache,
+    carry_values: Vec<f32>,
+    carry_ids: Vec<u32>,
 }
 
 impl SemanticField {
-    /// An empty field; `top_k` is clamped to 1..=32.
+    /// An empty field; `top_k` is clamped to 1..=32. Its window cache is bounded by
+    /// [`DEFAULT_WINDOW_CACHE_BYTES`].
     pub fn new(config: FieldConfig) -> Self {
         let k = config.top_k.clamp(1, 32);
         Self {
@@ -444,15 +824,73 @@ impl SemanticField {
             top_ids: Vec::new(),
             free_slots: Vec::new(),
             next_slot: 0,
-            top_len: Vec::new(),
             values: Vec::new(),
             dirty: Vec::new(),
             scratch: GeodesicScratch::default(),
+            cache: WindowCache::new(DEFAULT_WINDOW_CACHE_BYTES),
+            carry_values: Vec::new(),
+            carry_ids: Vec::new(),
         }
     }
 
     pub fn config(&self) -> &FieldConfig {
         &self.config
+    }
+
+    /// Bound the window cache to `bytes` (windows beyond it, least recently used first,
+    /// are dropped and recomputed when needed; windows of the current sources are kept).
+    pub fn set_cache_cap_bytes(&mut self, bytes: usize) {
+        self.cache.cap_bytes = bytes;
+        self.cache.trim();
+    }
+
+    /// Bytes of every geodesic window the field holds: the cache and any window a
+    /// source still uses after the cache replaced it.
+    pub fn cache_bytes(&self) -> usize {
+        let extra: usize = self
+            .sources
+            .iter()
+            .filter_map(|(id, s)| {
+                let c = s.contribution.as_ref()?;
+                match self.cache.entries.get(id) {
+                    Some(e) if Arc::ptr_eq(&e.window, &c.window) => None,
+                    _ => Some(c.window.bytes()),
+                }
+            })
+            .sum();
+        self.cache.bytes + extra
+    }
+
+    /// The window cache's size and counters.
+    pub fn cache_stats(&self) -> WindowCacheStats {
+        WindowCacheStats {
+            entries: self.cache.entries.len(),
+            bytes: self.cache_bytes(),
+            cap_bytes: self.cache.cap_bytes,
+            hits: self.cache.hits,
+            misses: self.cache.misses,
+            evictions: self.cache.evictions,
+            invalidations: self.cache.invalidations,
+        }
+    }
+
+    /// Forget every cached window (the next build computes all geodesics).
+    pub fn clear_cache(&mut self) {
+        self.cache.entries.clear();
+        self.cache.bytes = 0;
+    }
+
+    /// The state of [`SemanticField::new`] (no grid, no sources, no values), keeping the
+    /// window cache: a later goal on the same map reuses the windows.
+    pub fn clear(&mut self) {
+        self.geometry = None;
+        self.sources.clear();
+        self.top_values.clear();
+        self.top_ids.clear();
+        self.free_slots.clear();
+        self.next_slot = 0;
+        self.values.clear();
+        self.dirty.clear();
     }
 
     /// A field known only by its values for `grid` (e.g. as the field stage published
@@ -486,9 +924,11 @@ impl SemanticField {
     /// S at one cell (0 outside).
     pub fn value(&self, cell: CellIndex) -> f32 {
         match self.geometry {
-            Some(g) if cell.col < g.width && cell.row < g.height => {
-                self.values[cell.row as usize * g.width as usize + cell.col as usize]
-            }
+            Some(g) if cell.col < g.width && cell.row < g.height => self
+                .values
+                .get(cell.row as usize * g.width as usize + cell.col as usize)
+                .copied()
+                .unwrap_or(0.0),
             _ => 0.0,
         }
     }
@@ -514,16 +954,23 @@ impl SemanticField {
         self.sources.values().map(|s| &s.source)
     }
 
-    /// Recompute everything from scratch for `grid` and `sources`.
+    /// Recompute everything for `grid` and `sources`. Geodesic windows come from the
+    /// cache where they answer for this grid (a new goal on an unchanged map computes
+    /// none); the result is the same bits as computing every window.
     pub fn rebuild(&mut self, grid: &OccupancyGrid, sources: &[FieldSource]) {
         let geometry = Geometry::of(grid);
         let n = grid.len();
         self.geometry = Some(geometry);
-        self.top_values = vec![0.0; n * self.k];
-        self.top_ids = vec![0; n * self.k];
-        self.top_len = vec![0; n];
-        self.values = vec![0.0; n];
-        self.dirty = vec![false; n];
+        let k = self.k;
+        self.top_values.clear();
+        self.top_values.resize(n * k, 0.0);
+        self.top_ids.clear();
+        self.top_ids.resize(n * k, EMPTY_ID);
+        self.values.clear();
+        self.values.resize(n, 0.0);
+        self.dirty.clear();
+        self.dirty.resize(n, false);
+        // Release the old contributions first, so the cache may reuse their memory.
         self.sources.clear();
         self.free_slots.clear();
         let mut ordered: Vec<FieldSource> = sources.to_vec();
@@ -536,28 +983,49 @@ impl SemanticField {
             let state = self.compute_source(grid, source, slot);
             self.sources.insert(source.id, state);
         }
-        // Enter all contributions band by band, so the band's top-K lists stay in cache
-        // while every contribution crossing it is merged.
+        // Enter all contributions band by band, so the band's top-K planes stay in
+        // cache while every contribution crossing it is merged, a row at a time.
         const BAND_ROWS: u32 = 16;
-        let (w, k) = (geometry.width as usize, self.k);
-        let (top_values, top_ids, top_len) =
-            (&mut self.top_values, &mut self.top_ids, &mut self.top_len);
+        let w = geometry.width as usize;
+        let widest = self
+            .sources
+            .values()
+            .filter_map(|s| s.contribution.as_ref())
+            .map(|c| c.window.box_cols as usize)
+            .max()
+            .unwrap_or(0);
+        self.carry_values.resize(widest, 0.0);
+        self.carry_ids.resize(widest, EMPTY_ID);
+        let (top_values, top_ids) = (&mut self.top_values, &mut self.top_ids);
+        let (carry_values, carry_ids) = (&mut self.carry_values, &mut self.carry_ids);
         let mut row0 = 0;
         while row0 < geometry.height {
             let row1 = (row0 + BAND_ROWS).min(geometry.height);
             for state in self.sources.values() {
-                let c = &state.contribution;
-                if c.rect.is_empty() || c.rect.row1 <= row0 || c.rect.row0 >= row1 {
+                let Some(c) = &state.contribution else {
                     continue;
+                };
+                let (first, last) = (row0.max(c.rect.row0), row1.min(c.rect.row1));
+                for row in first..last {
+                    merge_row(
+                        top_values,
+                        top_ids,
+                        n,
+                        k,
+                        row as usize * w + c.rect.col0 as usize,
+                        c.weights_of_row(row),
+                        c.relevance,
+                        state.slot,
+                        carry_values,
+                        carry_ids,
+                    );
                 }
-                c.for_each_positive_in_rows(w, row0, row1, |_, _, cell, v| {
-                    insert_top(top_values, top_ids, top_len, k, cell, v, state.slot);
-                });
             }
             row0 = row1;
         }
         let all = grid.bounds();
         self.refresh_values(all);
+        self.cache.trim();
     }
 
     /// Bring the field in line with `sources` on `grid`: a full rebuild when the grid's
@@ -627,27 +1095,34 @@ impl SemanticField {
         let new = self.compute_source(grid, source, slot);
         self.replace_contribution(
             slot,
-            old.as_ref().map(|o| &o.contribution),
-            &new.contribution,
+            old.as_ref().and_then(|o| o.contribution.as_ref()),
+            new.contribution.as_ref(),
         );
         self.sources.insert(source.id, new);
+        // The old window may have become unused.
+        drop(old);
+        self.cache.trim();
     }
 
-    /// Local update for a source that disappeared.
+    /// Local update for a source that disappeared (its cached window goes too).
     pub fn remove_source(&mut self, grid: &OccupancyGrid, id: NodeId) {
         if self.geometry != Some(Geometry::of(grid)) {
             let all: Vec<FieldSource> = self.sources().copied().filter(|s| s.id != id).collect();
             self.rebuild(grid, &all);
+            self.cache.remove(id);
             return;
         }
         if let Some(old) = self.sources.remove(&id) {
-            self.replace_contribution(old.slot, Some(&old.contribution), &Contribution::default());
+            self.replace_contribution(old.slot, old.contribution.as_ref(), None);
             self.free_slots.push(old.slot);
         }
+        self.cache.remove(id);
     }
 
-    /// The occupancy changed inside `changed`: recompute every source whose wave could
-    /// reach a cell there (centre within R + escape of the rectangle). Returns how many.
+    /// The occupancy changed inside `changed`: drop the cached windows the change made
+    /// stale, and recompute every source whose wave could reach a cell there (centre
+    /// within R + escape of the rectangle; a source whose window still answers for the
+    /// grid gets it back from the cache). Returns how many sources were recomputed.
     pub fn refresh_region(&mut self, grid: &OccupancyGrid, changed: CellRect) -> usize {
         if self.geometry != Some(Geometry::of(grid)) {
             let all: Vec<FieldSource> = self.sources().copied().collect();
@@ -656,6 +1131,9 @@ impl SemanticField {
         }
         if changed.is_empty() {
             return 0;
+        }
+        if let Some(p) = WindowParams::of(&self.config, grid.resolution_m()) {
+            self.cache.invalidate(grid, changed, &p);
         }
         let reach = self.reach_cells(grid.resolution_m());
         let affected: Vec<FieldSource> = self
@@ -687,7 +1165,8 @@ impl SemanticField {
             .saturating_add(1)
     }
 
-    /// s_i · w_i over the cells the source's wave reaches (shared by rebuild and update).
+    /// s_i · w_i over the cells the source's wave reaches (shared by rebuild and
+    /// update), with w_i from the node's cached window.
     fn compute_source(
         &mut self,
         grid: &OccupancyGrid,
@@ -699,110 +1178,50 @@ impl SemanticField {
             source,
             slot,
             cell,
-            contribution: Contribution::default(),
+            contribution: None,
         };
         let (Some(center), true) = (cell, source.relevance > 0.0 && source.relevance.is_finite())
         else {
             return state;
         };
-        let res = grid.resolution_m();
-        let cutoff_cells = (self.config.cutoff_radius_m / res) as f32;
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !positive(f64::from(cutoff_cells)) || !positive(self.config.decay_length_m) {
+        let Some(p) = WindowParams::of(&self.config, grid.resolution_m()) else {
             return state;
-        }
-        // Window: every cell with d_geo < R lies within R cells of the centre, plus a
-        // one-cell non-passable border so the search needs no bounds checks.
-        let reach = cutoff_cells.ceil() as i64 + 1;
-        let (cc, cr) = (i64::from(center.col), i64::from(center.row));
-        let col0 = (cc - reach).max(0);
-        let row0 = (cr - reach).max(0);
-        let col1 = (cc + reach + 1).min(i64::from(grid.width()));
-        let row1 = (cr + reach + 1).min(i64::from(grid.height()));
-        let (ww, wh) = ((col1 - col0) as usize, (row1 - row0) as usize);
-        let pw = ww + 2;
-        self.scratch.reset(pw * (wh + 2));
-        let escape_cells = self.config.source_escape_m / res;
-        let escape_sq = (escape_cells * escape_cells).floor() as i64;
-        let width = grid.width() as usize;
-        let cells = grid.cells();
-        for r in 0..wh {
-            let row = row0 + r as i64;
-            let dr = row - cr;
-            let src = row as usize * width + col0 as usize;
-            let dst = (r + 1) * pw + 1;
-            for c in 0..ww {
-                let dc = col0 + c as i64 - cc;
-                // §II-B2: diffuse through observed non-obstacle cells; the source first
-                // escapes its own footprint.
-                if cells[src + c] == CellState::Free || dc * dc + dr * dr <= escape_sq {
-                    self.scratch.dist[dst + c] = f32::INFINITY;
-                }
-            }
-        }
-        let seed_index = ((cr - row0) as usize + 1) * pw + (cc - col0) as usize + 1;
-        padded_dijkstra(pw, &[(seed_index, 0.0)], cutoff_cells, &mut self.scratch);
-        // Bounding box of the reached cells, then s_i · w_i over it.
-        let (mut bc0, mut br0, mut bc1, mut br1) = (usize::MAX, usize::MAX, 0usize, 0usize);
-        for r in 0..wh {
-            let line = &self.scratch.dist[(r + 1) * pw + 1..(r + 1) * pw + 1 + ww];
-            let reached = |d: &f32| d.is_finite() && *d >= 0.0;
-            if let Some(first) = line.iter().position(reached) {
-                let last = line.iter().rposition(reached).unwrap_or(first);
-                bc0 = bc0.min(first);
-                bc1 = bc1.max(last + 1);
-                br0 = br0.min(r);
-                br1 = br1.max(r + 1);
-            }
-        }
-        if bc0 >= bc1 {
-            return state;
-        }
-        let rect = CellRect {
-            col0: (col0 as usize + bc0) as u32,
-            row0: (row0 as usize + br0) as u32,
-            col1: (col0 as usize + bc1) as u32,
-            row1: (row0 as usize + br1) as u32,
         };
-        let rw = bc1 - bc0;
-        let decay = (res / self.config.decay_length_m) as f32;
-        let mut values = Vec::with_capacity(rw * (br1 - br0));
-        for r in br0..br1 {
-            let start = (r + 1) * pw + 1 + bc0;
-            values.extend(self.scratch.dist[start..start + rw].iter().map(|&d| {
-                if d.is_finite() && d >= 0.0 {
-                    source.relevance * (-d * decay).exp()
-                } else {
-                    0.0
-                }
-            }));
+        let window = self
+            .cache
+            .window(source.id, center, grid, &p, &mut self.scratch);
+        let rect = window.rect_at(center);
+        if !rect.is_empty() {
+            state.contribution = Some(Contribution {
+                rect,
+                relevance: source.relevance,
+                window,
+            });
         }
-        state.contribution = Contribution { rect, values };
         state
     }
 
     /// Swap a source's contribution in the top-K lists and refresh the touched values.
-    fn replace_contribution(&mut self, slot: u32, old: Option<&Contribution>, new: &Contribution) {
+    fn replace_contribution(
+        &mut self,
+        slot: u32,
+        old: Option<&Contribution>,
+        new: Option<&Contribution>,
+    ) {
         let Some(g) = self.geometry else {
             return;
         };
         let w = g.width as usize;
+        let n = g.width as usize * g.height as usize;
         let k = self.k;
         let mut dirty_cells: Vec<usize> = Vec::new();
         let mut dirty_rect = CellRect::EMPTY;
         if let Some(old) = old {
-            let (top_values, top_ids, top_len, dirty) = (
-                &mut self.top_values,
-                &mut self.top_ids,
-                &mut self.top_len,
-                &mut self.dirty,
-            );
+            let (top_values, top_ids, dirty) =
+                (&mut self.top_values, &mut self.top_ids, &mut self.dirty);
             old.for_each_positive(w, |col, row, cell, _| {
-                let was_full = top_len[cell] as usize == k;
-                if remove_top(top_values, top_ids, top_len, k, cell, slot)
-                    && was_full
-                    && !dirty[cell]
-                {
+                let was_full = top_ids[(k - 1) * n + cell] != EMPTY_ID;
+                if remove_top(top_values, top_ids, n, k, cell, slot) && was_full && !dirty[cell] {
                     // A full list lost an entry: the next best may be any covering source.
                     dirty[cell] = true;
                     dirty_cells.push(cell);
@@ -810,20 +1229,33 @@ impl SemanticField {
                 }
             });
         }
-        self.insert_contribution(slot, new, true);
+        if let Some(new) = new {
+            let (top_values, top_ids, dirty) =
+                (&mut self.top_values, &mut self.top_ids, &self.dirty);
+            new.for_each_positive(w, |_, _, cell, v| {
+                if !dirty[cell] {
+                    insert_top(top_values, top_ids, n, k, cell, v, slot);
+                }
+            });
+        }
         if !dirty_cells.is_empty() {
             for &cell in &dirty_cells {
-                self.top_len[cell] = 0;
+                for j in 0..k {
+                    self.top_values[j * n + cell] = 0.0;
+                    self.top_ids[j * n + cell] = EMPTY_ID;
+                }
             }
             // Re-rank dirty cells from every contribution covering them (the new one of
-            // `id` included; the caller inserts it into `sources` afterwards).
+            // this slot included; the caller inserts it into `sources` afterwards).
             let mut covering: Vec<(u32, &Contribution)> = self
                 .sources
                 .values()
-                .filter(|s| s.contribution.rect.intersects(&dirty_rect))
-                .map(|s| (s.slot, &s.contribution))
+                .filter_map(|s| s.contribution.as_ref().map(|c| (s.slot, c)))
+                .filter(|(_, c)| c.rect.intersects(&dirty_rect))
                 .collect();
-            if new.rect.intersects(&dirty_rect) {
+            if let Some(new) = new
+                && new.rect.intersects(&dirty_rect)
+            {
                 covering.push((slot, new));
             }
             for (sid, c) in covering {
@@ -841,15 +1273,7 @@ impl SemanticField {
                         }
                         let v = c.at(col, row);
                         if v > 0.0 {
-                            insert_top(
-                                &mut self.top_values,
-                                &mut self.top_ids,
-                                &mut self.top_len,
-                                k,
-                                cell,
-                                v,
-                                sid,
-                            );
+                            insert_top(&mut self.top_values, &mut self.top_ids, n, k, cell, v, sid);
                         }
                     }
                 }
@@ -858,41 +1282,19 @@ impl SemanticField {
                 self.dirty[cell] = false;
             }
         }
-        match old {
+        let old_rect = old.map_or(CellRect::EMPTY, |c| c.rect);
+        let new_rect = new.map_or(CellRect::EMPTY, |c| c.rect);
+        if old_rect.intersects(&new_rect) {
             // Overlapping maps (a small move): one pass over their union.
-            Some(old) if old.rect.intersects(&new.rect) => {
-                self.refresh_values(old.rect.union(new.rect))
-            }
-            Some(old) => {
-                self.refresh_values(old.rect);
-                self.refresh_values(new.rect);
-            }
-            None => self.refresh_values(new.rect),
+            self.refresh_values(old_rect.union(new_rect));
+        } else {
+            self.refresh_values(old_rect);
+            self.refresh_values(new_rect);
         }
     }
 
-    /// Enter a contribution's positive values into the top-K lists. With `skip_dirty`,
-    /// cells marked dirty are left for re-ranking.
-    fn insert_contribution(&mut self, id: u32, c: &Contribution, skip_dirty: bool) {
-        let Some(g) = self.geometry else {
-            return;
-        };
-        let w = g.width as usize;
-        let k = self.k;
-        let (top_values, top_ids, top_len, dirty) = (
-            &mut self.top_values,
-            &mut self.top_ids,
-            &mut self.top_len,
-            &self.dirty,
-        );
-        c.for_each_positive(w, |_, _, cell, v| {
-            if !(skip_dirty && dirty[cell]) {
-                insert_top(top_values, top_ids, top_len, k, cell, v, id);
-            }
-        });
-    }
-
-    /// S = Σ of the top-K list, summed largest first, for every cell of `rect`.
+    /// S = Σ of the top-K list, summed largest first, for every cell of `rect` (empty
+    /// entries are +0 and leave the sum's bits unchanged).
     fn refresh_values(&mut self, rect: CellRect) {
         let Some(g) = self.geometry else {
             return;
@@ -901,17 +1303,64 @@ impl SemanticField {
             return;
         }
         let w = g.width as usize;
-        let k = self.k;
+        let n = w * g.height as usize;
+        let (c0, c1) = (
+            rect.col0.min(g.width) as usize,
+            rect.col1.min(g.width) as usize,
+        );
+        if c0 >= c1 {
+            return;
+        }
         for row in rect.row0..rect.row1.min(g.height) {
-            for col in rect.col0..rect.col1.min(g.width) {
-                let cell = row as usize * w + col as usize;
-                let n = self.top_len[cell] as usize;
-                let mut sum = 0f32;
-                for v in &self.top_values[cell * k..cell * k + n] {
-                    sum += v;
+            let base = row as usize * w;
+            let out = &mut self.values[base + c0..base + c1];
+            out.fill(0.0);
+            for j in 0..self.k {
+                let plane = &self.top_values[j * n + base + c0..j * n + base + c1];
+                for (o, &v) in out.iter_mut().zip(plane) {
+                    *o += v;
                 }
-                self.values[cell] = sum;
             }
+        }
+    }
+}
+
+/// Merge one row of a contribution (s · weights, entering as `slot`) into the top-K
+/// planes at grid indices `base..base + weights.len()`: every value is a carry that
+/// goes down the K planes, swapping with each entry it outranks (value descending, slot
+/// ascending on ties), so a plane pass is branch-free element-wise selects.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn merge_row(
+    top_values: &mut [f32],
+    top_ids: &mut [u32],
+    n: usize,
+    k: usize,
+    base: usize,
+    weights: &[f32],
+    relevance: f32,
+    slot: u32,
+    carry_values: &mut [f32],
+    carry_ids: &mut [u32],
+) {
+    let len = weights.len();
+    let (cv, ci) = (&mut carry_values[..len], &mut carry_ids[..len]);
+    for ((v, i), &w) in cv.iter_mut().zip(ci.iter_mut()).zip(weights) {
+        let x = relevance * w;
+        *v = x;
+        *i = if x > 0.0 { slot } else { EMPTY_ID };
+    }
+    for j in 0..k {
+        let off = j * n + base;
+        let pv = &mut top_values[off..off + len];
+        let pi = &mut top_ids[off..off + len];
+        for x in 0..len {
+            let (tv, ti, v, i) = (pv[x], pi[x], cv[x], ci[x]);
+            let beats = v > tv || (v == tv && i < ti);
+            pv[x] = if beats { v } else { tv };
+            pi[x] = if beats { i } else { ti };
+            cv[x] = if beats { tv } else { v };
+            ci[x] = if beats { ti } else { i };
         }
     }
 }
@@ -921,31 +1370,25 @@ impl SemanticField {
 fn insert_top(
     values: &mut [f32],
     ids: &mut [u32],
-    len: &mut [u8],
+    n: usize,
     k: usize,
     cell: usize,
     v: f32,
     id: u32,
 ) {
-    let base = cell * k;
-    let n = len[cell] as usize;
-    let ranks_before =
-        |a_v: f32, a_id: u32, b_v: f32, b_id: u32| a_v > b_v || (a_v == b_v && a_id < b_id);
-    if n == k && !ranks_before(v, id, values[base + k - 1], ids[base + k - 1]) {
-        return;
-    }
-    let mut pos = n.min(k - 1);
-    while pos > 0 && ranks_before(v, id, values[base + pos - 1], ids[base + pos - 1]) {
-        if pos < k {
-            values[base + pos] = values[base + pos - 1];
-            ids[base + pos] = ids[base + pos - 1];
+    let (mut cv, mut ci) = (v, id);
+    for j in 0..k {
+        let p = j * n + cell;
+        let (tv, ti) = (values[p], ids[p]);
+        if cv > tv || (cv == tv && ci < ti) {
+            values[p] = cv;
+            ids[p] = ci;
+            if ti == EMPTY_ID {
+                return;
+            }
+            cv = tv;
+            ci = ti;
         }
-        pos -= 1;
-    }
-    values[base + pos] = v;
-    ids[base + pos] = id;
-    if n < k {
-        len[cell] = (n + 1) as u8;
     }
 }
 
@@ -954,21 +1397,23 @@ fn insert_top(
 fn remove_top(
     values: &mut [f32],
     ids: &mut [u32],
-    len: &mut [u8],
+    n: usize,
     k: usize,
     cell: usize,
     id: u32,
 ) -> bool {
-    let base = cell * k;
-    let n = len[cell] as usize;
-    let Some(pos) = (0..n).find(|&p| ids[base + p] == id) else {
+    if id == EMPTY_ID {
+        return false;
+    }
+    let Some(pos) = (0..k).find(|&j| ids[j * n + cell] == id) else {
         return false;
     };
-    for p in pos..n - 1 {
-        values[base + p] = values[base + p + 1];
-        ids[base + p] = ids[base + p + 1];
+    for j in pos..k - 1 {
+        values[j * n + cell] = values[(j + 1) * n + cell];
+        ids[j * n + cell] = ids[(j + 1) * n + cell];
     }
-    len[cell] = (n - 1) as u8;
+    values[(k - 1) * n + cell] = 0.0;
+    ids[(k - 1) * n + cell] = EMPTY_ID;
     true
 }
 
@@ -1316,6 +1761,234 @@ mod tests {
             synced.rebuild(&g, &[]);
             synced.sync(&g, &all);
             prop_assert_eq!(synced.values(), full.values());
+            // The engine before the window cache gives the same bits.
+            let old = crate::field_baseline::rebuild_values(full.config(), &g, &all);
+            prop_assert!(bits(&old) == bits(full.values()), "baseline differs");
+            // A goal switch on the warm cache of the locally updated field (windows
+            // computed before walls went up included) equals a cold rebuild.
+            let switched: Vec<FieldSource> = all
+                .iter()
+                .map(|s| FieldSource { relevance: [0.6, 0.0, 0.25, 0.1][(s.id.0 % 4) as usize], ..*s })
+                .collect();
+            local.rebuild(&g, &switched);
+            let mut cold = SemanticField::new(full.config().clone());
+            cold.rebuild(&g, &switched);
+            prop_assert!(bits(local.values()) == bits(cold.values()), "goal switch on a warm cache");
+            prop_assert_eq!(cold.cache_stats().hits, 0);
         }
+
+        /// Grid changes the field is not told about (no `refresh_region`) and grid
+        /// growth: a rebuild on the warm cache equals a cold one, and only windows whose
+        /// search area changed are recomputed.
+        #[test]
+        fn warm_cache_rebuild_after_grid_changes_equals_cold(
+            obstacles in proptest::collection::vec(proptest::bool::weighted(0.15), 40 * 40),
+            positions in proptest::collection::vec((0u8..40, 0u8..40), 1..12),
+            walls in proptest::collection::vec((0u8..40, 0u8..40, 1u8..8, any::<bool>()), 0..4),
+            grow in proptest::option::of((0u8..4, 0u8..4)),
+        ) {
+            let cells = obstacles.iter().map(|&o| if o { CellState::Obstacle } else { CellState::Free }).collect();
+            let mut g = OccupancyGrid::from_cells(0.0, 0.0, 0.1, 40, 40, cells).unwrap();
+            let cfg = FieldConfig { decay_length_m: 0.6, cutoff_radius_m: 1.2, source_escape_m: 0.25, ..FieldConfig::default() };
+            let sources: Vec<FieldSource> = positions
+                .iter()
+                .enumerate()
+                .map(|(i, &(x, y))| src(i as u64, f64::from(x) * 0.1 + 0.05, f64::from(y) * 0.1 + 0.05, 0.5))
+                .collect();
+            let mut warm = SemanticField::new(cfg.clone());
+            warm.rebuild(&g, &sources);
+            for &(c, r, len, vertical) in &walls {
+                let (c, r, len) = (u32::from(c), u32::from(r), u32::from(len));
+                let rect = if vertical {
+                    CellRect { col0: c, row0: r, col1: c + 1, row1: (r + len).min(40) }
+                } else {
+                    CellRect { col0: c, row0: r, col1: (c + len).min(40), row1: r + 1 }
+                };
+                g.fill_rect(rect, CellState::Obstacle);
+            }
+            if let Some((left, bottom)) = grow {
+                // Grow by whole cells on the low sides (and 2 m on the others).
+                g.grow_to_include(-f64::from(left) * 0.1, -f64::from(bottom) * 0.1, 4.0, 4.0, 0.0, 2.0).unwrap();
+            }
+            let misses = warm.cache_stats().misses;
+            let switched: Vec<FieldSource> = sources.iter().map(|s| FieldSource { relevance: 0.3, ..*s }).collect();
+            warm.rebuild(&g, &switched);
+            let mut cold = SemanticField::new(cfg);
+            cold.rebuild(&g, &switched);
+            prop_assert!(bits(warm.values()) == bits(cold.values()));
+            if walls.is_empty() {
+                // Nothing changed around any node: no geodesic recomputed (growth moves
+                // windows with the cells, only those cut by the old edge are redone).
+                if grow.is_none() {
+                    prop_assert_eq!(warm.cache_stats().misses, misses);
+                }
+            }
+        }
+    }
+
+    fn bits(values: &[f32]) -> Vec<u32> {
+        values.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// The synthetic house's field with its sources scaled: another goal.
+    fn house_and_goals() -> (
+        crate::synthetic::SyntheticHouse,
+        Vec<FieldSource>,
+        Vec<FieldSource>,
+    ) {
+        let house = crate::synthetic::SyntheticHouse::generate(&crate::synthetic::HouseSpec {
+            sources: 40,
+            ..crate::synthetic::HouseSpec::default()
+        });
+        let a = house.sources.clone();
+        let b: Vec<FieldSource> = a
+            .iter()
+            .enumerate()
+            .map(|(i, s)| FieldSource {
+                relevance: [0.9, 0.0, 0.3, 0.55][i % 4],
+                ..*s
+            })
+            .collect();
+        (house, a, b)
+    }
+
+    #[test]
+    fn goal_switch_with_a_warm_cache_computes_no_geodesic_and_matches_cold() {
+        let (house, a, b) = house_and_goals();
+        let g = &house.truth;
+        let mut f = SemanticField::new(FieldConfig::default());
+        f.rebuild(g, &a);
+        let warmed = f.cache_stats();
+        assert_eq!(warmed.hits, 0);
+        assert!(warmed.misses > 0 && warmed.entries as u64 == warmed.misses);
+        assert!(f.cache_bytes() > 0 && f.cache_bytes() == warmed.bytes);
+        for goal in [&b, &a, &b] {
+            f.rebuild(g, goal);
+            let mut cold = SemanticField::new(FieldConfig::default());
+            cold.rebuild(g, goal);
+            assert_eq!(bits(f.values()), bits(cold.values()));
+            assert_eq!(
+                bits(f.values()),
+                bits(&crate::field_baseline::rebuild_values(f.config(), g, goal))
+            );
+        }
+        assert_eq!(
+            f.cache_stats().misses,
+            warmed.misses,
+            "no geodesic recomputed"
+        );
+        // `clear` (a goal without a query) keeps the cache.
+        f.clear();
+        assert!(f.values().is_empty() && f.dimensions().is_none());
+        f.rebuild(g, &a);
+        assert_eq!(f.cache_stats().misses, warmed.misses);
+        // Sync with new relevances at the same cells is a local update from the cache.
+        f.sync(g, &b);
+        assert_eq!(f.cache_stats().misses, warmed.misses);
+        let mut cold = SemanticField::new(FieldConfig::default());
+        cold.rebuild(g, &b);
+        assert_eq!(bits(f.values()), bits(cold.values()));
+    }
+
+    #[test]
+    fn refresh_region_invalidates_only_windows_the_change_touches() {
+        let (house, a, _) = house_and_goals();
+        let mut g = house.truth.clone();
+        let mut f = SemanticField::new(FieldConfig::default());
+        f.rebuild(&g, &a);
+        let before = f.cache_stats();
+        // A wall segment across a free cell about 1 m from the first source.
+        let centre = g.world_to_cell(a[0].x_m, a[0].y_m).unwrap();
+        let c = (0..g.len())
+            .map(|i| g.cell_at(i))
+            .find(|c| {
+                let (dc, dr) = (
+                    i64::from(c.col) - i64::from(centre.col),
+                    i64::from(c.row) - i64::from(centre.row),
+                );
+                (dc * dc + dr * dr == 400) && g.get(*c) == Some(CellState::Free)
+            })
+            .unwrap();
+        let rect = CellRect {
+            col0: c.col,
+            row0: c.row.saturating_sub(5),
+            col1: c.col + 1,
+            row1: c.row + 5,
+        };
+        g.fill_rect(rect, CellState::Obstacle);
+        let refreshed = f.refresh_region(&g, rect);
+        let after = f.cache_stats();
+        assert!(after.invalidations >= 1, "{after:?}");
+        assert!(after.invalidations as usize <= refreshed);
+        // Sources near the wall were recomputed, but only the windows that changed
+        // cost a geodesic; the rest came back from the cache.
+        assert_eq!(after.misses - before.misses, after.invalidations);
+        assert!(after.hits - before.hits + after.invalidations == refreshed as u64);
+        let mut cold = SemanticField::new(FieldConfig::default());
+        cold.rebuild(&g, &a);
+        assert_eq!(bits(f.values()), bits(cold.values()));
+        // A rectangle where nothing changed invalidates nothing.
+        let far = CellRect {
+            col0: 0,
+            row0: 0,
+            col1: 3,
+            row1: 3,
+        };
+        f.refresh_region(&g, far);
+        assert_eq!(f.cache_stats().invalidations, after.invalidations);
+    }
+
+    #[test]
+    fn growth_keeps_the_windows_of_nodes_away_from_the_old_edge() {
+        let (house, a, b) = house_and_goals();
+        let mut g = house.truth.clone();
+        let mut f = SemanticField::new(FieldConfig::default());
+        f.rebuild(&g, &a);
+        let before = f.cache_stats();
+        let (x0, y0) = (g.origin_x_m(), g.origin_y_m());
+        let growth = g
+            .grow_to_include(x0 - 1.0, y0 - 1.0, x0, y0, 0.0, 5.0)
+            .unwrap();
+        assert!(growth.grew);
+        let report = f.sync(&g, &b);
+        assert!(report.rebuilt);
+        let after = f.cache_stats();
+        assert!(after.hits - before.hits > 0, "windows survive growth");
+        let mut cold = SemanticField::new(FieldConfig::default());
+        cold.rebuild(&g, &b);
+        assert_eq!(bits(f.values()), bits(cold.values()));
+    }
+
+    #[test]
+    fn the_cap_bounds_the_cache_and_results_do_not_move() {
+        let (house, a, b) = house_and_goals();
+        let g = &house.truth;
+        let mut f = SemanticField::new(FieldConfig::default());
+        f.set_cache_cap_bytes(0);
+        f.rebuild(g, &a);
+        // Windows in use are kept (they are the contributions); the rest is evicted.
+        let held = f.cache_bytes();
+        f.rebuild(g, &b);
+        let stats = f.cache_stats();
+        assert!(stats.evictions > 0, "{stats:?}");
+        assert!(f.cache_bytes() <= held);
+        let mut cold = SemanticField::new(FieldConfig::default());
+        cold.rebuild(g, &b);
+        assert_eq!(bits(f.values()), bits(cold.values()));
+        f.rebuild(g, &a);
+        let mut cold = SemanticField::new(FieldConfig::default());
+        cold.rebuild(g, &a);
+        assert_eq!(bits(f.values()), bits(cold.values()));
+        assert!(
+            f.cache_stats().misses > stats.misses,
+            "evicted windows recomputed"
+        );
+        // Removing every source frees every window.
+        let ids: Vec<NodeId> = f.sources().map(|s| s.id).collect();
+        for id in ids {
+            f.remove_source(g, id);
+        }
+        assert_eq!(f.cache_bytes(), 0);
+        assert!(f.values().iter().all(|&v| v == 0.0));
     }
 }

@@ -8,6 +8,7 @@ pub mod camera;
 pub mod detection;
 pub mod error;
 pub mod field;
+pub mod field_baseline;
 pub mod frontier;
 pub mod geodesic;
 pub mod graph;
