@@ -1,7 +1,8 @@
 //! `cgfm bench core [--json FILE]`: times the core's per-cycle algorithms on the seeded
 //! synthetic 30 m × 30 m house at 5 cm with 200 object sources, each as the median of
 //! repeated runs on one core, next to a baseline measured in the same run (full field
-//! rebuild vs local update, binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*).
+//! rebuild vs local update, the field engine before the window cache vs the cached one,
+//! binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -9,6 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use cgfm_core::camera::PinholeIntrinsics;
 use cgfm_core::field::{FieldConfig, FieldSource, SemanticField};
+use cgfm_core::field_baseline;
 use cgfm_core::frontier::{FrontierConfig, extract_frontiers};
 use cgfm_core::geodesic::{geodesic_binary_heap, geodesic_from};
 use cgfm_core::grid::{OccupancyGrid, UnknownCells};
@@ -79,7 +81,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let sources = house.sources.clone();
     let n = args.repeats;
 
-    // Field: full rebuild vs one node moved (local update).
+    // Field: full rebuild from a cold cache (every geodesic window computed), the same
+    // with the engine before the window cache (baseline), a goal switch on a warm cache,
+    // and one node moved (local update).
     let field_full_ms = median_ms(
         n.min(9),
         || (),
@@ -89,8 +93,53 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             f
         },
     );
+    let field_full_uncached_ms = median_ms(
+        n.min(9),
+        || (),
+        |()| field_baseline::rebuild_values(&field_config, truth, &sources),
+    );
+    // Another goal: the same nodes with other relevances (a deterministic shuffle of the
+    // levels, some zero), as a goal switch brings.
+    let other_goal: Vec<FieldSource> = sources
+        .iter()
+        .enumerate()
+        .map(|(i, s)| FieldSource {
+            relevance: sources
+                .get((i * 7 + 3) % sources.len())
+                .map_or(0.0, |o| if i % 5 == 0 { 0.0 } else { o.relevance }),
+            ..*s
+        })
+        .collect();
     let mut field = SemanticField::new(field_config.clone());
     field.rebuild(truth, &sources);
+    let misses_warm = field.cache_stats().misses;
+    let goals = [&other_goal, &sources];
+    let mut switch = 0usize;
+    let field_goal_switch_ms = median_ms(
+        n,
+        || {
+            switch += 1;
+            goals[switch % 2]
+        },
+        |goal| field.rebuild(truth, goal),
+    );
+    let goal_switch_geodesics = field.cache_stats().misses - misses_warm;
+    let field_goal_switch_uncached_ms = median_ms(
+        n.min(9),
+        || (),
+        |()| field_baseline::rebuild_values(&field_config, truth, &other_goal),
+    );
+    // The warm switch gives the bits of a cold rebuild and of the old engine.
+    field.rebuild(truth, &other_goal);
+    let mut cold = SemanticField::new(field_config.clone());
+    cold.rebuild(truth, &other_goal);
+    let uncached = field_baseline::rebuild_values(&field_config, truth, &other_goal);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let goal_switch_equals_cold =
+        bits(field.values()) == bits(cold.values()) && bits(cold.values()) == bits(&uncached);
+    field.rebuild(truth, &sources);
+    let field_cache_mb = field.cache_bytes() as f64 / (1024.0 * 1024.0);
+    let cache = field.cache_stats();
     let mut moves = 0usize;
     let local_repeats = (n * 4).max(31);
     let field_local_ms = {
@@ -244,14 +293,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (
             "field_full_ms",
             field_full_ms,
-            "≤ 50",
-            Some(field_full_ms <= 50.0),
+            "≤ 20",
+            Some(field_full_ms <= 20.0),
+        ),
+        (
+            "field_full_uncached_ms (baseline)",
+            field_full_uncached_ms,
+            "",
+            None,
+        ),
+        (
+            "field_goal_switch_ms",
+            field_goal_switch_ms,
+            "≤ 5",
+            Some(field_goal_switch_ms <= 5.0),
+        ),
+        (
+            "field_goal_switch_uncached_ms (baseline)",
+            field_goal_switch_uncached_ms,
+            "",
+            None,
         ),
         (
             "field_local_ms",
             field_local_ms,
-            "≤ 1",
-            Some(field_local_ms <= 1.0),
+            "≤ 0.3",
+            Some(field_local_ms <= 0.3),
+        ),
+        (
+            "field_cache_mb",
+            field_cache_mb,
+            "≤ 64",
+            Some(field_cache_mb <= 64.0),
         ),
         (
             "field_ratio",
@@ -283,7 +356,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         path.length_m,
     );
     println!(
-        "{:<30} {:>10}  {:>7}  status",
+        "{:<40} {:>10}  {:>7}  status",
         "measurement", "value", "target"
     );
     for (name, value, target, ok) in &rows {
@@ -292,9 +365,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Some(false) => "MISSED",
             None => "",
         };
-        println!("{name:<30} {value:>10.3}  {target:>7}  {status}");
+        println!("{name:<40} {value:>10.3}  {target:>7}  {status}");
     }
     println!("local update == full rebuild: {local_equals_full}");
+    println!(
+        "goal switch on a warm cache == cold rebuild == uncached engine: {goal_switch_equals_cold}; geodesics computed by {n} goal switches: {goal_switch_geodesics}"
+    );
+    println!(
+        "window cache: {} windows, {:.2} MiB (cap {:.0} MiB), {} hits, {} misses, {} evictions",
+        cache.entries,
+        field_cache_mb,
+        cache.cap_bytes as f64 / (1024.0 * 1024.0),
+        cache.hits,
+        cache.misses,
+        cache.evictions
+    );
     println!(
         "frame: {} valid px, {} skipped, {} cells changed; refresh touched {refreshed_sources} sources",
         report.valid_pixels,
@@ -304,6 +389,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(path_out) = &args.json {
         let value = json!({
             "field_full_ms": field_full_ms,
+            "field_goal_switch_ms": field_goal_switch_ms,
+            "field_cache_mb": field_cache_mb,
             "field_local_ms": field_local_ms,
             "field_ratio": field_ratio,
             "geodesic_ms": geodesic_ms,
@@ -315,6 +402,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "baselines": {
                 "geodesic_heap_ms": geodesic_heap_ms,
                 "astar_dijkstra_ms": astar_dijkstra_ms,
+                "field_full_uncached_ms": field_full_uncached_ms,
+                "field_goal_switch_uncached_ms": field_goal_switch_uncached_ms,
+            },
+            "goal_switch_equals_cold": goal_switch_equals_cold,
+            "goal_switch_geodesics": goal_switch_geodesics,
+            "field_cache": {
+                "windows": cache.entries,
+                "bytes": cache.bytes,
+                "cap_bytes": cache.cap_bytes,
+                "hits": cache.hits,
+                "misses": cache.misses,
+                "evictions": cache.evictions,
             },
             "field_region_refresh_ms": field_region_refresh_ms,
             "local_equals_full": local_equals_full,
@@ -338,6 +437,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if !local_equals_full {
         bail!("local field updates disagree with a full rebuild");
+    }
+    if !goal_switch_equals_cold {
+        bail!("a goal switch on the warm window cache disagrees with a cold rebuild");
     }
     Ok(())
 }
