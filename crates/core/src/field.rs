@@ -403,12 +403,17 @@ struct Window {
     box_rows: u32,
     /// w per cell of the box, row-major; 0 where not reached.
     weights: Vec<f32>,
+    /// Per row of the box, the columns `[start, end)` (in the box) outside which w = 0.
+    spans: Vec<(u32, u32)>,
 }
 
 impl Window {
     /// Bytes held (buffers and the struct).
     fn bytes(&self) -> usize {
-        std::mem::size_of::<Self>() + self.free.capacity() + 4 * self.weights.capacity()
+        std::mem::size_of::<Self>()
+            + self.free.capacity()
+            + 4 * self.weights.capacity()
+            + 8 * self.spans.capacity()
     }
 
     /// Computes the window of a source at `center` on `grid` (one bounded Dijkstra).
@@ -489,6 +494,7 @@ impl Window {
             box_cols: 0,
             box_rows: 0,
             weights: Vec::new(),
+            spans: Vec::new(),
         };
         if bc0 >= bc1 {
             return window;
@@ -505,6 +511,14 @@ impl Window {
                 }
             }));
         }
+        window.spans = weights
+            .chunks_exact(rw)
+            .map(|line| {
+                let start = line.iter().position(|&w| w > 0.0).unwrap_or(0);
+                let end = line.iter().rposition(|&w| w > 0.0).map_or(start, |e| e + 1);
+                (start as u32, end as u32)
+            })
+            .collect();
         window.box_col = bc0 as u32;
         window.box_row = br0 as u32;
         window.box_cols = rw as u32;
@@ -724,6 +738,16 @@ impl Contribution {
         let rw = self.window.box_cols as usize;
         let start = (row - self.rect.row0) as usize * rw;
         &self.window.weights[start..start + rw]
+    }
+
+    /// The weights of grid row `row` from its first to its last non-zero one, with the
+    /// offset of the first from `rect.col0`.
+    #[inline]
+    fn nonzero_of_row(&self, row: u32) -> (usize, &[f32]) {
+        let r = (row - self.rect.row0) as usize;
+        let (start, end) = self.window.spans.get(r).copied().unwrap_or((0, 0));
+        let line = self.weights_of_row(row);
+        (start as usize, &line[start as usize..end as usize])
     }
 
     /// Call `f(col, row, grid_index, value)` for every positive value, row by row.
@@ -1007,13 +1031,14 @@ impl SemanticField {
                 };
                 let (first, last) = (row0.max(c.rect.row0), row1.min(c.rect.row1));
                 for row in first..last {
+                    let (start, weights) = c.nonzero_of_row(row);
                     merge_row(
                         top_values,
                         top_ids,
                         n,
                         k,
-                        row as usize * w + c.rect.col0 as usize,
-                        c.weights_of_row(row),
+                        row as usize * w + c.rect.col0 as usize + start,
+                        weights,
                         c.relevance,
                         state.slot,
                         carry_values,
@@ -1344,6 +1369,10 @@ fn merge_row(
     carry_ids: &mut [u32],
 ) {
     let len = weights.len();
+    if k == 3 {
+        merge_row_3(top_values, top_ids, n, base, weights, relevance, slot);
+        return;
+    }
     let (cv, ci) = (&mut carry_values[..len], &mut carry_ids[..len]);
     for ((v, i), &w) in cv.iter_mut().zip(ci.iter_mut()).zip(weights) {
         let x = relevance * w;
@@ -1362,6 +1391,47 @@ fn merge_row(
             cv[x] = if beats { tv } else { v };
             ci[x] = if beats { ti } else { i };
         }
+    }
+}
+
+/// [`merge_row`] for K = 3 (the default): one pass, the three planes in registers.
+#[inline]
+fn merge_row_3(
+    top_values: &mut [f32],
+    top_ids: &mut [u32],
+    n: usize,
+    base: usize,
+    weights: &[f32],
+    relevance: f32,
+    slot: u32,
+) {
+    let len = weights.len();
+    let (v0, rest) = top_values.split_at_mut(n);
+    let (v1, v2) = rest.split_at_mut(n);
+    let (i0, rest) = top_ids.split_at_mut(n);
+    let (i1, i2) = rest.split_at_mut(n);
+    let r = base..base + len;
+    let (v0, v1, v2) = (&mut v0[r.clone()], &mut v1[r.clone()], &mut v2[r.clone()]);
+    let (i0, i1, i2) = (&mut i0[r.clone()], &mut i1[r.clone()], &mut i2[..][r]);
+    for x in 0..len {
+        let v = relevance * weights[x];
+        let i = slot;
+        let (t0, t1, t2) = (v0[x], v1[x], v2[x]);
+        let (d0, d1, d2) = (i0[x], i1[x], i2[x]);
+        // Slots enter in ascending order, so a tie in value never outranks (the entry
+        // there has a lower slot) and 0 outranks nothing: rank by value alone.
+        let b0 = v > t0;
+        let b1 = v > t1;
+        let b2 = v > t2;
+        // Flat selects (no branches), so the loop vectorises.
+        let (m0, m1) = (if b0 { t0 } else { v }, if b1 { t1 } else { v });
+        let (e0, e1) = (if b0 { d0 } else { i }, if b1 { d1 } else { i });
+        v2[x] = if b2 { m1 } else { t2 };
+        i2[x] = if b2 { e1 } else { d2 };
+        v1[x] = if b1 { m0 } else { t1 };
+        i1[x] = if b1 { e0 } else { d1 };
+        v0[x] = if b0 { v } else { t0 };
+        i0[x] = if b0 { i } else { d0 };
     }
 }
 
