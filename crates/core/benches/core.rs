@@ -1,6 +1,7 @@
 //! Criterion benches of the core's per-cycle algorithms on the seeded synthetic house
 //! (30 m × 30 m at 5 cm, 200 sources), each next to its baseline: full field rebuild vs
-//! one local update, binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*.
+//! one local update, the field engine with its window cache vs without (goal switch,
+//! grid growth), binary-heap vs bucket-queue Dijkstra, Dijkstra vs A*.
 //! `cgfm bench core` measures the same functions as medians with JSON output.
 
 // A bench is a measuring harness, not production code: a broken set-up should stop it.
@@ -10,6 +11,7 @@ use std::hint::black_box;
 
 use cgfm_core::camera::PinholeIntrinsics;
 use cgfm_core::field::{FieldConfig, FieldSource, SemanticField};
+use cgfm_core::field_baseline;
 use cgfm_core::frontier::{FrontierConfig, extract_frontiers};
 use cgfm_core::geodesic::{geodesic_binary_heap, geodesic_from};
 use cgfm_core::grid::UnknownCells;
@@ -56,6 +58,86 @@ fn benches(c: &mut Criterion) {
                     ..s
                 },
             );
+        })
+    });
+    // Relevance only (the node did not move): its window comes from the cache.
+    let mut r = 0usize;
+    group.bench_function("local_update_relevance_only", |b| {
+        b.iter(|| {
+            let s = sources[(r * 37) % sources.len()];
+            let scale = if (r / sources.len()).is_multiple_of(2) {
+                0.5
+            } else {
+                1.0
+            };
+            r += 1;
+            field.update_source(
+                truth,
+                FieldSource {
+                    relevance: s.relevance * scale,
+                    ..s
+                },
+            );
+        })
+    });
+    group.finish();
+
+    // The window cache: a goal switch (same nodes, other relevances) on a warm cache vs
+    // the engine before the cache, and a rebuild after the grid grew.
+    let other_goal: Vec<FieldSource> = sources
+        .iter()
+        .enumerate()
+        .map(|(i, s)| FieldSource {
+            relevance: if i % 5 == 0 {
+                0.0
+            } else {
+                sources[(i * 7 + 3) % sources.len()].relevance
+            },
+            ..*s
+        })
+        .collect();
+    let mut group = c.benchmark_group("field_cache");
+    group.sample_size(10);
+    let mut warm = SemanticField::new(FieldConfig::default());
+    warm.rebuild(truth, &sources);
+    warm.rebuild(truth, &other_goal);
+    let goals = [&sources, &other_goal];
+    let mut g = 0usize;
+    group.bench_function("goal_switch_warm_200", |b| {
+        b.iter(|| {
+            g += 1;
+            warm.rebuild(truth, black_box(goals[g % 2]));
+        })
+    });
+    group.bench_function("goal_switch_uncached_200 (baseline)", |b| {
+        b.iter(|| {
+            field_baseline::rebuild_values(&FieldConfig::default(), truth, black_box(&other_goal))
+        })
+    });
+    let mut grown = truth.clone();
+    let (x0, y0) = (grown.origin_x_m(), grown.origin_y_m());
+    grown
+        .grow_to_include(x0 - 1.0, y0 - 1.0, x0, y0, 0.0, 5.0)
+        .expect("growth");
+    group.bench_function("grid_growth_warm_200", |b| {
+        b.iter_batched(
+            || {
+                let mut f = SemanticField::new(FieldConfig::default());
+                f.rebuild(truth, &sources);
+                f
+            },
+            |mut f| {
+                f.sync(&grown, black_box(&sources));
+                f
+            },
+            BatchSize::LargeInput,
+        )
+    });
+    group.bench_function("grid_growth_cold_200 (baseline)", |b| {
+        b.iter(|| {
+            let mut f = SemanticField::new(FieldConfig::default());
+            f.rebuild(&grown, black_box(&sources));
+            f
         })
     });
     group.finish();
