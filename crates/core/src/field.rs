@@ -1255,32 +1255,13 @@ impl SemanticField {
             });
         }
         if let Some(new) = new {
-            if k == 3 {
-                // Cells marked dirty are left for re-ranking.
-                for row in new.rect.row0..new.rect.row1 {
-                    let (start, weights) = new.nonzero_of_row(row);
-                    let base = row as usize * w + new.rect.col0 as usize + start;
-                    merge_row_3_masked(
-                        &mut self.top_values,
-                        &mut self.top_ids,
-                        n,
-                        base,
-                        weights,
-                        new.relevance,
-                        slot,
-                        &self.dirty[base..base + weights.len()],
-                        false,
-                    );
+            let (top_values, top_ids, dirty) =
+                (&mut self.top_values, &mut self.top_ids, &self.dirty);
+            new.for_each_positive(w, |_, _, cell, v| {
+                if !dirty[cell] {
+                    insert_top(top_values, top_ids, n, k, cell, v, slot);
                 }
-            } else {
-                let (top_values, top_ids, dirty) =
-                    (&mut self.top_values, &mut self.top_ids, &self.dirty);
-                new.for_each_positive(w, |_, _, cell, v| {
-                    if !dirty[cell] {
-                        insert_top(top_values, top_ids, n, k, cell, v, slot);
-                    }
-                });
-            }
+            });
         }
         if !dirty_cells.is_empty() {
             for &cell in &dirty_cells {
@@ -1309,27 +1290,6 @@ impl SemanticField {
                     col1: c.rect.col1.min(dirty_rect.col1),
                     row1: c.rect.row1.min(dirty_rect.row1),
                 };
-                if k == 3 {
-                    // Only the dirty cells take entries.
-                    let skip = (r.col0 - c.rect.col0) as usize;
-                    let len = r.col1.saturating_sub(r.col0) as usize;
-                    for row in r.row0..r.row1 {
-                        let weights = &c.weights_of_row(row)[skip..skip + len];
-                        let base = row as usize * w + r.col0 as usize;
-                        merge_row_3_masked(
-                            &mut self.top_values,
-                            &mut self.top_ids,
-                            n,
-                            base,
-                            weights,
-                            c.relevance,
-                            sid,
-                            &self.dirty[base..base + len],
-                            true,
-                        );
-                    }
-                    continue;
-                }
                 for row in r.row0..r.row1 {
                     for col in r.col0..r.col1 {
                         let cell = row as usize * w + col as usize;
@@ -1464,53 +1424,6 @@ fn merge_row_3(
         let b1 = v > t1;
         let b2 = v > t2;
         // Flat selects (no branches), so the loop vectorises.
-        let (m0, m1) = (if b0 { t0 } else { v }, if b1 { t1 } else { v });
-        let (e0, e1) = (if b0 { d0 } else { i }, if b1 { d1 } else { i });
-        v2[x] = if b2 { m1 } else { t2 };
-        i2[x] = if b2 { e1 } else { d2 };
-        v1[x] = if b1 { m0 } else { t1 };
-        i1[x] = if b1 { e0 } else { d1 };
-        v0[x] = if b0 { v } else { t0 };
-        i0[x] = if b0 { i } else { d0 };
-    }
-}
-
-/// [`merge_row_3`] in any slot order (ties ranked by slot, as [`insert_top`]), entering
-/// only the cells whose `mask` equals `enter_where`.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn merge_row_3_masked(
-    top_values: &mut [f32],
-    top_ids: &mut [u32],
-    n: usize,
-    base: usize,
-    weights: &[f32],
-    relevance: f32,
-    slot: u32,
-    mask: &[bool],
-    enter_where: bool,
-) {
-    let len = weights.len().min(mask.len());
-    let (v0, rest) = top_values.split_at_mut(n);
-    let (v1, v2) = rest.split_at_mut(n);
-    let (i0, rest) = top_ids.split_at_mut(n);
-    let (i1, i2) = rest.split_at_mut(n);
-    let r = base..base + len;
-    let (v0, v1, v2) = (&mut v0[r.clone()], &mut v1[r.clone()], &mut v2[r.clone()]);
-    let (i0, i1, i2) = (&mut i0[r.clone()], &mut i1[r.clone()], &mut i2[..][r]);
-    let (weights, mask) = (&weights[..len], &mask[..len]);
-    for x in 0..len {
-        let v = if mask[x] == enter_where {
-            relevance * weights[x]
-        } else {
-            0.0
-        };
-        let i = if v > 0.0 { slot } else { EMPTY_ID };
-        let (t0, t1, t2) = (v0[x], v1[x], v2[x]);
-        let (d0, d1, d2) = (i0[x], i1[x], i2[x]);
-        let b0 = v > t0 || (v == t0 && i < d0);
-        let b1 = v > t1 || (v == t1 && i < d1);
-        let b2 = v > t2 || (v == t2 && i < d2);
         let (m0, m1) = (if b0 { t0 } else { v }, if b1 { t1 } else { v });
         let (e0, e1) = (if b0 { d0 } else { i }, if b1 { d1 } else { i });
         v2[x] = if b2 { m1 } else { t2 };
