@@ -67,21 +67,8 @@ fn bad(path: &Path, topic: &str, reason: impl std::fmt::Display) -> RecordError 
 /// Reads the viewer channels of the recording at `path` (up to its last whole chunk, if
 /// it was cut).
 pub fn read_glance(path: &Path) -> Result<Glance, RecordError> {
-    let display = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-        path: display.clone(),
-        source,
-    })?;
-    let mcap_error = |source| RecordError::Mcap {
-        path: display.clone(),
-        source,
-    };
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(mcap_error(mcap::McapError::BadMagic));
-    }
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(mcap_error)?;
+    let bytes = crate::replay::read_mcap(path)?;
+    let stream = crate::replay::message_stream(path, &bytes)?;
     let mut glance = Glance::default();
     for message in stream {
         // A cut file ends at its last whole chunk: show what is there.

@@ -114,22 +114,38 @@ pub struct Recording {
 /// Reads the raw channels a replay uses (the replayable ones, `nav/action` and
 /// `task/result`) from `path`, up to its last whole chunk. Raw channels recorded with a
 /// schema id or version this build does not read are an error naming them.
-pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
-    let display = path.display().to_string();
+/// The bytes of the MCAP file at `path`, refused unless they start with MCAP's magic.
+pub(crate) fn read_mcap(path: &Path) -> Result<Vec<u8>, RecordError> {
     let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-        path: display.clone(),
+        path: path.display().to_string(),
         source,
     })?;
-    let mcap_error = |source| RecordError::Mcap {
-        path: display.clone(),
-        source,
-    };
     if !bytes.starts_with(mcap::MAGIC) {
-        return Err(mcap_error(mcap::McapError::BadMagic));
+        return Err(RecordError::Mcap {
+            path: path.display().to_string(),
+            source: mcap::McapError::BadMagic,
+        });
     }
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(mcap_error)?;
+    Ok(bytes)
+}
+
+/// The messages of an MCAP file's bytes, in order; a file without its end (cut, or its
+/// writer killed) is read up to where it stops.
+pub(crate) fn message_stream<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+) -> Result<mcap::MessageStream<'a>, RecordError> {
+    mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|source| RecordError::Mcap {
+            path: path.display().to_string(),
+            source,
+        })
+}
+
+pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
+    let display = path.display().to_string();
+    let bytes = read_mcap(path)?;
+    let stream = message_stream(path, &bytes)?;
     let wanted: Vec<Channel> = REPLAYABLE
         .iter()
         .copied()
