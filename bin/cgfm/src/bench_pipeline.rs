@@ -73,6 +73,8 @@ pub struct StageRow {
     /// steady state after them.
     pub warmup_max_ms: Option<f64>,
     pub warmup_outputs: f64,
+    /// Building the stage before its loop ran (models loaded, checkpoint read).
+    pub startup_ms: Option<f64>,
     pub steady_p50_ms: Option<f64>,
     pub steady_p99_ms: Option<f64>,
     pub steady_max_ms: Option<f64>,
@@ -104,7 +106,7 @@ pub struct PipelineReport {
     pub width: Option<u32>,
     pub height: Option<u32>,
     pub hog_threads: usize,
-    /// From launching the graph to every stage running (model loads included).
+    /// From launching the graph until every stage is reported running.
     pub startup_s: f64,
     /// Frames the simulator rendered, and how many mapping integrated.
     pub frames_rendered: u64,
@@ -379,6 +381,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 max_ms: s.metrics.gauge("e2e_max_ms"),
                 warmup_max_ms: s.metrics.gauge("warmup_max_ms"),
                 warmup_outputs: s.metrics.gauge("warmup_samples").unwrap_or(0.0),
+                startup_ms: s.metrics.gauge("startup_ms"),
                 steady_p50_ms: s.metrics.gauge("steady_p50_ms"),
                 steady_p99_ms: s.metrics.gauge("steady_p99_ms"),
                 steady_max_ms: s.metrics.gauge("steady_max_ms"),
@@ -492,19 +495,19 @@ fn print_table(report: &PipelineReport) {
         }
     );
     println!(
-        "startup (launch → every stage running, model loads included): {:.1} s; warm-up = each stage's first 3 s of outputs",
+        "launch → every stage running: {:.1} s; startup ms = building each stage (models, checkpoint); warm-up = each stage's first 3 s of outputs",
         report.startup_s
     );
     if let (Some(mb), Some(per_min)) = (report.recording_mb, report.recording_mb_per_min) {
         println!("recording: {mb:.1} MB, {per_min:.1} MB/min");
     }
     println!(
-        "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | warm-up max ms | steady p50 / p99 / max ms | skipped (steady) | in Hz | CPU % | RSS MiB |"
+        "| stage | latency of | outputs | p50 ms | p90 ms | p99 ms | max ms | startup ms | warm-up max ms | steady p50 / p99 / max ms | skipped (steady) | in Hz | CPU % | RSS MiB |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in &report.stages {
         println!(
-            "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} / {} / {} | {:.0} ({:.0}) | {:.1} | {} | {:.1} |",
+            "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} / {} / {} | {:.0} ({:.0}) | {:.1} | {} | {:.1} |",
             r.stage,
             r.output,
             r.outputs,
@@ -512,6 +515,7 @@ fn print_table(report: &PipelineReport) {
             ms(r.p90_ms),
             ms(r.p99_ms),
             ms(r.max_ms),
+            ms(r.startup_ms),
             ms(r.warmup_max_ms),
             ms(r.steady_p50_ms),
             ms(r.steady_p99_ms),

@@ -21,6 +21,9 @@ pub struct StageOptions {
     pub rate_hz: f64,
     /// Time between heartbeats, independent of the rate.
     pub heartbeat_interval: Duration,
+    /// How long building the stage took (models loaded, checkpoint read), when
+    /// [`crate::run_main`] built it; the heartbeat reports it as `startup_ms`.
+    pub startup_ms: Option<f64>,
 }
 
 impl StageOptions {
@@ -76,6 +79,7 @@ impl StageOptions {
             name,
             rate_hz,
             heartbeat_interval,
+            startup_ms: None,
         })
     }
 

@@ -307,7 +307,12 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
     )?;
 
     let mut beats = HeartbeatBuilder::new(&options.name, started);
-    heartbeat.publish(&beats.beat(&outbox.counters, stage.gauges(), Instant::now()))?;
+    let gauges = |stage: &S| {
+        let mut gauges = stage.gauges();
+        gauges.extend(options.startup_ms.map(|ms| ("startup_ms", ms)));
+        gauges
+    };
+    heartbeat.publish(&beats.beat(&outbox.counters, gauges(stage), Instant::now()))?;
     tracing::info!(stage = %options.name, domain = %options.domain, rate_hz = options.rate_hz, "stage running");
 
     let mut wakeables: Vec<&dyn Wakeable> = vec![&events];
@@ -336,7 +341,7 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
                     .map(|()| ControlFlow::Continue(()))
             }
             Wake::Timer(_) => heartbeat
-                .publish(&beats.beat(&outbox.counters, stage.gauges(), Instant::now()))
+                .publish(&beats.beat(&outbox.counters, gauges(stage), Instant::now()))
                 .map(|()| ControlFlow::Continue(()))
                 .map_err(StageError::from),
         };
@@ -477,8 +482,12 @@ pub fn run_main<S: Stage>(
         )
         .with_writer(std::io::stderr)
         .init();
-    let result = StageOptions::from_env(default_name, default_rate_hz)
-        .and_then(|options| build(&options).and_then(|mut stage| run(&mut stage, &options)));
+    let result = StageOptions::from_env(default_name, default_rate_hz).and_then(|mut options| {
+        let building = Instant::now();
+        let mut stage = build(&options)?;
+        options.startup_ms = Some(building.elapsed().as_secs_f64() * 1e3);
+        run(&mut stage, &options)
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
