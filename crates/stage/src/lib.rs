@@ -10,11 +10,13 @@ pub mod examples;
 mod metrics;
 mod options;
 mod runtime;
+mod snapshot;
 
 pub use cgfm_bus::monotonic_now_ns;
 pub use metrics::RATE_WINDOW;
 pub use options::StageOptions;
 pub use runtime::{Input, Outbox, Stage, run, run_main};
+pub use snapshot::{SNAPSHOT_TIMEOUT, request_graph_snapshot};
 
 /// Why a stage or its runtime failed.
 #[derive(Debug, thiserror::Error)]

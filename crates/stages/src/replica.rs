@@ -3,15 +3,12 @@
 //! when a batch is missing, mapping restarted, or the node counts disagree
 //! (docs/design.md, restarts and snapshots).
 
-use std::time::Duration;
-
 use cgfm_core::graph::SceneGraph;
 use cgfm_stage::{Outbox, StageError};
-use cgfm_wire::decode;
-use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SNAPSHOT_SERVICE, SnapshotRequest};
+use cgfm_wire::graph::GraphDeltaBatch;
 
 /// How long a consumer waits for mapping's snapshot.
-pub const SNAPSHOT_TIMEOUT: Duration = Duration::from_secs(3);
+pub use cgfm_stage::SNAPSHOT_TIMEOUT;
 
 /// What [`GraphReplica::receive`] did with a batch.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -127,36 +124,20 @@ impl GraphReplica {
 
     /// Replaces the replica with mapping's snapshot; false when mapping did not answer.
     pub fn resync(&mut self, out: &mut dyn Outbox, stage: &str) -> Result<bool, StageError> {
-        let request = cgfm_wire::encode(&SnapshotRequest {
-            requester_pid: std::process::id(),
-        })
-        .map_err(|e| StageError::Failed {
-            stage: stage.to_owned(),
-            reason: format!("encoding a snapshot request: {e}"),
-        })?;
-        let Some(bytes) = out.request(SNAPSHOT_SERVICE, &request, SNAPSHOT_TIMEOUT)? else {
-            tracing::warn!(stage, "mapping did not answer the snapshot request");
+        let Some(snapshot) = cgfm_stage::request_graph_snapshot(out, stage)? else {
             return Ok(false);
         };
-        match decode::<GraphSnapshot>(&bytes) {
-            Ok(snapshot) => {
-                tracing::info!(
-                    stage,
-                    seq = snapshot.seq,
-                    nodes = snapshot.graph.node_count(),
-                    "graph replica rebuilt from mapping's snapshot"
-                );
-                self.graph = snapshot.graph;
-                self.seq = snapshot.seq;
-                self.in_sync = true;
-                self.resyncs += 1;
-                Ok(true)
-            }
-            Err(error) => {
-                tracing::warn!(stage, "undecodable snapshot: {error}");
-                Ok(false)
-            }
-        }
+        tracing::info!(
+            stage,
+            seq = snapshot.seq,
+            nodes = snapshot.graph.node_count(),
+            "graph replica rebuilt from mapping's snapshot"
+        );
+        self.graph = snapshot.graph;
+        self.seq = snapshot.seq;
+        self.in_sync = true;
+        self.resyncs += 1;
+        Ok(true)
     }
 }
 
@@ -168,8 +149,10 @@ mod tests {
     use cgfm_core::graph::GraphConfig;
     use cgfm_core::grid::CellRect;
     use cgfm_wire::Channel;
+    use cgfm_wire::graph::{GraphSnapshot, SNAPSHOT_SERVICE};
     use cgfm_wire::sensor::RgbdFrame;
     use nalgebra::{Point3, Vector3};
+    use std::time::Duration;
 
     /// Answers snapshot requests with `snapshot` (or not at all) and counts them.
     struct SnapshotServer {

@@ -24,7 +24,7 @@ use cgfm_record::raw;
 use cgfm_record::viewer::{ViewerMessage, ViewerState, ViewerTopic};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::field::FieldFrame;
-use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SNAPSHOT_SERVICE, SnapshotRequest};
+use cgfm_wire::graph::{GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::nav::NavDestination;
 use cgfm_wire::reason::{Decision, Verdict};
@@ -47,9 +47,6 @@ pub const VIEWED: &[Channel] = &[
     Decision::CHANNEL,
     Verdict::CHANNEL,
 ];
-
-/// How long the stage waits for mapping's snapshot.
-const SNAPSHOT_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Where the server listens and what it shows.
 #[derive(Clone, Debug)]
@@ -226,23 +223,8 @@ impl ViewStage {
 
     /// Redraws the scene from mapping's snapshot; false when mapping did not answer.
     fn scene_from_snapshot(&mut self, out: &mut dyn Outbox) -> Result<bool, StageError> {
-        let request = cgfm_wire::encode(&SnapshotRequest {
-            requester_pid: std::process::id(),
-        })
-        .map_err(|e| StageError::Failed {
-            stage: "view".to_owned(),
-            reason: format!("encoding a snapshot request: {e}"),
-        })?;
-        let Some(bytes) = out.request(SNAPSHOT_SERVICE, &request, SNAPSHOT_TIMEOUT)? else {
-            tracing::warn!("mapping did not answer the snapshot request: the scene may lag");
+        let Some(snapshot) = cgfm_stage::request_graph_snapshot(out, "view")? else {
             return Ok(false);
-        };
-        let snapshot = match decode::<GraphSnapshot>(&bytes) {
-            Ok(snapshot) => snapshot,
-            Err(error) => {
-                tracing::warn!("undecodable graph snapshot: {error}");
-                return Ok(false);
-            }
         };
         self.graph_seq = Some(snapshot.seq);
         self.snapshots += 1;
@@ -399,6 +381,7 @@ impl Stage for ViewStage {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
+    use cgfm_wire::graph::GraphSnapshot;
 
     use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph, SceneNode};
     use cgfm_core::grid::CellRect;
