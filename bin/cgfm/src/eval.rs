@@ -22,6 +22,7 @@ use cgfm_eval::seeding;
 use cgfm_eval::stats::{BOOTSTRAP_RESAMPLES, CONFIDENCE};
 use cgfm_reason::{ReasonerKind, StatsHandle, VlmOptions, VlmStats, build_reasoner};
 use cgfm_sim::episode::{Episode, generate_episodes};
+use cgfm_sim::furniture::FurnitureShapes;
 use cgfm_sim::generate::{HouseSize, generate_house};
 use cgfm_sim::scene::Scene;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -67,6 +68,10 @@ fn parse_seeds(text: &str) -> Result<SeedList, String> {
     Ok(SeedList(seeds))
 }
 
+pub(crate) fn parse_furniture(text: &str) -> Result<FurnitureShapes, String> {
+    FurnitureShapes::from_name(text).ok_or_else(|| format!("'{text}': expected box or mesh"))
+}
+
 fn parse_house_size(text: &str) -> Result<HouseSize, String> {
     HouseSize::from_name(text).ok_or_else(|| format!("'{text}': expected small, medium or large"))
 }
@@ -96,6 +101,10 @@ pub struct Args {
     /// or large (12–20 rooms, several corridors, 200–400 m²).
     #[arg(long, default_value = "small", value_parser = parse_house_size)]
     house_size: HouseSize,
+    /// Procedural only: box (every object its box) or mesh (tables and desks on legs,
+    /// chairs, sofas with a seat and a back, round lamps, plants and bins; docs/simulator.md).
+    #[arg(long, default_value = "box", value_parser = parse_furniture)]
+    furniture: FurnitureShapes,
     #[arg(long, default_value_t = 5)]
     min_subtasks: usize,
     #[arg(long, default_value_t = 8)]
@@ -190,7 +199,11 @@ fn load_scenes(args: &Args, seed: u64) -> anyhow::Result<Vec<Scene>> {
     if args.scenes == "procedural" {
         let n = args.houses.unwrap_or(args.episodes.min(12)).max(1);
         return Ok((0..n)
-            .map(|i| generate_house(&seeding::house_sized(seed, i, args.house_size)))
+            .map(|i| {
+                let mut house = generate_house(&seeding::house_sized(seed, i, args.house_size));
+                args.furniture.apply(&mut house);
+                house
+            })
             .collect());
     }
     crate::scene::read_scene_dir(Path::new(&args.scenes))
@@ -707,11 +720,12 @@ fn write_report(dir: &Path, args: &Args, table: &str, runs: &[SeedResults]) -> a
         format!("--seed {}", args.seeds_text())
     };
     let mut md = format!(
-        "# cgfm eval\n\n`cgfm eval --episodes {} {seed_flag} --policy {} --scenes {} --house-size {}`\n\n{table}\n",
+        "# cgfm eval\n\n`cgfm eval --episodes {} {seed_flag} --policy {} --scenes {} --house-size {} --furniture {}`\n\n{table}\n",
         args.episodes,
         args.policy,
         args.scenes,
-        args.house_size.name()
+        args.house_size.name(),
+        args.furniture.name()
     );
     md.push_str(
         "Pictures (legend under each map): grey unknown, white free, black obstacles, \
@@ -941,5 +955,12 @@ mod tests {
             Some(HouseSize::Large)
         );
         assert!(size(&["eval", "--house-size", "huge"]).is_err());
+        let furniture = |argv: &[&str]| Cli::try_parse_from(argv).map(|c| c.eval.furniture);
+        assert_eq!(furniture(&["eval"]).ok(), Some(FurnitureShapes::Boxes));
+        assert_eq!(
+            furniture(&["eval", "--furniture", "mesh"]).ok(),
+            Some(FurnitureShapes::Meshes)
+        );
+        assert!(furniture(&["eval", "--furniture", "cubes"]).is_err());
     }
 }

@@ -6,6 +6,7 @@ use anyhow::Context;
 use cgfm_scene_import::{CategoryMap, model_scene, read_model, resolve_mesh_files};
 use cgfm_sim::ai2thor::import_metadata;
 use cgfm_sim::body::BodyConfig;
+use cgfm_sim::furniture::FurnitureShapes;
 use cgfm_sim::generate::{GeneratorConfig, generate_house};
 use cgfm_sim::navgrid::NavGrid;
 use cgfm_sim::picture::{Canvas, Marker, PlanView, frame_triple, topdown};
@@ -32,6 +33,10 @@ enum SceneCommand {
         /// Number of objects to aim for (default: seeded, 60-120).
         #[arg(long)]
         objects: Option<usize>,
+        /// box (every object its box) or mesh (furniture with legs, seats, backs; round
+        /// lamps, plants and bins).
+        #[arg(long, default_value = "box", value_parser = crate::eval::parse_furniture)]
+        furniture: FurnitureShapes,
         #[arg(long)]
         out: PathBuf,
     },
@@ -93,12 +98,18 @@ enum SceneCommand {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
-        SceneCommand::Generate { seed, objects, out } => {
-            let scene = generate_house(&GeneratorConfig {
+        SceneCommand::Generate {
+            seed,
+            objects,
+            furniture,
+            out,
+        } => {
+            let mut scene = generate_house(&GeneratorConfig {
                 seed,
                 target_objects: objects,
                 ..Default::default()
             });
+            furniture.apply(&mut scene);
             write_text(&out, &scene.to_json())?;
             println!(
                 "wrote {}: {} rooms, {} walls, {} doors, {} objects",

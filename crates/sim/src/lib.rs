@@ -16,6 +16,7 @@ pub mod body;
 pub mod colour;
 pub mod episode;
 pub mod error;
+pub mod furniture;
 pub mod generate;
 pub mod mesh;
 pub mod metrics;
