@@ -210,6 +210,7 @@ fn write_replayed_report(
                 end_reason: r.end_reason.clone(),
                 kind: None,
                 goal_rejected: None,
+                stop_cell_viewpoint_m: None,
                 stop_miss: r.stop_miss.map(|m| {
                     if m.beside_goal {
                         StopMiss::BesideGoal {

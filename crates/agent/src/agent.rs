@@ -71,6 +71,9 @@ pub struct SubtaskLog {
     pub end_reason: Option<String>,
     /// Actions by the mode that chose them and their kind, e.g. "explore turn": 40.
     pub actions: std::collections::BTreeMap<String, u32>,
+    /// The stop cell of the last approach that arrived (where the robot meant to stand
+    /// when it verified), world metres.
+    pub stop_cell_m: Option<(f64, f64)>,
 }
 
 /// The CGFM-Nav agent in one process: the mapping, field, reasoning and planner stage

@@ -96,6 +96,21 @@ impl DecisionMemory {
             .count() as u32
     }
 
+    /// Whether `node_id` is ruled out at decision `cycle`: rejected in this subtask, or
+    /// found unreachable fewer than `unreachable_retry` decisions ago (ever, with `None`).
+    pub fn ruled_out_at(&self, node_id: u64, cycle: u32, unreachable_retry: Option<u32>) -> bool {
+        self.records.iter().any(|r| {
+            r.node_id == Some(node_id)
+                && match r.outcome {
+                    VisitOutcome::Rejected => true,
+                    VisitOutcome::Unreachable => {
+                        unreachable_retry.is_none_or(|k| cycle.saturating_sub(r.cycle) < k)
+                    }
+                    _ => false,
+                }
+        })
+    }
+
     /// Whether `node_id` was rejected or found unreachable in this subtask.
     pub fn ruled_out(&self, node_id: u64) -> bool {
         self.records.iter().any(|r| {
@@ -189,5 +204,17 @@ mod tests {
         assert_eq!(memory.visits_of(7), 2);
         memory.reset();
         assert!(memory.is_empty() && !memory.ruled_out(7));
+    }
+
+    #[test]
+    fn an_unreachable_node_comes_back_after_the_retry_delay_and_a_rejected_one_never() {
+        let mut memory = DecisionMemory::new();
+        memory.push(object(4, 7, VisitOutcome::Unreachable));
+        memory.push(object(4, 8, VisitOutcome::Rejected));
+        assert!(memory.ruled_out_at(7, 100, None));
+        assert!(memory.ruled_out_at(7, 13, Some(10)));
+        assert!(!memory.ruled_out_at(7, 14, Some(10)));
+        assert!(memory.ruled_out_at(8, 100, Some(10)));
+        assert!(!memory.ruled_out_at(9, 100, None));
     }
 }

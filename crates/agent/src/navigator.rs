@@ -603,7 +603,10 @@ impl Navigator {
                     ..leg
                 }),
             )),
-            Some(Err(RouteEnd::Arrived)) => Ok(Transition::Next(verify)),
+            Some(Err(RouteEnd::Arrived)) => {
+                self.log.stop_cell_m = Some(leg.route.destination_m);
+                Ok(Transition::Next(verify))
+            }
             Some(Err(RouteEnd::Unreachable(_))) => {
                 self.memory
                     .set_outcome(leg.node.0, VisitOutcome::Unreachable);
@@ -618,6 +621,7 @@ impl Navigator {
                     leg.route.destination_m.1 - pose.y_m,
                 );
                 if dx.hypot(dy) <= self.config.approach_reached_m {
+                    self.log.stop_cell_m = Some(leg.route.destination_m);
                     Ok(Transition::Next(verify))
                 } else if self.blocked_forward >= self.config.approach_blocked_moves
                     || leg.actions >= self.config.max_approach_actions

@@ -118,6 +118,10 @@ pub struct RuleConfig {
     /// A candidate not seen at all from its last viewpoint is rejected (else it is left
     /// uncertain, to be chosen again within `max_visits`).
     pub unseen_rejects: bool,
+    /// A node found unreachable may be chosen again this many decisions later (the map
+    /// has grown since, and a route that stalled may exist now); `None`: never again in
+    /// the subtask. `max_visits` still bounds the tries.
+    pub unreachable_retry_decisions: Option<u32>,
 }
 
 impl Default for RuleConfig {
@@ -149,6 +153,7 @@ impl Default for RuleConfig {
             max_visits: 2,
             min_observations: 1,
             unseen_rejects: true,
+            unreachable_retry_decisions: None,
         }
     }
 }
@@ -176,6 +181,10 @@ impl RuleConfig {
         (
             "rule-unseen-rejects",
             "on|off: a candidate not seen from its last viewpoint is rejected",
+        ),
+        (
+            "rule-unreachable-retry",
+            "N|off: a node found unreachable may be chosen again N decisions later",
         ),
     ];
 
@@ -211,6 +220,14 @@ impl RuleConfig {
                     "on" => true,
                     "off" => false,
                     _ => return Err(format!("{key}: expected on or off, got '{value}'")),
+                }
+            }
+            "rule-unreachable-retry" => {
+                self.unreachable_retry_decisions = match value {
+                    "off" => None,
+                    _ => Some(value.parse::<u32>().map_err(|_| {
+                        format!("{key}: expected a whole number or off, got '{value}'")
+                    })?),
                 }
             }
             _ => return Err(format!("unknown tunable '{key}'")),
@@ -256,7 +273,11 @@ impl Reasoner for RuleReasoner {
                     && c.relevance >= self.config.min_relevance
                     && c.observations >= self.config.min_observations
                     && c.similarity >= thresholds.select_similarity
-                    && !context.memory.ruled_out(c.node_id.0)
+                    && !context.memory.ruled_out_at(
+                        c.node_id.0,
+                        context.cycle,
+                        self.config.unreachable_retry_decisions,
+                    )
                     && context.memory.visits_of(c.node_id.0) < self.config.max_visits
             })
             // Highest relevance; nearer first on ties; then the smaller id.

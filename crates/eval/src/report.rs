@@ -63,6 +63,12 @@ pub struct SubtaskOutcome {
     /// ground truth; `None` for unjudged runs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal_rejected: Option<bool>,
+    /// For a failed subtask that called stop after an approach: the geodesic distance from
+    /// the stop cell the agent had chosen to the nearest viewpoint (ground truth; `None`
+    /// otherwise). Near 0 while the stop itself missed: the robot arrived short of a good
+    /// cell; larger: the cell itself was not a viewpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_cell_viewpoint_m: Option<f64>,
 }
 
 /// Why a stop that was called failed (ground truth, for the report only).
@@ -191,6 +197,10 @@ pub struct FailureBreakdown {
     /// for the goal.
     #[serde(default)]
     pub goal_rejected: usize,
+    /// Stops beside the goal whose chosen stop cell was itself on a viewpoint (within the
+    /// success distance): lost on arrival, not on the choice of the cell.
+    #[serde(default)]
+    pub beside_goal_cell_on_viewpoint: usize,
 }
 
 impl FailureBreakdown {
@@ -203,6 +213,10 @@ impl FailureBreakdown {
             match o.stop_miss {
                 Some(StopMiss::BesideGoal { viewpoint_m }) => {
                     b.beside_goal += 1;
+                    b.beside_goal_cell_on_viewpoint += usize::from(
+                        o.stop_cell_viewpoint_m
+                            .is_some_and(|d| d < cgfm_sim::metrics::SUCCESS_DISTANCE_M),
+                    );
                     if viewpoint_m.is_finite() {
                         gaps.push(viewpoint_m);
                     }
@@ -220,11 +234,12 @@ impl FailureBreakdown {
     /// "80 failures: 40 stopped beside the goal (median 0.52 m from a viewpoint), …".
     pub fn line(&self) -> String {
         format!(
-            "{} failures: {} stopped beside the goal (median {} from a viewpoint), {} at another object, {} out of steps, {} gave up; in {} a true goal instance had been rejected",
+            "{} failures: {} stopped beside the goal (median {} from a viewpoint; {} of them had chosen a stop cell on a viewpoint), {} at another object, {} out of steps, {} gave up; in {} a true goal instance had been rejected",
             self.failures,
             self.beside_goal,
             self.beside_goal_median_m
                 .map_or("-".to_owned(), |m| format!("{m:.2} m")),
+            self.beside_goal_cell_on_viewpoint,
             self.wrong_object,
             self.out_of_steps,
             self.gave_up,
@@ -590,6 +605,7 @@ mod tests {
             kind: None,
             stop_miss: None,
             goal_rejected: None,
+            stop_cell_viewpoint_m: None,
         }
     }
 
@@ -781,15 +797,29 @@ mod tests {
             end_reason: end.into(),
             stop_miss: miss,
             goal_rejected: None,
+            stop_cell_viewpoint_m: None,
             ..outcome(Modality::Image, success, 0.0)
         };
         let outcomes = [
             with(true, "stopped", None),
-            with(
-                false,
-                "verified",
-                Some(StopMiss::BesideGoal { viewpoint_m: 0.3 }),
-            ),
+            SubtaskOutcome {
+                // The chosen cell was a viewpoint; the robot stopped 0.3 m off it.
+                stop_cell_viewpoint_m: Some(0.1),
+                ..with(
+                    false,
+                    "verified",
+                    Some(StopMiss::BesideGoal { viewpoint_m: 0.3 }),
+                )
+            },
+            SubtaskOutcome {
+                // A cell on a viewpoint, but the stop was at another object: not counted.
+                stop_cell_viewpoint_m: Some(0.0),
+                ..with(
+                    false,
+                    "verified",
+                    Some(StopMiss::WrongObject { viewpoint_m: 3.0 }),
+                )
+            },
             with(
                 false,
                 "verified",
@@ -817,12 +847,12 @@ mod tests {
                 b.out_of_steps,
                 b.gave_up
             ),
-            (6, 3, 1, 1, 1)
+            (7, 3, 2, 1, 1)
         );
         assert_eq!(b.beside_goal_median_m, Some(0.5));
-        assert!(
-            b.line()
-                .starts_with("6 failures: 3 stopped beside the goal (median 0.50 m")
-        );
+        assert_eq!(b.beside_goal_cell_on_viewpoint, 1);
+        assert!(b.line().starts_with(
+            "7 failures: 3 stopped beside the goal (median 0.50 m from a viewpoint; 1 of them had chosen a stop cell on a viewpoint)"
+        ));
     }
 }

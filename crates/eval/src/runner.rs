@@ -384,6 +384,7 @@ pub fn run_episode_full(
         &goal_shapes(scene, episode, subtask),
     );
     let mut trajectory: Vec<[f64; 2]> = vec![[sim.pose().x_m, sim.pose().y_m]];
+    let mut last_stop_cell_viewpoint_m = None;
     loop {
         let obs = sim.observe();
         let action = agent.handle(&AgentObservation {
@@ -396,9 +397,22 @@ pub fn run_episode_full(
             depth_m: &obs.image.depth_m,
             detections: &obs.detections,
         })?;
+        // Ground truth, for the report only: was the stop cell the agent meant to stand
+        // on a viewpoint (measured before the stop ends the subtask and its goal)?
+        let stop_cell_viewpoint_m = if action == AgentAction::Stop {
+            agent
+                .log()
+                .stop_cell_m
+                .and_then(|c| sim.ground_truth_distance_m([c.0, c.1]))
+        } else {
+            None
+        };
         let event = sim.act(sim_action(action))?;
         let pose = sim.pose();
         trajectory.push([pose.x_m, pose.y_m]);
+        if stop_cell_viewpoint_m.is_some() {
+            last_stop_cell_viewpoint_m = stop_cell_viewpoint_m;
+        }
         let StepEvent::SubtaskEnded { record, next_goal } = event else {
             continue;
         };
@@ -436,6 +450,7 @@ pub fn run_episode_full(
                 end_reason.starts_with(VERIFIED_PREFIX),
                 [pose.x_m, pose.y_m],
             ),
+            stop_cell_viewpoint_m: last_stop_cell_viewpoint_m.filter(|_| !score.success),
         };
         let picture = pictures.then(|| {
             let boxes: Vec<[[f64; 2]; 4]> = goal_shapes(scene, episode, subtask)

@@ -345,6 +345,7 @@ impl SimStage {
                 // process.
                 kind: None,
                 goal_rejected: None,
+                stop_cell_viewpoint_m: None,
                 // The agent's end reason lives in another process: every stop counts
                 // as a claim here.
                 stop_miss: stop_miss(
