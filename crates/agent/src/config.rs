@@ -13,6 +13,27 @@ use crate::facts::FactWeights;
 use crate::prune::PruneConfig;
 
 /// Everything tunable in the loop.
+/// Stepping onto the stop cell after a yes ([`AgentConfig::settle`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SettleConfig {
+    /// Close enough to the cell: stop.
+    pub within_m: f64,
+    /// Turns and steps at most.
+    pub max_actions: u32,
+    /// The base's forward step (GOAT: 0.25 m): a step is taken only if it lands nearer.
+    pub forward_step_m: f64,
+}
+
+impl Default for SettleConfig {
+    fn default() -> Self {
+        Self {
+            within_m: 0.12,
+            max_actions: 8,
+            forward_step_m: 0.25,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct AgentConfig {
     pub resolution_m: f64,
@@ -48,6 +69,9 @@ pub struct AgentConfig {
     /// evidence instead of counting as not seen: the camera cannot look down, and the
     /// benchmark's viewpoints include such cells. Needs `stop` (its camera model).
     pub trust_below_view: bool,
+    /// After a yes, step onto the stop cell before stopping (`None`: stop where the
+    /// verification was).
+    pub settle: Option<SettleConfig>,
     /// An exploration target counts as reached this close.
     pub waypoint_reached_m: f64,
     /// A candidate's stop cell counts as reached this close (the benchmark's success
@@ -153,6 +177,7 @@ impl Default for AgentConfig {
             max_viewpoints: 2,
             verify_margin_m: None,
             trust_below_view: false,
+            settle: None,
             waypoint_reached_m: 0.3,
             approach_reached_m: 0.3,
             redecide_every: 10,
@@ -267,6 +292,11 @@ impl AgentConfig {
             "trust-below-view",
             "a category candidate below the camera's view from its stop cell is accepted (on/off)",
         ),
+        (
+            "settle",
+            "on|off: after a yes, step onto the stop cell before stopping",
+        ),
+        ("settle-within-m", "settle: close enough to the stop cell"),
         (
             "skip-visible-waypoints",
             "route following heads for the farthest waypoint in view (on/off)",
@@ -467,6 +497,12 @@ impl AgentConfig {
             "goal-tolerance-m" => self.follower.goal_tolerance_m = number(value)?,
             "skip-visible-waypoints" => self.follower.skip_visible_waypoints = on_off(value)?,
             "trust-below-view" => self.trust_below_view = on_off(value)?,
+            "settle" => self.settle = on_off(value)?.then(SettleConfig::default),
+            "settle-within-m" => {
+                self.settle
+                    .get_or_insert_with(SettleConfig::default)
+                    .within_m = number(value)?;
+            }
             "approach-reached-m" => self.approach_reached_m = number(value)?,
             "stall-roam-m" => self.stall_roam_m = number(value)?,
             "stall-frames" => {

@@ -152,6 +152,14 @@ pub struct VerifyStep {
     pub turns: u32,
 }
 
+/// Moving onto the stop cell after a yes, before the stop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SettleStep {
+    pub cell_m: (f64, f64),
+    /// Actions taken so far.
+    pub actions: u32,
+}
+
 /// Where the navigator is headed and what it does there.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Mode {
@@ -169,6 +177,8 @@ pub enum Mode {
     },
     Approach(ApproachLeg),
     Verify(VerifyStep),
+    /// Verified: step onto the stop cell the approach ended near, then stop.
+    Settle(SettleStep),
     /// Stop was returned (verified, or nothing left).
     Finished,
 }
@@ -183,6 +193,7 @@ impl Mode {
             Mode::LookAt { .. } => "look-at",
             Mode::Approach(_) => "approach",
             Mode::Verify(_) => "verify",
+            Mode::Settle(_) => "settle",
             Mode::Finished => "finished",
         }
     }
@@ -460,6 +471,7 @@ impl Navigator {
                 Mode::Explore(leg) => self.on_explore(world, field, pose, leg, followed.take())?,
                 Mode::Approach(leg) => self.on_approach(world, pose, leg, followed.take())?,
                 Mode::Verify(step) => self.on_verify(world, pose, step)?,
+                Mode::Settle(step) => self.on_settle(pose, step),
             };
             match transition {
                 Transition::Emit(outcome, mode) => {
@@ -799,7 +811,13 @@ impl Navigator {
                 self.memory.set_outcome(node.0, VisitOutcome::Verified);
                 self.subtask_mut()?.end_reason =
                     Some(format!("verified node {}: {}", node.0, verdict.note));
-                Ok(Transition::act(AgentAction::Stop, Mode::Finished))
+                match (self.config.settle, self.log.stop_cell_m) {
+                    (Some(_), Some(cell_m)) => Ok(Transition::Next(Mode::Settle(SettleStep {
+                        cell_m,
+                        actions: 0,
+                    }))),
+                    _ => Ok(Transition::act(AgentAction::Stop, Mode::Finished)),
+                }
             }
             VerificationOutcome::NoUncertain => {
                 self.memory.set_outcome(node.0, VisitOutcome::Deferred);
@@ -821,6 +839,43 @@ impl Navigator {
                 Ok(Transition::Next(Mode::Decide))
             }
         }
+    }
+
+    /// Settle: turn toward the stop cell and step onto it while a step brings the robot
+    /// closer than `SettleConfig::within_m`, at most `max_actions`; then stop. The
+    /// approach ends up to `approach_reached_m` from its cell, and a cell on a viewpoint
+    /// reached 0.3 m short is a stop off it.
+    fn on_settle(&self, pose: Pose2, step: SettleStep) -> Transition {
+        let Some(settle) = self.config.settle else {
+            return Transition::act(AgentAction::Stop, Mode::Finished);
+        };
+        let (dx, dy) = (step.cell_m.0 - pose.x_m, step.cell_m.1 - pose.y_m);
+        let distance = dx.hypot(dy);
+        let stuck = step.actions > 0 && self.blocked_forward > 0;
+        if distance <= settle.within_m || step.actions >= settle.max_actions || stuck {
+            return Transition::act(AgentAction::Stop, Mode::Finished);
+        }
+        let action = steer(
+            pose.yaw_rad,
+            dy.atan2(dx),
+            self.config.follower.heading_tolerance_rad,
+        );
+        if action == AgentAction::MoveForward {
+            // Only a step that lands nearer the cell than the robot is now.
+            let (s, c) = pose.yaw_rad.sin_cos();
+            let step_m = settle.forward_step_m;
+            let after = (dx - c * step_m).hypot(dy - s * step_m);
+            if after >= distance - 0.02 {
+                return Transition::act(AgentAction::Stop, Mode::Finished);
+            }
+        }
+        Transition::act(
+            action,
+            Mode::Settle(SettleStep {
+                actions: step.actions + 1,
+                ..step
+            }),
+        )
     }
 
     /// Whether the node's whole box lies below the camera's vertical field of view from
