@@ -1593,6 +1593,37 @@ mod tests {
     }
 
     #[test]
+    fn settling_turns_toward_the_stop_cell_steps_onto_it_and_stops() {
+        let mut nav = navigator(Scripted::default(), 0);
+        nav.config.settle = Some(crate::config::SettleConfig::default());
+        let step = |actions| SettleStep {
+            cell_m: (2.0, 4.3),
+            actions,
+        };
+        let at = |x_m, y_m, yaw_rad| Pose2 { x_m, y_m, yaw_rad };
+        let north = std::f64::consts::FRAC_PI_2;
+        // 0.28 m short, facing the cell: one step lands 0.03 m from it.
+        assert_eq!(
+            nav.on_settle(at(2.0, 4.02, north), step(0)),
+            Transition::act(AgentAction::MoveForward, Mode::Settle(step(1)))
+        );
+        // Facing away (east): turn toward it first.
+        assert_eq!(
+            nav.on_settle(at(2.0, 4.02, 0.0), step(0)),
+            Transition::act(AgentAction::TurnLeft, Mode::Settle(step(1)))
+        );
+        let stop = Transition::act(AgentAction::Stop, Mode::Finished);
+        // On the cell, or a step would overshoot farther than it is now: stop.
+        assert_eq!(nav.on_settle(at(2.0, 4.25, north), step(2)), stop);
+        assert_eq!(nav.on_settle(at(2.0, 4.17, north), step(2)), stop);
+        // Out of actions.
+        assert_eq!(nav.on_settle(at(2.0, 3.5, north), step(8)), stop);
+        // Off: a yes stops at once.
+        nav.config.settle = None;
+        assert_eq!(nav.on_settle(at(2.0, 4.02, north), step(0)), stop);
+    }
+
+    #[test]
     fn spin_turns_then_decides() {
         assert_eq!(on_spin(0), Transition::Next(Mode::Decide));
         assert_eq!(
