@@ -571,6 +571,7 @@ mod tests {
                 | "facts-image-support"
                 | "facts-touching"
                 | "trust-below-view"
+                | "settle"
                 | "skip-visible-waypoints"
                 | "prune"
                 | "part-merge" => "on",
@@ -590,6 +591,7 @@ mod tests {
         }
         assert!(config.stop.is_some() && config.facts.is_some());
         assert_eq!(config.field.top_k, 3);
+        assert_eq!(config.settle.map(|s| s.within_m), Some(0.5));
         let err = config.set("gate-sd", "lots").expect_err("not a number");
         assert!(err.contains("gate-sd") && err.contains("lots"), "{err}");
         let err = config.set("no-such-knob", "1").expect_err("unknown");
