@@ -14,7 +14,8 @@ use anyhow::Context;
 use cgfm_launch::control::{Response, StageStatus};
 use serde::Serialize;
 
-use crate::drill::{EpisodeEnv, GraphRun};
+use crate::drill::GraphRun;
+use crate::episode_args::EpisodeEnv;
 use crate::soak::{plot::LinePlot, read_proc};
 
 /// Clock ticks per second of /proc/<pid>/stat times (USER_HZ).

@@ -14,9 +14,13 @@ use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 
+use crate::episode_args::EpisodeShape;
 use crate::scene::write_text;
 
 #[derive(clap::Args)]
+#[command(mut_arg("min_subtasks", |a| a.default_value("3")))]
+#[command(mut_arg("max_subtasks", |a| a.default_value("3")))]
+#[command(mut_arg("max_steps", |a| a.default_value("300")))]
 pub struct Args {
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -26,13 +30,8 @@ pub struct Args {
     /// The graph to launch.
     #[arg(long, default_value = "config/sim.toml")]
     config: PathBuf,
-    #[arg(long, default_value_t = 3)]
-    min_subtasks: usize,
-    #[arg(long, default_value_t = 3)]
-    max_subtasks: usize,
-    /// Step budget per subtask.
-    #[arg(long, default_value_t = 300)]
-    max_steps: u32,
+    #[command(flatten)]
+    episode: EpisodeShape,
     /// rule (built-in, offline) or vlm (see docs/reasoning.md).
     #[arg(long, default_value = "rule")]
     reasoner: String,
@@ -78,6 +77,7 @@ impl Drop for Launcher {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    args.episode.validate()?;
     anyhow::ensure!(
         args.reasoner == "rule" || args.reasoner == "vlm",
         "--reasoner {}: expected rule or vlm",
@@ -94,20 +94,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // A fresh episode: the agent must not restore an earlier run's graph.
     let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
     let domain = format!("demo-{}", std::process::id());
-    let mut env: Vec<(&str, std::ffi::OsString)> = vec![
-        ("CGFM_DEMO_SEED", args.seed.to_string().into()),
-        (
-            "CGFM_DEMO_MIN_SUBTASKS",
-            args.min_subtasks.to_string().into(),
-        ),
-        (
-            "CGFM_DEMO_MAX_SUBTASKS",
-            args.max_subtasks.to_string().into(),
-        ),
-        ("CGFM_DEMO_MAX_STEPS", args.max_steps.to_string().into()),
+    let mut env: Vec<(&str, std::ffi::OsString)> = args
+        .episode
+        .with_seed(args.seed)
+        .vars()
+        .into_iter()
+        .map(|(k, v)| (k, v.into()))
+        .collect();
+    env.extend([
         ("CGFM_RUN_DIR", out.clone().into()),
         ("CGFM_REASONER", args.reasoner.clone().into()),
-    ];
+    ]);
     for (key, value) in [
         ("CGFM_VLM_URL", args.vlm_url.as_ref().map(|s| s.into())),
         ("CGFM_VLM_MODEL", args.vlm_model.as_ref().map(|s| s.into())),
@@ -189,7 +186,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let elapsed_s = started.elapsed().as_secs_f64();
     let command = format!(
         "cgfm demo --seed {} --min-subtasks {} --max-subtasks {} --max-steps {} --reasoner {}",
-        args.seed, args.min_subtasks, args.max_subtasks, args.max_steps, args.reasoner
+        args.seed,
+        args.episode.min_subtasks,
+        args.episode.max_subtasks,
+        args.episode.max_steps,
+        args.reasoner
     );
     write_report(
         &out,

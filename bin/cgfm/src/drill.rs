@@ -22,6 +22,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::Value;
 
+use crate::episode_args::{EpisodeEnv, EpisodeShape};
+
 #[derive(clap::Args)]
 pub struct Args {
     /// The graph to launch.
@@ -42,13 +44,8 @@ pub struct Args {
     /// Episode seed (CGFM_DEMO_SEED of the simulator stage).
     #[arg(long, default_value_t = 1)]
     episode_seed: u64,
-    #[arg(long, default_value_t = 5)]
-    min_subtasks: usize,
-    #[arg(long, default_value_t = 8)]
-    max_subtasks: usize,
-    /// Step budget per subtask.
-    #[arg(long, default_value_t = 500)]
-    max_steps: u32,
+    #[command(flatten)]
+    episode: EpisodeShape,
     /// Run folder (result, checkpoint, launcher log) [default: runs/drill-<seed>].
     #[arg(long)]
     out: Option<PathBuf>,
@@ -144,14 +141,6 @@ impl DrillReport {
     }
 }
 
-/// The episode the simulator stage runs, passed through the environment as `cgfm demo` does.
-pub(crate) struct EpisodeEnv {
-    pub seed: u64,
-    pub min_subtasks: usize,
-    pub max_subtasks: usize,
-    pub max_steps: u32,
-}
-
 /// A `cgfm launch` of a graph in a fresh domain, stopped (SIGTERM, then SIGKILL) on drop.
 /// The launcher gets SIGTERM when this process dies (it then stops its stages), and it
 /// ends the graph with a non-zero exit as soon as a stage gives up (`--exit-on-failure`).
@@ -185,10 +174,7 @@ impl GraphRun {
             .arg("launch")
             .arg(config)
             .args(["--domain", domain, "--exit-on-failure"])
-            .env("CGFM_DEMO_SEED", episode.seed.to_string())
-            .env("CGFM_DEMO_MIN_SUBTASKS", episode.min_subtasks.to_string())
-            .env("CGFM_DEMO_MAX_SUBTASKS", episode.max_subtasks.to_string())
-            .env("CGFM_DEMO_MAX_STEPS", episode.max_steps.to_string())
+            .envs(episode.vars())
             .env("CGFM_RUN_DIR", &run_dir)
             .envs(extra_env.iter().map(|(k, v)| (k, v)))
             .stdin(Stdio::null())
@@ -406,6 +392,7 @@ fn iceoryx2_files() -> BTreeSet<PathBuf> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    args.episode.validate()?;
     anyhow::ensure!(
         args.every_s.is_finite() && args.every_s >= 0.0,
         "--every-s {}: expected a non-negative number of seconds",
@@ -432,12 +419,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &args.config,
         &domain,
         &out,
-        &EpisodeEnv {
-            seed: args.episode_seed,
-            min_subtasks: args.min_subtasks,
-            max_subtasks: args.max_subtasks,
-            max_steps: args.max_steps,
-        },
+        &args.episode.with_seed(args.episode_seed),
         &[],
     )?;
     let status = graph.wait_all_running(Duration::from_secs(60))?;

@@ -11,6 +11,7 @@ use cgfm_sim::render::CameraConfig;
 use cgfm_sim::scene::Scene;
 use cgfm_sim::{SimConfig, Simulator};
 
+use crate::episode_args::EpisodeShape;
 use crate::scene::{read_scene, write_text};
 
 #[derive(clap::Args)]
@@ -20,6 +21,7 @@ pub struct Args {
 }
 
 #[derive(clap::Args)]
+#[command(mut_arg("max_subtasks", |a| a.default_value("10")))]
 struct GenerateArgs {
     /// "procedural", or a directory of scene JSON files.
     #[arg(long)]
@@ -37,13 +39,8 @@ struct GenerateArgs {
     /// Procedural only: where the houses' scene files go (default: <out dir>/scenes).
     #[arg(long)]
     scene_dir: Option<PathBuf>,
-    #[arg(long, default_value_t = 5)]
-    min_subtasks: usize,
-    #[arg(long, default_value_t = 10)]
-    max_subtasks: usize,
-    /// Step budget per subtask.
-    #[arg(long, default_value_t = 500)]
-    max_steps: u32,
+    #[command(flatten)]
+    episode: EpisodeShape,
 }
 
 #[derive(clap::Subcommand)]
@@ -82,16 +79,10 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         out,
         houses,
         scene_dir,
-        min_subtasks,
-        max_subtasks,
-        max_steps,
+        episode,
     } = args;
     anyhow::ensure!(count > 0, "--count must be at least 1");
-    anyhow::ensure!(
-        min_subtasks >= 1 && min_subtasks <= max_subtasks,
-        "need 1 <= --min-subtasks <= --max-subtasks"
-    );
-    anyhow::ensure!(max_steps > 0, "--max-steps must be at least 1");
+    episode.validate()?;
     let scene_list: Vec<Scene> = if scenes == "procedural" {
         let n = houses.unwrap_or(count.min(5)).max(1);
         let dir =
@@ -115,7 +106,7 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         if n == 0 {
             continue;
         }
-        let config = cgfm_eval::seeding::episodes(seed, k, (min_subtasks, max_subtasks), max_steps);
+        let config = cgfm_eval::seeding::episodes(seed, k, episode.subtasks(), episode.max_steps);
         let generated = generate_episodes(scene, n, &config)
             .with_context(|| format!("scene {}", scene.scene_id))?;
         eprintln!("{}: {} episodes", scene.scene_id, generated.len());

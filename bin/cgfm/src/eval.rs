@@ -27,6 +27,7 @@ use cgfm_sim::generate::{HouseSize, generate_house};
 use cgfm_sim::scene::Scene;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::episode_args::EpisodeShape;
 use crate::scene::{write_png, write_text};
 
 /// Benchmark seeds as given to `--seeds`: "1,2,3", "1-5", "1-3,7" (in that order, no
@@ -105,13 +106,8 @@ pub struct Args {
     /// chairs, sofas with a seat and a back, round lamps, plants and bins; docs/simulator.md).
     #[arg(long, default_value = "box", value_parser = parse_furniture)]
     furniture: FurnitureShapes,
-    #[arg(long, default_value_t = 5)]
-    min_subtasks: usize,
-    #[arg(long, default_value_t = 8)]
-    max_subtasks: usize,
-    /// Step budget per subtask (GOAT-Bench: 500).
-    #[arg(long, default_value_t = 500)]
-    max_steps: u32,
+    #[command(flatten)]
+    episode: EpisodeShape,
     /// Write the summary as JSON: with one seed one object, or a list of them with
     /// --policy all; with several seeds an object with seeds, per_seed, policies and
     /// paired.
@@ -220,12 +216,7 @@ fn make_episodes(
         if n == 0 {
             continue;
         }
-        let config = seeding::episodes(
-            seed,
-            k,
-            (args.min_subtasks, args.max_subtasks),
-            args.max_steps,
-        );
+        let config = seeding::episodes(seed, k, args.episode.subtasks(), args.episode.max_steps);
         let generated = generate_episodes(scene, n, &config)
             .with_context(|| format!("generating episodes for scene {}", scene.scene_id))?;
         out.extend(generated.into_iter().map(|e| (k, e)));
@@ -393,10 +384,7 @@ fn vlm_lines(vlm: &[(Policy, VlmStats)]) -> String {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    anyhow::ensure!(
-        args.min_subtasks >= 1 && args.min_subtasks <= args.max_subtasks,
-        "need 1 <= --min-subtasks <= --max-subtasks"
-    );
+    args.episode.validate()?;
     let seeds = args.seeds();
     anyhow::ensure!(!seeds.is_empty(), "--seeds: no seed given");
     let policies: Vec<Policy> = if args.policy == "all" {

@@ -10,6 +10,7 @@ mod bench_render;
 mod ctl;
 mod demo;
 mod drill;
+mod episode_args;
 mod episodes;
 mod eval;
 mod glance_picture;

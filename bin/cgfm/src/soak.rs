@@ -11,12 +11,16 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::drill::{EpisodeEnv, GraphRun, stages};
+use crate::drill::{GraphRun, stages};
+use crate::episode_args::EpisodeShape;
 
 /// Clock ticks per second of /proc/<pid>/stat times: USER_HZ, 100 in Linux's user ABI.
 const USER_HZ: f64 = 100.0;
 
 #[derive(clap::Args)]
+#[command(mut_arg("min_subtasks", |a| a.default_value("3")))]
+#[command(mut_arg("max_subtasks", |a| a.default_value("5")))]
+#[command(mut_arg("max_steps", |a| a.default_value("300")))]
 pub struct Args {
     /// The graph to launch.
     #[arg(long, default_value = "config/sim.toml")]
@@ -28,12 +32,8 @@ pub struct Args {
     /// Seed of the first episode; each relaunch takes the next seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    #[arg(long, default_value_t = 3)]
-    min_subtasks: usize,
-    #[arg(long, default_value_t = 5)]
-    max_subtasks: usize,
-    #[arg(long, default_value_t = 300)]
-    max_steps: u32,
+    #[command(flatten)]
+    episode: EpisodeShape,
     /// Run folder [default: runs/soak].
     #[arg(long)]
     out: Option<PathBuf>,
@@ -220,6 +220,7 @@ pub fn summarize(
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    args.episode.validate()?;
     let duration = Duration::try_from_secs_f64(args.duration_s).context("--duration-s")?;
     let every = Duration::try_from_secs_f64(args.sample_every_s)
         .ok()
@@ -237,12 +238,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &args.config,
             &domain,
             &out.join("graph"),
-            &EpisodeEnv {
-                seed,
-                min_subtasks: args.min_subtasks,
-                max_subtasks: args.max_subtasks,
-                max_steps: args.max_steps,
-            },
+            &args.episode.with_seed(seed),
             // Endless episodes where the simulator stage supports it.
             &[("CGFM_DEMO_EPISODES", "0".to_owned())],
         )
