@@ -10,7 +10,7 @@ use gltf::mesh::Mode;
 use crate::error::MeshImportError;
 use crate::model::Element;
 
-type Mat4 = [[f32; 4]; 4];
+pub(crate) type Mat4 = [[f32; 4]; 4];
 
 fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
     // Column-major: (a·b)[c][r] = Σ_k a[k][r]·b[c][k].
@@ -23,7 +23,7 @@ fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
     out
 }
 
-fn transform(m: &Mat4, p: [f32; 3]) -> [f32; 3] {
+pub(crate) fn transform(m: &Mat4, p: [f32; 3]) -> [f32; 3] {
     [0, 1, 2].map(|r| m[0][r] * p[0] + m[1][r] * p[1] + m[2][r] * p[2] + m[3][r])
 }
 
@@ -40,11 +40,38 @@ fn srgb(c: [f32; 4]) -> [u8; 3] {
     })
 }
 
-/// Reads a glTF or GLB document. `dir` resolves external buffer URIs (`.gltf`).
-pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, MeshImportError> {
+/// Required extensions that only concern textures, which the importers never decode:
+/// HM3D's `*.basis.glb` files require `KHR_texture_basisu`.
+const TEXTURE_ONLY_EXTENSIONS: &[&str] = &["KHR_texture_basisu", "EXT_texture_webp"];
+
+/// Parses and validates a glTF/GLB document and loads its buffers (`dir` resolves
+/// external URIs). Validation is the gltf crate's, except that a required texture-only
+/// extension is accepted (textures are not read); any other error is refused by path.
+pub(crate) fn open_document(
+    file: &str,
+    bytes: &[u8],
+    dir: &Path,
+) -> Result<(gltf::Gltf, Vec<Vec<u8>>), MeshImportError> {
+    use gltf::json::validation::Validate;
     let bad = |what: String| MeshImportError::bad(file, what);
-    let gltf = gltf::Gltf::from_slice(bytes)
+    let gltf = gltf::Gltf::from_slice_without_validation(bytes)
         .map_err(|e| bad(format!("not a readable glTF/GLB file: {e}")))?;
+    let root = gltf.document.as_json();
+    let mut errors = Vec::new();
+    root.validate(root, gltf::json::Path::new, &mut |path, error| {
+        errors.push((path(), error))
+    });
+    errors.retain(|(path, _)| {
+        !(path.as_str().starts_with("extensionsRequired")
+            && TEXTURE_ONLY_EXTENSIONS
+                .iter()
+                .any(|ext| path.as_str().contains(ext)))
+    });
+    if let Some((path, error)) = errors.first() {
+        return Err(bad(format!(
+            "not a readable glTF/GLB file: {path}: {error}"
+        )));
+    }
     let mut buffers: Vec<Vec<u8>> = Vec::new();
     for buffer in gltf.buffers() {
         let data = match buffer.source() {
@@ -78,10 +105,18 @@ pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, 
         }
         buffers.push(data);
     }
+    Ok((gltf, buffers))
+}
+
+/// The default scene's nodes that carry a mesh, each with its world transform.
+pub(crate) fn mesh_nodes<'a>(
+    file: &str,
+    gltf: &'a gltf::Gltf,
+) -> Result<Vec<(gltf::Node<'a>, Mat4)>, MeshImportError> {
     let scene = gltf
         .default_scene()
         .or_else(|| gltf.scenes().next())
-        .ok_or_else(|| bad("has no scene".into()))?;
+        .ok_or_else(|| MeshImportError::bad(file, "has no scene"))?;
     let identity: Mat4 = [
         [1.0, 0.0, 0.0, 0.0],
         [0.0, 1.0, 0.0, 0.0],
@@ -94,12 +129,28 @@ pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, 
     while let Some((node, parent)) = stack.pop() {
         visited += 1;
         if visited > 1_000_000 {
-            return Err(bad("node tree too deep or cyclic".into()));
+            return Err(MeshImportError::bad(file, "node tree too deep or cyclic"));
         }
         let world = mul(&parent, &node.transform().matrix());
         for child in node.children() {
             stack.push((child, world));
         }
+        if node.mesh().is_some() {
+            out.push((node, world));
+        }
+    }
+    // The order the importer has always produced elements in (the scene's first root
+    // first for flat node lists).
+    out.reverse();
+    Ok(out)
+}
+
+/// Reads a glTF or GLB document. `dir` resolves external buffer URIs (`.gltf`).
+pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, MeshImportError> {
+    let bad = |what: String| MeshImportError::bad(file, what);
+    let (gltf, buffers) = open_document(file, bytes, dir)?;
+    let mut out = Vec::new();
+    for (node, world) in mesh_nodes(file, &gltf)? {
         let Some(mesh) = node.mesh() else { continue };
         let name = node
             .name()
@@ -163,7 +214,6 @@ pub fn parse_gltf(file: &str, bytes: &[u8], dir: &Path) -> Result<Vec<Element>, 
             out.push(Element::from_indexed(name, &vertices, &triangles, colours));
         }
     }
-    out.reverse();
     if out.is_empty() {
         return Err(bad("has 0 triangles".into()));
     }

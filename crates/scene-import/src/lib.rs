@@ -1,6 +1,7 @@
 //! Mesh importers for the simulator: Wavefront OBJ (with MTL diffuse colours) and
 //! glTF/GLB (geometry, node transforms, base-colour factors) into `cgfm_sim`'s scene
-//! format, plus the loader step that inlines a scene's mesh file references.
+//! format, HM3D scenes (semantic mesh + annotations, `hm3d`) and GOAT-Bench episode
+//! files (`goat`), plus the loader step that inlines a scene's mesh file references.
 //!
 //! What it must not do: render, move bodies or score. It reads files and returns scene
 //! values; every refusal names the file and the element (line, node, primitive, vertex)
@@ -8,6 +9,8 @@
 
 pub mod error;
 pub mod gltf_model;
+pub mod goat;
+pub mod hm3d;
 pub mod model;
 pub mod obj;
 pub mod resolve;
