@@ -61,6 +61,19 @@ enum EpisodesCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Convert a GOAT-Bench episode file (`<split>/content/<scene>.json.gz` or plain
+    /// JSON) into cgfm's episode format, onto scenes imported with `scene import-hm3d`.
+    ImportGoat {
+        file: PathBuf,
+        /// Directory holding `<scene>.json` for every scene the file uses.
+        #[arg(long)]
+        scenes: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Step budget per subtask (GOAT-Bench: 500).
+        #[arg(long, default_value_t = 500)]
+        max_steps: u32,
+    },
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -71,6 +84,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             scenes,
             json,
         } => check(&episodes, &scenes, json.as_deref()),
+        EpisodesCommand::ImportGoat {
+            file,
+            scenes,
+            out,
+            max_steps,
+        } => import_goat(&file, &scenes, &out, max_steps),
     }
 }
 
@@ -129,6 +148,46 @@ fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         out.display(),
         set.episodes.len(),
         subtasks
+    );
+    Ok(())
+}
+
+fn import_goat(file: &Path, scene_dir: &Path, out: &Path, max_steps: u32) -> anyhow::Result<()> {
+    use cgfm_scene_import::goat::{GoatOptions, goat_scene_ids, import_goat, parse_goat};
+    anyhow::ensure!(max_steps > 0, "--max-steps must be at least 1");
+    let name = file.display().to_string();
+    let bytes = std::fs::read(file).with_context(|| format!("reading {name}"))?;
+    let goat = parse_goat(&name, &bytes)?;
+    let mut scenes = std::collections::BTreeMap::new();
+    for id in goat_scene_ids(&goat) {
+        let path = scene_dir.join(format!("{id}.json"));
+        let scene = read_scene(&path).with_context(|| {
+            format!("{name} uses scene '{id}' (import it with `cgfm scene import-hm3d`)")
+        })?;
+        scenes.insert(id, scene);
+    }
+    let options = GoatOptions {
+        max_steps_per_subtask: max_steps,
+    };
+    let import = import_goat(&name, &goat, &scenes, options)?;
+    for line in import.skipped.iter().chain(&import.dropped) {
+        eprintln!("{line}");
+    }
+    anyhow::ensure!(
+        !import.episodes.is_empty(),
+        "{name}: no episode could be imported ({} skipped)",
+        import.skipped.len()
+    );
+    let set = EpisodeSet::new(import.episodes);
+    write_text(out, &set.to_json())?;
+    let subtasks: usize = set.episodes.iter().map(|e| e.tasks.len()).sum();
+    println!(
+        "wrote {}: {} episodes, {subtasks} subtasks ({} of {} episodes skipped, {} subtasks dropped)",
+        out.display(),
+        set.episodes.len(),
+        import.skipped.len(),
+        goat.episodes.len(),
+        import.dropped.len()
     );
     Ok(())
 }

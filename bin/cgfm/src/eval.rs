@@ -89,6 +89,12 @@ pub struct Args {
     /// "procedural", or a directory of scene JSON files.
     #[arg(long, default_value = "procedural")]
     scenes: String,
+    /// Evaluate the episodes of this file (e.g. from `cgfm episodes import-goat`) instead
+    /// of generating them: every seed runs the same episodes (the seed still drives the
+    /// detector noise and the agent); needs `--scenes DIR` with `<scene_id>.json` for
+    /// each of them. `--episodes`, `--houses` and the subtask range do not apply.
+    #[arg(long, conflicts_with = "houses")]
+    episodes_file: Option<PathBuf>,
     /// Procedural only: how many houses per seed (default: min(episodes, 12)).
     #[arg(long)]
     houses: Option<usize>,
@@ -196,11 +202,43 @@ fn load_scenes(args: &Args, seed: u64) -> anyhow::Result<Vec<Scene>> {
     crate::scene::read_scene_dir(Path::new(&args.scenes))
 }
 
+/// The episodes of `--episodes-file`, each with the index of its scene in `scenes`.
+fn file_episodes(path: &Path, scenes: &[Scene]) -> anyhow::Result<Vec<(usize, Episode)>> {
+    let set = crate::episodes::read_episodes(path)?;
+    anyhow::ensure!(
+        !set.episodes.is_empty(),
+        "{} holds no episodes",
+        path.display()
+    );
+    set.episodes
+        .into_iter()
+        .map(|e| {
+            let k = scenes
+                .iter()
+                .position(|s| s.scene_id == e.scene_id)
+                .with_context(|| {
+                    format!(
+                        "{}: episode '{}' is for scene '{}', which --scenes does not hold",
+                        path.display(),
+                        e.episode_id,
+                        e.scene_id
+                    )
+                })?;
+            e.check_scene(&scenes[k])
+                .with_context(|| format!("episodes {}", path.display()))?;
+            Ok((k, e))
+        })
+        .collect()
+}
+
 fn make_episodes(
     args: &Args,
     seed: u64,
     scenes: &[Scene],
 ) -> anyhow::Result<Vec<(usize, Episode)>> {
+    if let Some(path) = &args.episodes_file {
+        return file_episodes(path, scenes);
+    }
     let mut out = Vec::with_capacity(args.episodes);
     for (k, scene) in scenes.iter().enumerate() {
         let n = args.episodes / scenes.len() + usize::from(k < args.episodes % scenes.len());
@@ -380,6 +418,10 @@ fn vlm_lines(vlm: &[(Policy, VlmStats)]) -> String {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    anyhow::ensure!(
+        args.episodes_file.is_none() || args.scenes != "procedural",
+        "--episodes-file needs --scenes DIR (the scenes its episodes name)"
+    );
     anyhow::ensure!(
         args.min_subtasks >= 1 && args.min_subtasks <= args.max_subtasks,
         "need 1 <= --min-subtasks <= --max-subtasks"
@@ -706,13 +748,21 @@ fn write_report(dir: &Path, args: &Args, table: &str, runs: &[SeedResults]) -> a
     } else {
         format!("--seed {}", args.seeds_text())
     };
-    let mut md = format!(
-        "# cgfm eval\n\n`cgfm eval --episodes {} {seed_flag} --policy {} --scenes {} --house-size {}`\n\n{table}\n",
-        args.episodes,
-        args.policy,
-        args.scenes,
-        args.house_size.name()
-    );
+    let mut md = match &args.episodes_file {
+        Some(file) => format!(
+            "# cgfm eval\n\n`cgfm eval --episodes-file {} {seed_flag} --policy {} --scenes {}`\n\n{table}\n",
+            file.display(),
+            args.policy,
+            args.scenes
+        ),
+        None => format!(
+            "# cgfm eval\n\n`cgfm eval --episodes {} {seed_flag} --policy {} --scenes {} --house-size {}`\n\n{table}\n",
+            args.episodes,
+            args.policy,
+            args.scenes,
+            args.house_size.name()
+        ),
+    };
     md.push_str(
         "Pictures (legend under each map): grey unknown, white free, black obstacles, \
          orange the field S(x|q) (cgfm only); graph nodes as dots ringed in white: green \

@@ -74,6 +74,29 @@ enum SceneCommand {
         #[arg(long)]
         scene_id: Option<String>,
     },
+    /// Convert an HM3D v0.2 scene (basis mesh, semantic mesh, semantic txt) into a scene:
+    /// one storey, a mesh object per annotated instance, the building as structure
+    /// meshes (docs/simulator.md).
+    ImportHm3d {
+        /// `<scene>.basis.glb` (read for its extent only; textures are not decoded).
+        basis: PathBuf,
+        /// `<scene>.semantic.glb` (per-vertex instance colours).
+        #[arg(long)]
+        semantic: PathBuf,
+        /// `<scene>.semantic.txt` (`id,HEX,"category",region` lines).
+        #[arg(long)]
+        semantic_txt: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene id (default: the basis file name without `.basis.glb`, as GOAT-Bench's
+        /// episodes name scenes).
+        #[arg(long)]
+        scene_id: Option<String>,
+        /// The storey's floor height in habitat's frame (y up) [default: the largest
+        /// floor level].
+        #[arg(long, allow_hyphen_values = true)]
+        floor_y_m: Option<f64>,
+    },
     /// Draw a top-down plan of a scene, optionally with one episode's start, goals and
     /// viewpoints.
     Topdown {
@@ -177,6 +200,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        SceneCommand::ImportHm3d {
+            basis,
+            semantic,
+            semantic_txt,
+            out,
+            scene_id,
+            floor_y_m,
+        } => import_hm3d(&basis, &semantic, &semantic_txt, &out, scene_id, floor_y_m),
         SceneCommand::Topdown {
             scene,
             png,
@@ -347,6 +378,54 @@ fn episode_markers(scene: &Scene, path: &Path, index: usize) -> anyhow::Result<V
         yaw_rad: Some(start.yaw_rad()),
     });
     Ok(markers)
+}
+
+fn import_hm3d(
+    basis: &Path,
+    semantic: &Path,
+    txt: &Path,
+    out: &Path,
+    scene_id: Option<String>,
+    floor_y_m: Option<f64>,
+) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let scene_id = scene_id.unwrap_or_else(|| {
+        cgfm_scene_import::goat::cgfm_scene_id(
+            &basis
+                .file_name()
+                .map_or_else(|| "hm3d".into(), |s| s.to_string_lossy().into_owned()),
+        )
+    });
+    let options = cgfm_scene_import::hm3d::Hm3dOptions {
+        scene_id,
+        floor_y_m,
+    };
+    let import = cgfm_scene_import::hm3d::read_hm3d(basis, semantic, txt, &options)?;
+    let read_s = started.elapsed().as_secs_f64();
+    if let Some(warning) = &import.extent_warning {
+        eprintln!("warning: {warning}");
+    }
+    let scene = &import.scene;
+    // Compact JSON: a pretty-printed million-triangle mesh is several times larger.
+    let text = serde_json::to_string(scene)?;
+    write_text(out, &text)?;
+    let triangles: usize = scene.meshes().map(|m| m.triangle_count()).sum();
+    println!(
+        "wrote {}: {} objects, {} structure meshes, {} rooms, {triangles} triangles; floor at habitat y {:.2} m{}; {} instances and {} triangles on other storeys left out; read {read_s:.2} s, total {:.2} s",
+        out.display(),
+        scene.objects.len(),
+        scene.structure_meshes.len(),
+        scene.rooms.len(),
+        import.floor_y_m,
+        import
+            .top_y_m
+            .map(|y| format!(", next storey at {y:.2} m"))
+            .unwrap_or_default(),
+        import.instances_elsewhere,
+        import.triangles_elsewhere,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn import_ai2thor(file: &Path, out_dir: &Path, limit: Option<usize>) -> anyhow::Result<()> {

@@ -601,7 +601,10 @@ fn goat_episodes_import_plain_and_gzipped_and_run() {
     let scenes = scenes();
     let text = goat_json(yaw_q(std::f64::consts::FRAC_PI_2), "chair_5");
     let plain = parse_goat("fixt.json", text.as_bytes()).expect("json");
-    let gz = parse_goat("fixt.json.gz", &gzip(&text)).expect("gzip");
+    // Through a file, as the dataset ships it.
+    let path = temp_dir("goat").join("fixt.json.gz");
+    std::fs::write(&path, gzip(&text)).expect("write");
+    let gz = parse_goat("fixt.json.gz", &std::fs::read(&path).expect("read")).expect("gzip");
     let a = import_goat("fixt.json", &plain, &scenes, GoatOptions::default()).expect("import");
     let b = import_goat("fixt.json.gz", &gz, &scenes, GoatOptions::default()).expect("import");
     assert_eq!(a, b);
