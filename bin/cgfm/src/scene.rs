@@ -96,6 +96,10 @@ enum SceneCommand {
         /// floor level].
         #[arg(long, allow_hyphen_values = true)]
         floor_y_m: Option<f64>,
+        /// Import vertex colours the txt does not list as unannotated structure instead
+        /// of refusing the file (habitat-sim tolerates them; the count is printed).
+        #[arg(long)]
+        unlisted_colours_as_structure: bool,
     },
     /// Draw a top-down plan of a scene, optionally with one episode's start, goals and
     /// viewpoints.
@@ -207,7 +211,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out,
             scene_id,
             floor_y_m,
-        } => import_hm3d(&basis, &semantic, &semantic_txt, &out, scene_id, floor_y_m),
+            unlisted_colours_as_structure,
+        } => {
+            let options = cgfm_scene_import::hm3d::Hm3dOptions {
+                scene_id: scene_id.unwrap_or_else(|| {
+                    cgfm_scene_import::goat::cgfm_scene_id(
+                        &basis
+                            .file_name()
+                            .map_or_else(|| "hm3d".into(), |s| s.to_string_lossy().into_owned()),
+                    )
+                }),
+                floor_y_m,
+                unlisted_as_unannotated: unlisted_colours_as_structure,
+            };
+            import_hm3d(&basis, &semantic, &semantic_txt, &out, &options)
+        }
         SceneCommand::Topdown {
             scene,
             png,
@@ -385,25 +403,19 @@ fn import_hm3d(
     semantic: &Path,
     txt: &Path,
     out: &Path,
-    scene_id: Option<String>,
-    floor_y_m: Option<f64>,
+    options: &cgfm_scene_import::hm3d::Hm3dOptions,
 ) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
-    let scene_id = scene_id.unwrap_or_else(|| {
-        cgfm_scene_import::goat::cgfm_scene_id(
-            &basis
-                .file_name()
-                .map_or_else(|| "hm3d".into(), |s| s.to_string_lossy().into_owned()),
-        )
-    });
-    let options = cgfm_scene_import::hm3d::Hm3dOptions {
-        scene_id,
-        floor_y_m,
-    };
-    let import = cgfm_scene_import::hm3d::read_hm3d(basis, semantic, txt, &options)?;
+    let import = cgfm_scene_import::hm3d::read_hm3d(basis, semantic, txt, options)?;
     let read_s = started.elapsed().as_secs_f64();
     if let Some(warning) = &import.extent_warning {
         eprintln!("warning: {warning}");
+    }
+    if import.unlisted_triangles > 0 {
+        eprintln!(
+            "warning: {} triangles have colours the txt does not list: imported as unannotated structure",
+            import.unlisted_triangles
+        );
     }
     let scene = &import.scene;
     // Compact JSON: a pretty-printed million-triangle mesh is several times larger.

@@ -280,6 +280,9 @@ pub struct Hm3dOptions {
     pub scene_id: String,
     /// The storey's floor height (habitat y); default: estimated.
     pub floor_y_m: Option<f64>,
+    /// Treat vertex colours the txt does not list as unannotated surface instead of
+    /// refusing the file (habitat-sim gives them fresh ids and reports them).
+    pub unlisted_as_unannotated: bool,
 }
 
 /// The imported scene and what the import left out.
@@ -293,6 +296,9 @@ pub struct Hm3dImport {
     pub instances_elsewhere: usize,
     /// Triangles dropped for lying on other storeys.
     pub triangles_elsewhere: usize,
+    /// Triangles whose colour the txt does not list (only with
+    /// `unlisted_as_unannotated`).
+    pub unlisted_triangles: usize,
     /// A warning when the basis and the semantic mesh disagree on their extent.
     pub extent_warning: Option<String>,
 }
@@ -355,23 +361,30 @@ fn bounds(vertices: impl Iterator<Item = [f32; 3]>) -> ([f64; 3], [f64; 3]) {
 const UNANNOTATED: u32 = u32::MAX;
 
 /// Each triangle's instance (index into `annotations`, or `UNANNOTATED`), by the
-/// colour of its first vertex. A colour the txt does not list is refused.
+/// colour of its first vertex, and how many had a colour the txt does not list (refused
+/// unless `unlisted_ok`).
 fn triangle_instances(
     file: &str,
     soup: &ColouredSoup,
     annotations: &[Annotation],
-) -> Result<Vec<u32>, MeshImportError> {
+    unlisted_ok: bool,
+) -> Result<(Vec<u32>, usize), MeshImportError> {
     let by_colour: HashMap<[u8; 3], u32> = annotations
         .iter()
         .enumerate()
         .map(|(i, a)| (a.rgb, i as u32))
         .collect();
     let mut out = Vec::with_capacity(soup.triangles.len());
+    let mut unlisted = 0;
     for (t, tri) in soup.triangles.iter().enumerate() {
         let rgb = soup.colours[tri[0] as usize];
         match by_colour.get(&rgb) {
             Some(&i) => out.push(i),
             None if rgb == [0, 0, 0] => out.push(UNANNOTATED),
+            None if unlisted_ok => {
+                unlisted += 1;
+                out.push(UNANNOTATED);
+            }
             None => {
                 return Err(MeshImportError::bad(
                     file,
@@ -384,7 +397,7 @@ fn triangle_instances(
             }
         }
     }
-    Ok(out)
+    Ok((out, unlisted))
 }
 
 /// Twice the area and the unit normal's z of a triangle, and its centre's z.
@@ -692,7 +705,8 @@ pub fn hm3d_scene(
     annotations: &[Annotation],
     options: &Hm3dOptions,
 ) -> Result<Hm3dImport, MeshImportError> {
-    let instances = triangle_instances(file, soup, annotations)?;
+    let (instances, unlisted_triangles) =
+        triangle_instances(file, soup, annotations, options.unlisted_as_unannotated)?;
     let levels = floor_levels(soup, &instances, annotations);
     let (floor_y, top_y) = storey(file, &levels, options.floor_y_m)?;
     let unannotated = annotations.len();
@@ -785,6 +799,7 @@ pub fn hm3d_scene(
         top_y_m: top_y,
         instances_elsewhere,
         triangles_elsewhere: buckets.elsewhere,
+        unlisted_triangles,
         extent_warning: None,
     })
 }

@@ -281,6 +281,7 @@ fn options() -> Hm3dOptions {
     Hm3dOptions {
         scene_id: "fixt".into(),
         floor_y_m: None,
+        unlisted_as_unannotated: false,
     }
 }
 
@@ -461,6 +462,22 @@ fn bad_hm3d_files_are_refused_naming_file_and_element() {
             && err.contains("does not list"),
         "{err}"
     );
+    // ... unless they are to be taken as unannotated structure.
+    let files = write_hm3d(&dir, &fixture());
+    let text = std::fs::read_to_string(&files[2]).expect("read");
+    let text: String = text
+        .lines()
+        .filter(|l| !l.contains("chair"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&files[2], text).expect("write");
+    let tolerant = Hm3dOptions {
+        unlisted_as_unannotated: true,
+        ..options()
+    };
+    let import = read_hm3d(&files[0], &files[1], &files[2], &tolerant).expect("tolerated");
+    assert_eq!(import.unlisted_triangles, 12, "the chair's");
+    assert!(import.scene.object("chair_5").is_none());
     // Malformed txt lines name the line.
     for (line, what) in [
         ("9,XYZ123,\"lamp\",0", "colour 'XYZ123'"),
