@@ -30,6 +30,7 @@ use gltf::mesh::Mode;
 
 use crate::error::MeshImportError;
 use crate::gltf_model::{mesh_nodes, open_document, transform};
+use crate::model::bounds;
 
 /// The header habitat-sim requires on the first line of a `*.semantic.txt`
 /// (`SemanticScene::loadHM3DHouse`).
@@ -342,18 +343,6 @@ fn extent_mismatch(a: &ColouredSoup, b: &ColouredSoup) -> Option<f64> {
         .map(|k| (alo[k] - blo[k]).abs().max((ahi[k] - bhi[k]).abs()))
         .fold(0.0, f64::max);
     (d > EXTENT_TOLERANCE_M).then_some(d)
-}
-
-fn bounds(vertices: impl Iterator<Item = [f32; 3]>) -> ([f64; 3], [f64; 3]) {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for v in vertices {
-        for k in 0..3 {
-            lo[k] = lo[k].min(f64::from(v[k]));
-            hi[k] = hi[k].max(f64::from(v[k]));
-        }
-    }
-    (lo, hi)
 }
 
 /// Instance index of triangles whose colour is black and not in the txt: HM3D leaves

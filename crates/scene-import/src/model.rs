@@ -159,7 +159,7 @@ fn dominant_colour(mesh: &MeshData) -> &'static str {
 }
 
 /// Axis-aligned bounds of vertices.
-fn bounds(vertices: impl Iterator<Item = [f32; 3]>) -> ([f64; 3], [f64; 3]) {
+pub(crate) fn bounds(vertices: impl Iterator<Item = [f32; 3]>) -> ([f64; 3], [f64; 3]) {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for v in vertices {
