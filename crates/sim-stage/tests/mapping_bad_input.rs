@@ -310,4 +310,30 @@ fn verdict_gate() {
         vec![first, second, sim_out.frame.header.seq],
         "one batch per frame, in order"
     );
+
+    // Frame 4 waits for frame 3's verdicts; reasoning is killed before it sends them
+    // (its order was acted on): the restart opens the gate, or the graph would hold.
+    let third = sim_out.frame.header.seq;
+    act(&mut sim, &mut sim_out, 3, third);
+    forward(&mut sim_out, &mut mapping, &mut map_out);
+    assert_eq!(map_out.grids, 3, "frame 4 waits for frame 3's verdicts");
+    mapping
+        .peer_restarted("planner", &mut map_out)
+        .expect("another peer");
+    assert_eq!(
+        map_out.grids, 3,
+        "only a restart of reasoning opens the gate"
+    );
+    mapping
+        .peer_restarted("reasoning", &mut map_out)
+        .expect("reasoning restarted");
+    assert_eq!(
+        map_out.grids, 4,
+        "frame 4 integrated without the lost verdicts"
+    );
+    // The dead reasoning's verdicts for frame 3, still in flight, change nothing.
+    mapping
+        .handle(message(VERDICT, &verdict(third)), &mut map_out)
+        .expect("late verdict");
+    assert_eq!(map_out.grids, 4);
 }

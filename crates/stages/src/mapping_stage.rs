@@ -487,13 +487,35 @@ impl Stage for MappingStage {
 
     /// A restarted simulator numbers frames from scratch; a restarted reasoning sends its
     /// last verdicts again (see [`crate::ReasoningStage`]).
-    fn peer_restarted(&mut self, peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
-        if peer == "sim" {
-            tracing::info!("simulator restarted: frame sequence numbers reset");
-            self.frames.clear();
-            self.detections.clear();
-            self.odometry.clear();
-            self.verdicts.clear();
+    fn peer_restarted(&mut self, peer: &str, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match peer {
+            "sim" => {
+                tracing::info!("simulator restarted: frame sequence numbers reset");
+                self.frames.clear();
+                self.detections.clear();
+                self.odometry.clear();
+                self.verdicts.clear();
+            }
+            "reasoning" => {
+                // In lock-step the next frame waits for the last frame's verdicts. A
+                // reasoning that died between its order and its verdicts (the planner
+                // already acted on the order) will never send them: the restarted one
+                // knows nothing of that frame, and it waits for the next frame's delta.
+                // Waiting on would hold the graph forever; the lost verdicts are lost.
+                if let Some(last) = self.last_frame()
+                    && self.verdicts_through.is_none_or(|t| t < last)
+                    && self.verdicts.newest_seq().is_none_or(|v| v < last)
+                {
+                    tracing::warn!(
+                        frame = last,
+                        "reasoning restarted before its verdicts for the last frame came: \
+                         integrating on without them"
+                    );
+                    self.verdicts_through = Some(last);
+                    self.try_integrate(out)?;
+                }
+            }
+            _ => {}
         }
         Ok(())
     }
