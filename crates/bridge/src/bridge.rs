@@ -326,10 +326,7 @@ impl BridgeStage {
             _ros_tokens: ros_tokens,
             ros_in: config.ros2_in,
             ros_outbound: RosOutbound::new(config.ros2_action_period_s),
-            ros_inbound: RosInbound::new(
-                config.ros2_pair_tolerance_s,
-                config.ros2_camera_height_m.unwrap_or(0.0),
-            ),
+            ros_inbound: RosInbound::new(config.ros2_pair_tolerance_s, config.ros2_camera_mount),
             queue_drops,
             counters: BridgeCounters::default(),
         })

@@ -28,6 +28,7 @@
 //! The launcher hands the `[stage.bridge]` table to the process as TOML text in
 //! `CGFM_BRIDGE_CONFIG`.
 
+use cgfm_core::camera::CameraMount;
 use std::net::{IpAddr, Ipv4Addr};
 use std::path::PathBuf;
 
@@ -93,6 +94,9 @@ struct RawConfig {
     /// Height of the camera's optical centre above the floor, metres: with the
     /// odometry's planar pose it gives each frame's `T_world_camera`.
     ros2_camera_height_m: Option<f64>,
+    /// Where the camera sits on the base besides its height (the static camera-to-base
+    /// transform; level and on the rotation axis by default).
+    ros2_camera_mount: Option<RawMount>,
     #[serde(default)]
     ros2_out: Vec<RawRos>,
     #[serde(default)]
@@ -107,6 +111,21 @@ struct RawRos {
     /// The ROS 2 type (`sensor_msgs/msg/Image`); the channel's default when absent.
     #[serde(rename = "type")]
     type_name: Option<String>,
+}
+
+/// `ros2_camera_mount = { forward_m, left_m, pitch_deg, yaw_deg }` (base frame as REP
+/// 103's `base_link`: x forward, y left; pitch positive looks down, yaw positive left).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMount {
+    #[serde(default)]
+    forward_m: f64,
+    #[serde(default)]
+    left_m: f64,
+    #[serde(default)]
+    pitch_deg: f64,
+    #[serde(default)]
+    yaw_deg: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -290,6 +309,8 @@ pub struct BridgeConfig {
     pub ros2_pair_tolerance_s: f64,
     /// Set whenever a `sensor/rgbd` route comes in from ROS 2.
     pub ros2_camera_height_m: Option<f64>,
+    /// The camera on the base: `ros2_camera_height_m` and `ros2_camera_mount` together.
+    pub ros2_camera_mount: CameraMount,
 }
 
 impl BridgeConfig {
@@ -356,6 +377,8 @@ impl BridgeConfig {
             ));
         }
         check_camera_routes(&ros2_in, raw.ros2_camera_height_m)?;
+        let ros2_camera_mount =
+            camera_mount(raw.ros2_camera_height_m, raw.ros2_camera_mount.as_ref())?;
         if out.is_empty()
             && in_.is_empty()
             && service_out.is_empty()
@@ -384,6 +407,7 @@ impl BridgeConfig {
             ros2_action_period_s,
             ros2_pair_tolerance_s,
             ros2_camera_height_m: raw.ros2_camera_height_m,
+            ros2_camera_mount,
         })
     }
 
@@ -635,6 +659,31 @@ fn check_camera_routes(ros2_in: &[RosRoute], height_m: Option<f64>) -> Result<()
     }
 }
 
+/// The static camera-to-base transform from the height and the optional mount table.
+fn camera_mount(height_m: Option<f64>, raw: Option<&RawMount>) -> Result<CameraMount, ConfigError> {
+    let raw = raw.map_or_else(RawMount::default, |r| RawMount { ..*r });
+    for (key, value, limit) in [
+        ("forward_m", raw.forward_m, 2.0),
+        ("left_m", raw.left_m, 2.0),
+        ("pitch_deg", raw.pitch_deg, 60.0),
+        ("yaw_deg", raw.yaw_deg, 180.0),
+    ] {
+        if !(value.is_finite() && value.abs() <= limit) {
+            return Err(bad(
+                format!("ros2_camera_mount.{key}"),
+                format!("{value} must be a number within ±{limit}"),
+            ));
+        }
+    }
+    Ok(CameraMount {
+        forward_m: raw.forward_m,
+        left_m: raw.left_m,
+        height_m: height_m.unwrap_or(0.0),
+        pitch_rad: raw.pitch_deg.to_radians(),
+        yaw_rad: raw.yaw_deg.to_radians(),
+    })
+}
+
 /// The certificate files must be there before the session opens, so a typo is named
 /// here and not as a TLS handshake failure.
 fn check_tls(raw: &RawTls) -> Result<TlsFiles, ConfigError> {
@@ -777,6 +826,28 @@ service = "graph/snapshot"
         );
         assert_eq!(config.ros2_pair_tolerance_s, 0.01);
         assert_eq!(config.ros2_camera_height_m, Some(0.88));
+        assert_eq!(config.ros2_camera_mount, CameraMount::level(0.88));
+        let mounted = format!(
+            "{base}ros2_camera_height_m = 0.88\nros2_camera_mount = {{ forward_m = 0.2, pitch_deg = 15.0 }}\n{colour}{depth}{info}{odom}"
+        );
+        let mount = BridgeConfig::parse(&mounted).unwrap().ros2_camera_mount;
+        assert_eq!(
+            (mount.forward_m, mount.left_m, mount.height_m),
+            (0.2, 0.0, 0.88)
+        );
+        assert!((mount.pitch_rad - 15f64.to_radians()).abs() < 1e-12);
+        let tilted = format!(
+            "{base}ros2_camera_height_m = 0.88\nros2_camera_mount = {{ pitch_deg = 95.0 }}\n{colour}{depth}{info}{odom}"
+        );
+        let message = refusal(&tilted);
+        assert!(
+            message.contains("ros2_camera_mount.pitch_deg") && message.contains("95"),
+            "{message}"
+        );
+        let typo = format!(
+            "{base}ros2_camera_height_m = 0.88\nros2_camera_mount = {{ pitch = 5.0 }}\n{colour}{depth}{info}{odom}"
+        );
+        assert!(refusal(&typo).contains("pitch"), "{}", refusal(&typo));
 
         let no_info = refusal(&format!(
             "{base}ros2_camera_height_m = 0.88\n{colour}{odom}"

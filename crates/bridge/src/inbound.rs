@@ -7,9 +7,10 @@
 //!   stamp ([`StampPairer`]) into one `sensor/rgbd` frame, published after the
 //!   `sensor/odometry` of the same `frame_seq` (the order the simulator uses).
 //! - `sensor_msgs/CameraInfo` → the frames' intrinsics; `nav_msgs/Odometry` → their
-//!   pose: the latest base pose at `camera_height_m`, looking along the heading.
+//!   pose: the latest base pose with the camera's static mount on it
+//!   (`ros2_camera_height_m`, `ros2_camera_mount`: offset, pitch, pan).
 
-use cgfm_core::camera::t_world_camera;
+use cgfm_core::camera::CameraMount;
 use cgfm_core::detection::ImageCrop;
 use cgfm_wire::sensor::{self, Intrinsics, MAX_HEIGHT, MAX_WIDTH, RgbdHeader};
 use cgfm_wire::task::{Goal, GoalSpec};
@@ -46,7 +47,7 @@ pub struct RosInbound {
     pairer: StampPairer,
     info: Option<ros2::CameraInfo>,
     odometry: Option<ros2::Odometry>,
-    camera_height_m: f64,
+    camera: CameraMount,
     next_seq: u64,
     /// Pairs that made no frame (no camera model or pose yet, or a model of another size).
     incomplete: u64,
@@ -54,12 +55,12 @@ pub struct RosInbound {
 }
 
 impl RosInbound {
-    pub fn new(pair_tolerance_s: f64, camera_height_m: f64) -> Self {
+    pub fn new(pair_tolerance_s: f64, camera: CameraMount) -> Self {
         Self {
             pairer: StampPairer::new((pair_tolerance_s * 1e9) as u64),
             info: None,
             odometry: None,
-            camera_height_m,
+            camera,
             next_seq: 1,
             incomplete: 0,
             goals: 0,
@@ -201,11 +202,10 @@ impl RosInbound {
             height,
             ..RgbdHeader::default()
         };
-        header.set_t_world_camera(&t_world_camera(
+        header.set_t_world_camera(&self.camera.t_world_camera(
             odometry.x_m,
             odometry.y_m,
             odometry.yaw_rad,
-            self.camera_height_m,
         ));
         FromRos::Frame(Box::new(RosFrame {
             header,
@@ -271,8 +271,39 @@ mod tests {
     }
 
     #[test]
+    fn a_mounted_camera_gives_frames_the_base_pose_times_the_mount() {
+        let mount = CameraMount {
+            forward_m: 0.15,
+            left_m: 0.0,
+            height_m: 0.88,
+            pitch_rad: 20f64.to_radians(),
+            yaw_rad: 0.0,
+        };
+        let mut inbound = RosInbound::new(0.02, mount);
+        nothing(inbound.translate(RosMessage::CameraInfo, &info(4, 3), 0));
+        nothing(inbound.translate(RosMessage::Odometry, &odometry(2.0, 0.0), 0));
+        nothing(inbound.translate(RosMessage::CameraImage, &depth_mm(100), 0));
+        let Ok(FromRos::Frame(frame)) = inbound.translate(RosMessage::CameraImage, &colour(110), 5)
+        else {
+            panic!("no frame");
+        };
+        let pose = frame.header.t_world_camera().unwrap();
+        // Facing +x from (2, −1): the camera 0.15 m ahead, 0.88 m up, the optical axis
+        // 20° below the horizontal.
+        let centre = pose * nalgebra::Point3::origin();
+        assert!(
+            (centre - nalgebra::Point3::new(2.15, -1.0, 0.88)).norm() < 1e-6,
+            "{centre}"
+        );
+        let axis = pose.rotation * nalgebra::Vector3::z();
+        assert!((axis.z + 20f64.to_radians().sin()).abs() < 1e-6, "{axis}");
+        // The odometry stays the base's.
+        assert_eq!((frame.odometry.x_m, frame.odometry.y_m), (2.0, -1.0));
+    }
+
+    #[test]
     fn colour_depth_camera_info_and_odometry_make_one_frame_and_its_odometry() {
-        let mut inbound = RosInbound::new(0.02, 0.88);
+        let mut inbound = RosInbound::new(0.02, CameraMount::level(0.88));
         nothing(inbound.translate(RosMessage::CameraInfo, &info(4, 3), 0));
         // A pair before any odometry makes no frame: counted.
         nothing(inbound.translate(RosMessage::CameraImage, &colour(0), 0));
@@ -300,7 +331,7 @@ mod tests {
         assert_eq!(frame.depth_m[0], 1.0);
         assert_eq!(frame.depth_m[11], 1.011);
         let pose = h.t_world_camera().unwrap();
-        let expected = t_world_camera(2.0, -1.0, 0.5, 0.88);
+        let expected = cgfm_core::camera::t_world_camera(2.0, -1.0, 0.5, 0.88);
         assert!((pose.translation.vector - expected.translation.vector).norm() < 1e-12);
         assert!(pose.rotation.angle_to(&expected.rotation) < 1e-9);
         assert_eq!(frame.odometry.frame_seq, 1);
@@ -310,7 +341,7 @@ mod tests {
 
     #[test]
     fn bad_camera_input_is_refused_and_the_state_survives() {
-        let mut inbound = RosInbound::new(0.02, 0.88);
+        let mut inbound = RosInbound::new(0.02, CameraMount::level(0.88));
         let too_big = encode_image(stamp(0), "c", 641, 1, PixelFormat::Rgb8, &[0; 3 * 641]);
         let error = inbound
             .translate(RosMessage::CameraImage, &too_big, 0)
@@ -347,7 +378,7 @@ mod tests {
 
     #[test]
     fn text_and_image_goals_become_goals_and_bad_ones_are_refused() {
-        let mut inbound = RosInbound::new(0.02, 0.88);
+        let mut inbound = RosInbound::new(0.02, CameraMount::level(0.88));
         let Ok(FromRos::Goal(text)) = inbound.translate(
             RosMessage::GoalString,
             &ros2::encode_string("the red chair"),

@@ -50,22 +50,104 @@ impl PinholeIntrinsics {
 /// `T_world_camera` for a camera `height_m` above the floor on a base at (x, y, yaw),
 /// looking horizontally along the base's heading.
 pub fn t_world_camera(x_m: f64, y_m: f64, yaw_rad: f64, height_m: f64) -> Isometry3<f64> {
-    // Optical axes expressed in a base frame that has x forward, y left, z up.
-    let optical_in_base = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
-        0.0, 0.0, 1.0, //
-        -1.0, 0.0, 0.0, //
-        0.0, -1.0, 0.0,
-    ));
-    let base = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad);
-    Isometry3::from_parts(
-        Translation3::new(x_m, y_m, height_m),
-        base * UnitQuaternion::from_rotation_matrix(&optical_in_base),
-    )
+    CameraMount::level(height_m).t_world_camera(x_m, y_m, yaw_rad)
+}
+
+/// Where the camera sits on the base: the static camera-to-base transform (the base
+/// frame as REP 103's `base_link`: x forward, y left, z up, origin on the floor under
+/// the rotation centre).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraMount {
+    /// Optical centre ahead of the rotation centre.
+    pub forward_m: f64,
+    /// … to its left.
+    pub left_m: f64,
+    /// … above the floor.
+    pub height_m: f64,
+    /// Tilt of the optical axis below the horizontal (positive looks down).
+    pub pitch_rad: f64,
+    /// Pan of the optical axis from the base's heading (positive looks left).
+    pub yaw_rad: f64,
+}
+
+impl CameraMount {
+    /// A level camera on the rotation axis, `height_m` above the floor.
+    pub fn level(height_m: f64) -> Self {
+        Self {
+            forward_m: 0.0,
+            left_m: 0.0,
+            height_m,
+            pitch_rad: 0.0,
+            yaw_rad: 0.0,
+        }
+    }
+
+    /// `T_base_camera`: camera points (optical frame) to the base frame.
+    pub fn t_base_camera(&self) -> Isometry3<f64> {
+        // Optical axes expressed in a base frame that has x forward, y left, z up.
+        let optical_in_base = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            0.0, 0.0, 1.0, //
+            -1.0, 0.0, 0.0, //
+            0.0, -1.0, 0.0,
+        ));
+        // Pan about the base's z, then tilt about the camera's left (base y): a positive
+        // pitch turns forward (+x) toward down (−z).
+        let pan = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw_rad);
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), self.pitch_rad);
+        Isometry3::from_parts(
+            Translation3::new(self.forward_m, self.left_m, self.height_m),
+            pan * tilt * UnitQuaternion::from_rotation_matrix(&optical_in_base),
+        )
+    }
+
+    /// `T_world_camera` for the base at (x, y, yaw) on the floor.
+    pub fn t_world_camera(&self, x_m: f64, y_m: f64, yaw_rad: f64) -> Isometry3<f64> {
+        let base = Isometry3::from_parts(
+            Translation3::new(x_m, y_m, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad),
+        );
+        base * self.t_base_camera()
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_mounted_camera_sits_ahead_and_looks_down_by_its_pitch() {
+        let mount = CameraMount {
+            forward_m: 0.2,
+            left_m: -0.05,
+            height_m: 1.0,
+            pitch_rad: 30f64.to_radians(),
+            yaw_rad: 0.0,
+        };
+        // Base at (1, 2) facing +y: the camera is 0.2 m further along +y, 0.05 m to the
+        // right (+x), 1 m up.
+        let pose = mount.t_world_camera(1.0, 2.0, std::f64::consts::FRAC_PI_2);
+        let centre = pose * Point3::origin();
+        assert!(
+            (centre - Point3::new(1.05, 2.2, 1.0)).norm() < 1e-9,
+            "{centre}"
+        );
+        // Two metres along the optical axis: 2 cos 30° ahead, 2 sin 30° = 1 m lower.
+        let ahead = pose * Point3::new(0.0, 0.0, 2.0);
+        let expect = Point3::new(1.05, 2.2 + 2.0 * 30f64.to_radians().cos(), 0.0);
+        assert!((ahead - expect).norm() < 1e-9, "{ahead}");
+        // Image x still points to the camera's right, level.
+        let right = pose * Point3::new(1.0, 0.0, 0.0);
+        assert!(
+            (right - Point3::new(2.05, 2.2, 1.0)).norm() < 1e-9,
+            "{right}"
+        );
+        // A level mount on the axis is the plain function.
+        let level = CameraMount::level(1.25).t_world_camera(1.0, 2.0, 0.3);
+        assert!(
+            (level.to_homogeneous() - t_world_camera(1.0, 2.0, 0.3, 1.25).to_homogeneous()).norm()
+                < 1e-12
+        );
+    }
 
     #[test]
     fn optical_axis_points_along_heading() {
