@@ -2,7 +2,9 @@
 //! actions. `move_forward` advances 0.25 m in small sub-steps; on contact the body is
 //! pushed out of the obstacle along the contact normal, which keeps the tangential part
 //! of the motion (it slides along walls, like Habitat) and stops it dead only when
-//! pushing out is impossible (a corner).
+//! pushing out is impossible (a corner). [`AgentBody::drive`] moves it continuously
+//! instead, at a commanded velocity over a time step, with the same sliding collision
+//! (the robot-like simulator mode, docs/robot.md).
 
 use std::f64::consts::PI;
 
@@ -12,6 +14,11 @@ use crate::scene::{OrientedBox, Scene};
 /// Sub-step length: well below the radius, so the centre never enters a footprint.
 const SUB_STEP_M: f64 = 0.05;
 const PUSH_OUT_ITERATIONS: usize = 4;
+/// Driving sub-steps move the centre at most this fraction of the radius (contact then
+/// never starts deeper than that) …
+const DRIVE_SUB_STEP_RADIUS_FRACTION: f64 = 0.25;
+/// … and turn at most this much (the arc stays close to its chords).
+const DRIVE_SUB_STEP_RAD: f64 = 0.05;
 
 /// GOAT-Bench's action space (maps one to one onto the planner's `nav/action`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -80,6 +87,27 @@ pub struct StepOutcome {
     /// Distance actually travelled by the centre (0 for turns and stop).
     pub travelled_m: f64,
     /// Whether the body touched an obstacle during a move.
+    pub collided: bool,
+}
+
+/// A velocity command in the body frame: forward speed and counter-clockwise turn rate.
+/// Limits (speed, acceleration) are the caller's business: the body applies what it is
+/// given.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BodyVelocity {
+    pub linear_m_s: f64,
+    pub angular_rad_s: f64,
+}
+
+/// What driving for one time step did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveOutcome {
+    pub pose: AgentPose,
+    /// Distance actually travelled by the centre.
+    pub travelled_m: f64,
+    /// Heading change actually made (signed, radians).
+    pub turned_rad: f64,
+    /// Whether the body touched an obstacle.
     pub collided: bool,
 }
 
@@ -219,6 +247,46 @@ impl AgentBody {
                 }
             }
         }
+    }
+
+    /// Drives at `velocity` for `dt_s` seconds from `pose`: midpoint integration over
+    /// sub-steps no longer than a quarter of the radius and 0.05 rad, each sliding along
+    /// obstacles like a discrete move. A non-finite velocity or time step does nothing.
+    pub fn drive(&self, pose: AgentPose, velocity: BodyVelocity, dt_s: f64) -> DriveOutcome {
+        let BodyVelocity {
+            linear_m_s: v,
+            angular_rad_s: w,
+        } = velocity;
+        let still = DriveOutcome {
+            pose,
+            travelled_m: 0.0,
+            turned_rad: 0.0,
+            collided: false,
+        };
+        if !(v.is_finite() && w.is_finite() && dt_s.is_finite()) || dt_s <= 0.0 {
+            return still;
+        }
+        let max_step_m = self.config.radius_m * DRIVE_SUB_STEP_RADIUS_FRACTION;
+        let n = ((v.abs() * dt_s / max_step_m).max(w.abs() * dt_s / DRIVE_SUB_STEP_RAD))
+            .ceil()
+            .clamp(1.0, 1e6) as usize;
+        let h = dt_s / n as f64;
+        let mut out = still;
+        let mut yaw = pose.yaw_rad;
+        for _ in 0..n {
+            let heading = yaw + 0.5 * w * h;
+            let (s, c) = heading.sin_cos();
+            let d = v * h;
+            let (p, travelled, collided) = self.slide([out.pose.x_m, out.pose.y_m], [c * d, s * d]);
+            yaw += w * h;
+            out.pose.x_m = p[0];
+            out.pose.y_m = p[1];
+            out.travelled_m += travelled;
+            out.turned_rad += w * h;
+            out.collided |= collided;
+        }
+        out.pose.yaw_rad = wrap_angle(yaw);
+        out
     }
 
     /// Moves the centre by `delta`, sliding along obstacles. Returns the end point, the
@@ -367,6 +435,96 @@ mod tests {
             out.pose.y_m
         );
         assert!((out.travelled_m - expected).abs() < 1e-6);
+    }
+
+    fn drive_for(
+        body: &AgentBody,
+        mut pose: AgentPose,
+        v: BodyVelocity,
+        t_s: f64,
+    ) -> (AgentPose, f64, bool) {
+        let (mut travelled, mut collided) = (0.0, false);
+        let dt = 0.02;
+        for _ in 0..(t_s / dt).round() as usize {
+            let out = body.drive(pose, v, dt);
+            pose = out.pose;
+            travelled += out.travelled_m;
+            collided |= out.collided;
+        }
+        (pose, travelled, collided)
+    }
+
+    #[test]
+    fn driving_straight_covers_v_times_t_and_turning_integrates_the_rate() {
+        let body = AgentBody::new(&room(), BodyConfig::default());
+        let start = AgentPose {
+            x_m: 1.0,
+            y_m: 2.0,
+            yaw_rad: 0.0,
+        };
+        let forward = BodyVelocity {
+            linear_m_s: 0.5,
+            angular_rad_s: 0.0,
+        };
+        let (pose, travelled, collided) = drive_for(&body, start, forward, 4.0);
+        assert!(!collided);
+        assert!(
+            (pose.x_m - 3.0).abs() < 1e-9 && (pose.y_m - 2.0).abs() < 1e-9,
+            "{pose:?}"
+        );
+        assert!((travelled - 2.0).abs() < 1e-9, "{travelled}");
+        // One large step equals many small ones (sub-stepping), and a half circle of
+        // radius v/ω = 0.5 m ends 1 m to the left, heading back.
+        let arc = BodyVelocity {
+            linear_m_s: 0.5,
+            angular_rad_s: 1.0,
+        };
+        let one = body.drive(start, arc, std::f64::consts::PI);
+        let (many, _, _) = drive_for(&body, start, arc, std::f64::consts::PI);
+        assert!(
+            (one.pose.x_m - 1.0).abs() < 1e-3 && (one.pose.y_m - 3.0).abs() < 1e-3,
+            "{one:?}"
+        );
+        assert!((one.pose.yaw_rad.abs() - std::f64::consts::PI).abs() < 1e-9);
+        assert!((many.x_m - one.pose.x_m).abs() < 1e-3 && (many.y_m - one.pose.y_m).abs() < 1e-3);
+        // Bad input does nothing.
+        let nan = BodyVelocity {
+            linear_m_s: f64::NAN,
+            angular_rad_s: 0.0,
+        };
+        assert_eq!(body.drive(start, nan, 0.1).pose, start);
+        assert_eq!(body.drive(start, forward, -1.0).pose, start);
+    }
+
+    #[test]
+    fn driving_into_a_wall_stops_at_it_and_slides_along_it() {
+        let body = AgentBody::new(&room(), BodyConfig::default());
+        let head_on = AgentPose {
+            x_m: 3.0,
+            y_m: 2.0,
+            yaw_rad: 0.0,
+        };
+        let v = BodyVelocity {
+            linear_m_s: 0.5,
+            angular_rad_s: 0.0,
+        };
+        let (pose, travelled, collided) = drive_for(&body, head_on, v, 4.0);
+        assert!(collided);
+        assert!((pose.x_m - 3.78).abs() < 1e-6, "{pose:?}");
+        assert!((travelled - 0.78).abs() < 1e-6, "{travelled}");
+        // 45° into the east wall: it keeps the tangential part, v · sin 45° · t.
+        let oblique = AgentPose {
+            x_m: 3.78,
+            y_m: 1.0,
+            yaw_rad: 45f64.to_radians(),
+        };
+        let (pose, travelled, collided) = drive_for(&body, oblique, v, 2.0);
+        assert!(collided);
+        assert!((pose.x_m - 3.78).abs() < 1e-6, "{pose:?}");
+        let expected = 0.5 * 45f64.to_radians().sin() * 2.0;
+        assert!((pose.y_m - 1.0 - expected).abs() < 1e-6, "{pose:?}");
+        assert!((travelled - expected).abs() < 1e-6);
+        assert!(body.fits([pose.x_m, pose.y_m]));
     }
 
     #[test]

@@ -38,6 +38,8 @@ pub enum SimError {
     NoSuchSubtask(usize),
     #[error("the episode is finished")]
     EpisodeFinished,
+    #[error("the body does not fit at ({x_m:.2}, {y_m:.2}) m (an obstacle, or not finite)")]
+    BlockedStart { x_m: f64, y_m: f64 },
     #[error(transparent)]
     Episode(#[from] EpisodeError),
 }

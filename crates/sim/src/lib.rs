@@ -21,6 +21,7 @@ pub mod generate;
 pub mod mesh;
 pub mod metrics;
 pub mod navgrid;
+pub mod noise;
 pub mod oracle;
 pub mod perception;
 pub mod picture;

@@ -8,11 +8,14 @@ use cgfm_core::detection::{Detection, ImageCrop};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::body::{Action, AgentBody, AgentPose, BodyConfig, wrap_angle};
+use crate::body::{
+    Action, AgentBody, AgentPose, BodyConfig, BodyVelocity, DriveOutcome, wrap_angle,
+};
 use crate::episode::{Episode, Modality};
 use crate::error::{SceneError, SimError};
 use crate::metrics::{MetricsSummary, SubtaskRecord, summarise};
 use crate::navgrid::{GoalDistance, NavGrid};
+use crate::noise::DepthNoise;
 use crate::perception::{DetectorConfig, DetectorInput, SimulatedDetector};
 use crate::render::{CameraConfig, LabelImage, Renderer, RgbdImage};
 use crate::scene::Scene;
@@ -217,6 +220,26 @@ impl Simulator {
 
     /// Renders the current view and runs the simulated detector on it.
     pub fn observe(&mut self) -> Observation {
+        self.observe_reporting(self.pose, None)
+    }
+
+    /// [`Simulator::observe`] as a robot's sensors give it: rendered at the true pose,
+    /// `depth_noise` on the depth, and the frame located at `reported` (the pose the
+    /// robot believes it has: the detector lifts its boxes into the world with it, as a
+    /// detector on the robot would).
+    pub fn observe_as(
+        &mut self,
+        reported: AgentPose,
+        depth_noise: Option<&mut DepthNoise>,
+    ) -> Observation {
+        self.observe_reporting(reported, depth_noise)
+    }
+
+    fn observe_reporting(
+        &mut self,
+        reported: AgentPose,
+        depth_noise: Option<&mut DepthNoise>,
+    ) -> Observation {
         let mut image = RgbdImage::new(self.config.camera.width, self.config.camera.height);
         self.renderer.render(
             self.pose.x_m,
@@ -225,11 +248,14 @@ impl Simulator {
             &mut image,
             &mut self.labels,
         );
+        if let Some(noise) = depth_noise {
+            noise.apply(&mut image.depth_m);
+        }
         self.frame_seq += 1;
         let t = t_world_camera(
-            self.pose.x_m,
-            self.pose.y_m,
-            self.pose.yaw_rad,
+            reported.x_m,
+            reported.y_m,
+            reported.yaw_rad,
             self.config.camera.height_m,
         );
         let intrinsics = self.config.camera.intrinsics();
@@ -243,12 +269,40 @@ impl Simulator {
         let detections = self.detector.detect(&self.scene, &input);
         Observation {
             frame_seq: self.frame_seq,
-            pose: self.pose,
+            pose: reported,
             t_world_camera: t,
             intrinsics,
             image,
             detections,
         }
+    }
+
+    /// Places the body at `pose` without an episode (the robot-like mode starts where it
+    /// is told); refused where the body does not fit.
+    pub fn place(&mut self, pose: AgentPose) -> Result<(), SimError> {
+        let finite = pose.x_m.is_finite() && pose.y_m.is_finite() && pose.yaw_rad.is_finite();
+        if !(finite && self.body.fits([pose.x_m, pose.y_m])) {
+            return Err(SimError::BlockedStart {
+                x_m: pose.x_m,
+                y_m: pose.y_m,
+            });
+        }
+        self.pose = AgentPose {
+            yaw_rad: wrap_angle(pose.yaw_rad),
+            ..pose
+        };
+        Ok(())
+    }
+
+    /// Drives the body at `velocity` for `dt_s` (continuous motion, the robot-like mode);
+    /// with an episode running, the distance counts towards the subtask's path.
+    pub fn drive(&mut self, velocity: BodyVelocity, dt_s: f64) -> DriveOutcome {
+        let outcome = self.body.drive(self.pose, velocity, dt_s);
+        self.pose = outcome.pose;
+        if let Some(running) = self.running.as_mut() {
+            running.path_m += outcome.travelled_m;
+        }
+        outcome
     }
 
     /// Applies one action of the current subtask.
