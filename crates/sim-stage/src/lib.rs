@@ -4,6 +4,8 @@
 //! - [`SimStage`] — renders `sensor/rgbd` with its `sensor/odometry` and the simulated
 //!   detector's `perception/detections`, publishes `task/goal`, applies `nav/action` and
 //!   scores each subtask; lock-step or free-running, one episode or many.
+//! - [`RobotSimStage`] — the simulator as a robot (camera and base drivers): velocity
+//!   commands in, continuous motion, frames at the camera rate, operator goals.
 //! - [`demo_episode`] — the episode a seed gives, derived exactly as `cgfm eval` derives
 //!   it, so that the graph and the in-process run can be compared.
 //! - [`simulated_detector`] — the simulated detector behind the perception stage's
@@ -12,10 +14,12 @@
 //! The binary `cgfm-sim-stage` wires [`SimStage`] to the bus.
 
 mod episode;
+mod robot;
 mod sim_stage;
 pub mod simulated_detector;
 
 pub use episode::{DemoEpisode, demo_episode, demo_episode_at};
+pub use robot::{RobotSimConfig, RobotSimCounters, RobotSimStage};
 pub use sim_stage::{EpisodeResult, NextEpisode, SimStage, SimStageConfig};
 
 /// Why the simulator stage could not be built or stopped working.
@@ -27,6 +31,8 @@ pub enum SimStageError {
     Scene(#[from] cgfm_sim::SceneError),
     #[error("episode generation: {0}")]
     Episode(String),
+    #[error("{0}")]
+    Config(String),
     #[error("subtask {subtask}: no goal the agent can be given")]
     NoGoal { subtask: usize },
     #[error(transparent)]

@@ -2,11 +2,17 @@
 //! `cgfm eval --episodes 1 --seed S` runs (or `--episodes N` of them back to back, each
 //! in its own house; 0 = endless, for soak runs), in lock-step or free-running. Writes
 //! the scored episode to `--result` when the last one ends, and every episode as one
-//! JSON line to `$CGFM_RUN_DIR/episodes.jsonl`.
+//! JSON line to `$CGFM_RUN_DIR/episodes.jsonl`. With `--robot` it is a robot instead
+//! (docs/robot.md, robot-like simulator mode): the seed's house and start, no episode,
+//! velocity commands in, the camera at `--camera-hz`, goals from the operator.
 
 use std::path::PathBuf;
 
-use cgfm_sim_stage::{SimStage, SimStageConfig, demo_episode, demo_episode_at};
+use cgfm_sim::body::AgentPose;
+use cgfm_sim::noise::{DepthNoiseConfig, OdometryNoiseConfig};
+use cgfm_sim_stage::{
+    RobotSimConfig, RobotSimStage, SimStage, SimStageConfig, demo_episode, demo_episode_at,
+};
 use cgfm_stage::StageError;
 use clap::Parser;
 
@@ -51,10 +57,98 @@ struct Args {
     /// `perception/detections`, for a stage in between (e.g. examples/python's relay).
     #[arg(long, env = "CGFM_SIM_RAW_DETECTIONS")]
     raw_detections: bool,
+    /// Robot-like mode: the seed's house and start pose, no episode; applies
+    /// control/cmd_vel continuously and publishes frames at --camera-hz (--mode and the
+    /// episode settings do not apply). The stage's rate_hz should be at least
+    /// --physics-hz.
+    #[arg(long, env = "CGFM_SIM_ROBOT")]
+    robot: bool,
+    /// Robot mode: camera frames per second.
+    #[arg(long, default_value_t = 15.0)]
+    camera_hz: f64,
+    /// Robot mode: body integration rate (fixed steps).
+    #[arg(long, default_value_t = 50.0)]
+    physics_hz: f64,
+    /// Robot mode: the base stops when no velocity command came for this long.
+    #[arg(long, default_value_t = 0.5)]
+    command_timeout_s: f64,
+    /// Robot mode: odometry drift, σ of the distance error after 1 m (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    odometry_sigma_per_m: f64,
+    /// Robot mode: odometry drift, σ of the heading error after 1 rad turned (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    odometry_sigma_per_rad: f64,
+    /// Robot mode: odometry drift, σ of the heading error after 1 m travelled (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    odometry_heading_sigma_per_m: f64,
+    /// Robot mode: depth noise σ per metre of depth (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    depth_sigma_per_m: f64,
+}
+
+/// Robot mode's camera when none is given: a robot's RGB-D camera.
+const ROBOT_DEFAULT_SIZE: (u32, u32) = (640, 480);
+
+/// The robot-like simulator for `args`: the house and start pose of the seed's episode
+/// (its tasks unused), noise seeded from the seed.
+fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
+    let demo = demo_episode(args.seed, (1, 1), args.max_steps).map_err(StageError::from)?;
+    let start = demo.episode.start_state();
+    let mut sim_config = demo.run.sim;
+    sim_config.camera.width = args.width.unwrap_or(ROBOT_DEFAULT_SIZE.0);
+    sim_config.camera.height = args.height.unwrap_or(ROBOT_DEFAULT_SIZE.1);
+    if !(args.command_timeout_s.is_finite() && args.command_timeout_s > 0.0) {
+        return Err(StageError::Failed {
+            stage: "sim".to_owned(),
+            reason: format!(
+                "--command-timeout-s {}: must be a positive number of seconds",
+                args.command_timeout_s
+            ),
+        });
+    }
+    let config = RobotSimConfig {
+        physics_hz: args.physics_hz,
+        camera_hz: args.camera_hz,
+        command_timeout: std::time::Duration::from_secs_f64(args.command_timeout_s),
+        odometry_noise: OdometryNoiseConfig {
+            translation_sigma_per_m: args.odometry_sigma_per_m,
+            rotation_sigma_per_rad: args.odometry_sigma_per_rad,
+            heading_sigma_per_m: args.odometry_heading_sigma_per_m,
+            seed: args.seed,
+        },
+        depth_noise: DepthNoiseConfig {
+            sigma_per_m: args.depth_sigma_per_m,
+            seed: args.seed.wrapping_add(1),
+        },
+        detections_channel: if args.raw_detections {
+            cgfm_wire::perception::RAW_DETECTIONS
+        } else {
+            cgfm_wire::perception::DETECTIONS
+        },
+        ..RobotSimConfig::default()
+    };
+    let pose = AgentPose {
+        x_m: start.position[0],
+        y_m: start.position[1],
+        yaw_rad: start.yaw_rad(),
+    };
+    tracing::info!(
+        seed = args.seed,
+        x_m = pose.x_m,
+        y_m = pose.y_m,
+        width = sim_config.camera.width,
+        height = sim_config.camera.height,
+        camera_hz = args.camera_hz,
+        "robot-like simulator"
+    );
+    RobotSimStage::new(demo.scene, pose, sim_config, config).map_err(StageError::from)
 }
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
+    if args.robot {
+        return cgfm_stage::run_main("sim", 50.0, |_| robot_stage(&args));
+    }
     cgfm_stage::run_main("sim", 20.0, |_| {
         let subtasks = (args.min_subtasks, args.max_subtasks);
         let demo = demo_episode(args.seed, subtasks, args.max_steps).map_err(StageError::from)?;
