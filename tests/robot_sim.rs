@@ -2,12 +2,14 @@
 //! `goals` stage (queue, lifecycle, cancel, bad goals, no graph), and the controller's
 //! safety stops over the bus (e-stop within one control period, stale odometry → zero).
 //! This test process plays the base driver and the planner: it publishes odometry and a
-//! route and reads `control/cmd_vel`.
+//! route and reads `control/cmd_vel`. And the whole robot graph of config/sim-robot.toml
+//! on the robot-like simulator: an operator goal reached with continuous motion.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
+use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -213,5 +215,129 @@ fn goals_queue_cancel_and_the_controller_stops_safely() {
         text(&cancel).contains("cancelled goal 1"),
         "{}",
         text(&cancel)
+    );
+}
+
+/// The house of `cgfm-sim-stage --robot --seed ROBOT_SEED`, with an object of
+/// `ROBOT_GOAL` near the start (2.6 m away, in the kitchen it starts in; the only one).
+const ROBOT_SEED: u64 = 6;
+const ROBOT_GOAL: &str = "fridge";
+
+fn workspace_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the workspace")
+        .to_path_buf()
+}
+
+/// config/sim-robot.toml as this test runs it: every command from the target folder, the
+/// simulator's arguments replaced by `sim_args`, and health and start-up timeouts
+/// generous enough for debug builds on a loaded machine.
+fn sim_robot_graph(domain: &str, scratch: &Scratch, sim_args: &[&str]) -> PathBuf {
+    let path = workspace_root().join("config/sim-robot.toml");
+    let text = std::fs::read_to_string(&path).expect("config/sim-robot.toml");
+    let mut graph: toml::Table = text.parse().expect("config/sim-robot.toml parses");
+    graph.insert("domain".into(), domain.into());
+    let stages = graph
+        .get_mut("stage")
+        .and_then(toml::Value::as_array_mut)
+        .expect("[[stage]] entries");
+    let mut names = Vec::new();
+    for stage in stages.iter_mut() {
+        let stage = stage.as_table_mut().expect("a stage table");
+        let name = stage["name"].as_str().expect("stage name").to_owned();
+        let command = stage["command"].as_str().expect("stage command").to_owned();
+        stage.insert(
+            "command".into(),
+            binary(&command).display().to_string().into(),
+        );
+        if name == "sim" {
+            let args: Vec<toml::Value> = sim_args.iter().map(|a| (*a).into()).collect();
+            stage.insert("args".into(), args.into());
+        }
+        stage.insert("health_timeout_ms".into(), 20_000.into());
+        stage.insert("startup_timeout_ms".into(), 60_000.into());
+        names.push(name);
+    }
+    assert_eq!(
+        names,
+        [
+            "sim",
+            "mapping",
+            "field",
+            "reasoning",
+            "planner",
+            "goals",
+            "controller"
+        ],
+        "config/sim-robot.toml changed shape"
+    );
+    scratch.write(
+        "sim-robot.toml",
+        &toml::to_string(&graph).expect("graph TOML"),
+    )
+}
+
+fn gauge(stage: &cgfm_launch::control::StageStatus, name: &str) -> Option<f64> {
+    stage
+        .metrics
+        .gauges
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| *v)
+}
+
+#[test]
+fn the_robot_graph_on_the_simulator_reaches_an_operator_goal() {
+    let domain = unique_domain("sim-robot");
+    let scratch = Scratch::new(&domain);
+    let seed = ROBOT_SEED.to_string();
+    // A small camera keeps a debug build near its 15 Hz.
+    let graph = sim_robot_graph(
+        &domain,
+        &scratch,
+        &[
+            "--robot", "--seed", &seed, "--width", "160", "--height", "120",
+        ],
+    );
+    let launcher = Launcher::start_with_env(&graph, &domain, &[], &[], Duration::from_secs(90));
+
+    let started = Instant::now();
+    let output = goal(
+        &domain,
+        &["--category", ROBOT_GOAL, "--wait", "--wait-timeout-s", "75"],
+    );
+    let took = started.elapsed();
+    let sim = launcher.stage("sim");
+    let travelled = gauge(&sim, "travelled_m").unwrap_or(0.0);
+    let frames = gauge(&sim, "frames").unwrap_or(0.0);
+    println!(
+        "goal `{ROBOT_GOAL}` (seed {ROBOT_SEED}): {} after {:.1} s, {travelled:.2} m driven, {frames} frames ({:.1} Hz)",
+        if output.status.success() {
+            "succeeded"
+        } else {
+            "not reached"
+        },
+        took.as_secs_f64(),
+        frames / sim.uptime_s.unwrap_or(f64::NAN),
+    );
+    assert!(
+        output.status.success(),
+        "cgfm goal --wait: {}\n--- launcher log ---\n{}",
+        text(&output),
+        launcher.log_text()
+    );
+    assert!(text(&output).contains("Succeeded"), "{}", text(&output));
+    assert!(travelled > 0.1, "the robot drove: {travelled} m");
+    let controller = launcher.stage("controller");
+    assert!(
+        gauge(&controller, "tracking").unwrap_or(0.0) > 0.0,
+        "the controller tracked the route: {:?}",
+        controller.metrics.gauges
+    );
+    assert!(
+        launcher.status().iter().all(|s| s.restarts == 0),
+        "no stage restarted: {:?}",
+        launcher.status()
     );
 }

@@ -47,7 +47,7 @@ pub use goal_stage::{GoalStage, GoalStageConfig};
 pub use mapping_stage::{MappingCheckpoint, MappingStage, MappingStageConfig};
 pub use perception_stage::{PerceptionStage, PerceptionStatus};
 pub use planner_stage::{PlannerStage, PlannerStageConfig};
-pub use reasoning_stage::{ReasoningStage, ReasoningStageConfig};
+pub use reasoning_stage::{MotionGate, ReasoningStage, ReasoningStageConfig};
 
 /// Why a stage could not be built or stopped working.
 #[derive(Debug, thiserror::Error)]

@@ -46,6 +46,43 @@ pub struct ReasoningStageConfig {
     pub lockstep: bool,
     /// Write `subtask_<k>.png` (map, field, graph, trajectory) here when a subtask ends.
     pub pictures_dir: Option<PathBuf>,
+    /// Continuous motion (free-running, a controller on `nav/path`): decide a new frame
+    /// only once the robot has moved about one discrete action since the last one.
+    pub motion_gate: Option<MotionGate>,
+}
+
+/// The navigator counts its decisions as GOAT's discrete actions (a 12-turn look-around,
+/// turns without a destination, actions per approach). Under continuous motion frames come
+/// at the camera rate whatever the robot does, so a frame is decided only once the pose
+/// has changed by about one action — `min_translation_m` or `min_rotation_rad` — or
+/// `max_wait` has passed (a blocked robot still gets decisions, the navigator's stall and
+/// blocked rules see it stand still, and the route the controller follows is renewed
+/// before it goes stale). docs/robot.md, robot-like simulator mode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionGate {
+    pub min_translation_m: f64,
+    pub min_rotation_rad: f64,
+    pub max_wait: Duration,
+}
+
+impl Default for MotionGate {
+    /// Most of a 0.25 m step or a 30° turn (the controller ends a turn within 0.05 rad);
+    /// a decision at least every 450 ms, within the controller's 500 ms route age.
+    fn default() -> Self {
+        Self {
+            min_translation_m: 0.2,
+            min_rotation_rad: 25f64.to_radians(),
+            max_wait: Duration::from_millis(450),
+        }
+    }
+}
+
+impl MotionGate {
+    fn moved_enough(&self, from: &Odometry, to: &Odometry) -> bool {
+        let moved = (to.x_m - from.x_m).hypot(to.y_m - from.y_m);
+        let turned = cgfm_core::planner::wrap_angle(to.yaw_rad - from.yaw_rad).abs();
+        moved >= self.min_translation_m || turned >= self.min_rotation_rad
+    }
 }
 
 /// What the subtask picture is drawn from.
@@ -106,6 +143,8 @@ pub struct ReasoningStage {
     skipped_frames: u64,
     /// Builds a fresh navigator for a new episode.
     make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
+    /// With a motion gate: the pose, subtask and time of the last frame decided.
+    last_decided: Option<(Odometry, u32, Duration)>,
 }
 
 impl ReasoningStage {
@@ -133,6 +172,7 @@ impl ReasoningStage {
             latency: LatencyWindow::default(),
             skipped_frames: 0,
             make_navigator,
+            last_decided: None,
         })
     }
 
@@ -169,6 +209,15 @@ impl ReasoningStage {
             return Ok(());
         };
         if goal.subtask_index != subtask_index {
+            return Ok(());
+        }
+        if let Some(gate) = &self.config.motion_gate
+            && let Some((from, subtask, at)) = &self.last_decided
+            && *subtask == subtask_index
+            && !gate.moved_enough(from, &odometry)
+            && self.now.saturating_sub(*at) < gate.max_wait
+        {
+            // The last decision is still being carried out; a newer frame will come.
             return Ok(());
         }
         let uses_field = self.navigator.policy().uses_field();
@@ -234,6 +283,9 @@ impl ReasoningStage {
             })
             .unwrap_or_else(|| SemanticField::new(self.agent_config.field.clone()));
         let mask = traversable(&self.agent_config, &grid);
+        if self.config.motion_gate.is_some() {
+            self.last_decided = Some((odometry, subtask_index, self.now));
+        }
         self.picture.trajectory.push([odometry.x_m, odometry.y_m]);
         self.navigator
             .begin_frame(pose_of(&odometry))
@@ -501,5 +553,31 @@ impl Stage for ReasoningStage {
             _ => {}
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x_m: f64, y_m: f64, yaw_rad: f64) -> Odometry {
+        Odometry {
+            frame_seq: 1,
+            subtask_index: 0,
+            x_m,
+            y_m,
+            yaw_rad,
+        }
+    }
+
+    #[test]
+    fn the_motion_gate_opens_after_about_one_action() {
+        let gate = MotionGate::default();
+        let from = at(1.0, 1.0, 3.1);
+        assert!(!gate.moved_enough(&from, &at(1.1, 1.05, 3.1)));
+        assert!(gate.moved_enough(&from, &at(1.2, 1.1, 3.1)), "0.22 m");
+        // 26° across ±π.
+        assert!(gate.moved_enough(&from, &at(1.0, 1.0, 3.1 + 26f64.to_radians())));
+        assert!(!gate.moved_enough(&from, &at(1.0, 1.0, 3.1 - 20f64.to_radians())));
     }
 }

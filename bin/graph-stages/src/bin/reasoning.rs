@@ -7,7 +7,7 @@ use cgfm_agent::navigator::Navigator;
 use cgfm_agent::{AgentConfig, Policy, RuleConfig};
 use cgfm_graph_stages::{RunMode, failed, run_file, text_embedder};
 use cgfm_reason::{ReasonerKind, VlmOptions, build_reasoner};
-use cgfm_stages::{ReasoningStage, ReasoningStageConfig, StagesError};
+use cgfm_stages::{MotionGate, ReasoningStage, ReasoningStageConfig, StagesError};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -32,6 +32,11 @@ struct Args {
     /// Write one picture per subtask here (default: $CGFM_RUN_DIR/pictures when set).
     #[arg(long)]
     pictures: Option<PathBuf>,
+    /// Continuous motion (a controller follows nav/path; free-running only): decide a
+    /// frame only once the robot moved about one discrete action since the last one
+    /// (docs/robot.md, robot-like simulator mode).
+    #[arg(long)]
+    continuous: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -69,6 +74,8 @@ fn main() -> std::process::ExitCode {
             ReasoningStageConfig {
                 lockstep: args.mode.is_lockstep(),
                 pictures_dir: args.pictures.clone().or_else(|| run_file("pictures")),
+                motion_gate: (args.continuous && !args.mode.is_lockstep())
+                    .then(MotionGate::default),
             },
             Box::new(make_navigator),
         )
