@@ -2,6 +2,7 @@
 //! on arrival. Taken from the message types themselves, so a schema bump in `cgfm-wire`
 //! is a schema bump here.
 
+use cgfm_wire::control::{EStop, VelocityCommand};
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
@@ -70,6 +71,8 @@ pub fn all() -> Vec<Carried> {
         envelope::<RoutePath>(),
         envelope::<Verdict>(),
         envelope::<Decision>(),
+        envelope::<VelocityCommand>(),
+        envelope::<EStop>(),
     ]
 }
 

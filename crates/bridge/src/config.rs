@@ -182,6 +182,8 @@ pub struct ServiceRoute {
 pub enum RosMessage {
     /// `nav/action` → `geometry_msgs/msg/Twist`.
     Twist,
+    /// `control/cmd_vel` (the controller's velocity) → `geometry_msgs/msg/Twist`.
+    CmdVel,
     /// `map/occupancy` → `nav_msgs/msg/OccupancyGrid`.
     OccupancyGrid,
     /// `std_msgs/msg/String` → `task/goal` (a language goal).
@@ -211,6 +213,7 @@ pub enum RosMessage {
 /// one of a channel is its default when the entry names no `type`.
 const TRANSLATIONS: &[(bool, &str, RosMessage)] = &[
     (true, "nav/action", RosMessage::Twist),
+    (true, "control/cmd_vel", RosMessage::CmdVel),
     (true, "map/occupancy", RosMessage::OccupancyGrid),
     (true, "map/occupancy", RosMessage::FrontierMarkers),
     (true, "nav/path", RosMessage::Path),
@@ -227,7 +230,7 @@ const TRANSLATIONS: &[(bool, &str, RosMessage)] = &[
 impl RosMessage {
     pub fn type_name(&self) -> &'static str {
         match self {
-            RosMessage::Twist => "geometry_msgs/msg/Twist",
+            RosMessage::Twist | RosMessage::CmdVel => "geometry_msgs/msg/Twist",
             RosMessage::OccupancyGrid => "nav_msgs/msg/OccupancyGrid",
             RosMessage::GoalString | RosMessage::Status => "std_msgs/msg/String",
             RosMessage::GoalImage | RosMessage::CameraImage => "sensor_msgs/msg/Image",
@@ -794,6 +797,16 @@ service = "graph/snapshot"
         .unwrap();
         assert_eq!(config.ros2_out[0].key, "robot1/cmd_vel");
         assert_eq!(config.ros2_out[0].message, RosMessage::Twist);
+        let controller = BridgeConfig::parse(
+            "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n\
+             [[ros2_out]]\nchannel = \"control/cmd_vel\"\ntopic = \"/cmd_vel\"\n",
+        )
+        .unwrap();
+        assert_eq!(controller.ros2_out[0].message, RosMessage::CmdVel);
+        assert_eq!(
+            controller.ros2_out[0].message.type_name(),
+            "geometry_msgs/msg/Twist"
+        );
         assert_eq!(config.ros2_in[0].key, "robot1/goal");
         let message = refusal(
             "robot = \"r\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[[ros2_out]]\nchannel = \"task/goal\"\ntopic = \"g\"\n",

@@ -146,6 +146,7 @@ impl RosInbound {
                 Ok(FromRos::Nothing)
             }
             RosMessage::Twist
+            | RosMessage::CmdVel
             | RosMessage::OccupancyGrid
             | RosMessage::Path
             | RosMessage::SceneMarkers

@@ -1,7 +1,9 @@
 //! ROS 2 messages out: what each local input becomes for a ROS 2 robot or viewer. Pure:
 //! a local input in, CDR bytes (or nothing, or a refusal) out.
 //!
-//! - `nav/action` → `geometry_msgs/Twist` (`cmd_vel`); `map/occupancy` →
+//! - `nav/action` → `geometry_msgs/Twist` (`cmd_vel`; a discrete action as a velocity
+//!   held for the action period), or `control/cmd_vel` → `geometry_msgs/Twist` (the
+//!   controller's velocity as it is); `map/occupancy` →
 //!   `nav_msgs/OccupancyGrid`, or a `MarkerArray` of its frontier cells.
 //! - `nav/path` → `nav_msgs/Path` (the planner's route).
 //! - `graph/delta` → a `MarkerArray` of the scene graph: one labelled cube per node (the
@@ -19,6 +21,7 @@ use cgfm_core::frontier::is_frontier_cell;
 use cgfm_core::graph::GraphDelta;
 use cgfm_core::grid::CellIndex;
 use cgfm_stage::Input;
+use cgfm_wire::control::VelocityCommand;
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::GraphDeltaBatch;
 use cgfm_wire::map::OccupancyGrid;
@@ -105,6 +108,20 @@ impl RosOutbound {
             (RosMessage::Twist, Input::Message { bytes, .. }) => {
                 let action = decode::<NavAction>(bytes)?;
                 ros2::Twist::from_action(&action, self.action_period_s).encode()
+            }
+            (RosMessage::CmdVel, Input::Message { bytes, .. }) => {
+                let command = decode::<VelocityCommand>(bytes)?;
+                if !(command.linear_m_s.is_finite() && command.angular_rad_s.is_finite()) {
+                    return Err(RosRefusal::Unusable(format!(
+                        "velocity command {} is not finite ({} m/s, {} rad/s)",
+                        command.seq, command.linear_m_s, command.angular_rad_s
+                    )));
+                }
+                ros2::Twist {
+                    linear: [command.linear_m_s, 0.0, 0.0],
+                    angular: [0.0, 0.0, command.angular_rad_s],
+                }
+                .encode()
             }
             (RosMessage::Path, Input::Message { bytes, .. }) => {
                 let path = decode::<RoutePath>(bytes)?;
@@ -383,6 +400,45 @@ mod tests {
             grid_grew: false,
             node_count: 0,
         }
+    }
+
+    #[test]
+    fn the_controllers_velocity_becomes_a_twist_as_it_is() {
+        let mut out = RosOutbound::new(1.0);
+        let command = VelocityCommand {
+            seq: 7,
+            stamp_ns: 0,
+            linear_m_s: 0.35,
+            angular_rad_s: -0.4,
+            mode: cgfm_wire::control::ControlMode::Tracking,
+        };
+        let bytes = translate(&mut out, RosMessage::CmdVel, &command).unwrap();
+        let twist = ros2::Twist::decode(&bytes).unwrap();
+        assert_eq!(
+            (twist.linear, twist.angular),
+            ([0.35, 0.0, 0.0], [0.0, 0.0, -0.4])
+        );
+        // Another channel's message on this route is not translated.
+        let action = NavAction {
+            seq: 1,
+            frame_seq: 1,
+            action: cgfm_wire::nav::Action::MoveForward,
+        };
+        assert_eq!(translate(&mut out, RosMessage::CmdVel, &action), None);
+        // A NaN velocity is refused, never sent to a base.
+        let bad = encode(&VelocityCommand {
+            linear_m_s: f64::NAN,
+            ..command
+        })
+        .unwrap();
+        let input = Input::Message {
+            channel: VelocityCommand::CHANNEL,
+            bytes: &bad,
+        };
+        let refusal = out
+            .translate(RosMessage::CmdVel, &input, STAMP)
+            .unwrap_err();
+        assert!(format!("{refusal:?}").contains("not finite"), "{refusal:?}");
     }
 
     #[test]
