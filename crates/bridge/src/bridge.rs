@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
+use cgfm_wire::task::{GOAL, Goal};
 use cgfm_wire::{Channel, Message};
 use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -623,7 +624,14 @@ impl BridgeStage {
 impl Stage for BridgeStage {
     fn inputs(&self) -> Vec<Channel> {
         let cgfm = self.out.iter().map(|p| p.carried.channel);
-        unique(cgfm.chain(self.ros_out.iter().map(|p| p.route.carried.channel)))
+        let mut channels: Vec<Channel> = cgfm
+            .chain(self.ros_out.iter().map(|p| p.route.carried.channel))
+            .collect();
+        if self.camera_in() {
+            // Frames from ROS 2 carry the subtask of the newest local goal.
+            channels.push(GOAL);
+        }
+        unique(channels.into_iter())
     }
 
     fn outputs(&self) -> Vec<Channel> {
@@ -644,6 +652,15 @@ impl Stage for BridgeStage {
     }
 
     fn handle(&mut self, input: Input<'_>, _out: &mut dyn Outbox) -> Result<(), StageError> {
+        if let Input::Message { channel, bytes } = &input
+            && *channel == GOAL
+            && self.camera_in()
+        {
+            match cgfm_wire::decode::<Goal>(bytes) {
+                Ok(goal) => self.ros_inbound.local_goal(goal.subtask_index),
+                Err(error) => tracing::warn!("undecodable local goal: {error}"),
+            }
+        }
         self.send_ros(&input)?;
         match input {
             Input::Message { channel, bytes } => self.send(channel, bytes.to_vec()),
@@ -670,6 +687,15 @@ impl Stage for BridgeStage {
             ("bridge_unanswered", c.unanswered as f64),
             ("bridge_unpaired", c.unpaired as f64),
         ]
+    }
+}
+
+impl BridgeStage {
+    /// Whether camera frames come in from ROS 2.
+    fn camera_in(&self) -> bool {
+        self.ros_in
+            .iter()
+            .any(|r| r.message == crate::config::RosMessage::CameraImage)
     }
 }
 

@@ -52,6 +52,9 @@ pub struct RosInbound {
     /// Pairs that made no frame (no camera model or pose yet, or a model of another size).
     incomplete: u64,
     goals: u32,
+    /// The subtask of the newest goal on the local bus (the `goals` stage's, from
+    /// `cgfm goal`): frames carry it, so mapping and reasoning match them to that goal.
+    local_subtask: Option<u32>,
 }
 
 impl RosInbound {
@@ -64,6 +67,7 @@ impl RosInbound {
             next_seq: 1,
             incomplete: 0,
             goals: 0,
+            local_subtask: None,
         }
     }
 
@@ -159,6 +163,11 @@ impl RosInbound {
         }
     }
 
+    /// A goal seen on the local bus: the frames from now on belong to its subtask.
+    pub fn local_goal(&mut self, subtask_index: u32) {
+        self.local_subtask = Some(subtask_index);
+    }
+
     /// A goal, checked as every receiver checks it; subtasks count from 0.
     fn goal(&mut self, spec: GoalSpec) -> Result<FromRos, RosRefusal> {
         spec.validate()?;
@@ -214,8 +223,11 @@ impl RosInbound {
             depth_m: pair.depth.pixels,
             odometry: sensor::Odometry {
                 frame_seq: seq,
-                // The subtask of the latest goal from ROS 2 (0 before any).
-                subtask_index: self.goals.saturating_sub(1),
+                // The subtask of the newest goal on the local bus, else of the latest
+                // goal from ROS 2 (0 before any).
+                subtask_index: self
+                    .local_subtask
+                    .unwrap_or_else(|| self.goals.saturating_sub(1)),
                 x_m: odometry.x_m,
                 y_m: odometry.y_m,
                 yaw_rad: odometry.yaw_rad,
@@ -300,6 +312,15 @@ mod tests {
         assert!((axis.z + 20f64.to_radians().sin()).abs() < 1e-6, "{axis}");
         // The odometry stays the base's.
         assert_eq!((frame.odometry.x_m, frame.odometry.y_m), (2.0, -1.0));
+        assert_eq!(frame.odometry.subtask_index, 0);
+        // A goal from the local `goals` stage: the next frames carry its subtask.
+        inbound.local_goal(3);
+        nothing(inbound.translate(RosMessage::CameraImage, &depth_mm(200), 0));
+        let Ok(FromRos::Frame(next)) = inbound.translate(RosMessage::CameraImage, &colour(210), 6)
+        else {
+            panic!("no second frame");
+        };
+        assert_eq!(next.odometry.subtask_index, 3);
     }
 
     #[test]
