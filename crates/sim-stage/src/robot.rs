@@ -16,8 +16,8 @@ use cgfm_sim::scene::Scene;
 use cgfm_sim::{Observation, SimConfig};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::control::{CMD_VEL, VelocityCommand};
-use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
-use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
+use cgfm_wire::perception::DETECTIONS;
+use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, RGBD};
 use cgfm_wire::task::{GOAL, Goal};
 use cgfm_wire::{Channel, decode};
 
@@ -226,40 +226,12 @@ impl RobotSimStage {
     }
 
     fn publish(&self, obs: &Observation, out: &mut dyn Outbox) -> Result<(), StageError> {
-        let stamp_ns = cgfm_stage::monotonic_now_ns();
-        let batch = DetectionBatch {
-            frame_seq: obs.frame_seq,
-            stamp_ns,
-            detections: obs.detections.clone(),
-        };
-        if self.config.detections_channel == DETECTIONS {
-            out.message(&batch)?;
-        } else {
-            let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
-                stage: String::new(),
-                reason: format!("encoding for {}: {e}", self.config.detections_channel.name),
-            })?;
-            out.bytes(self.config.detections_channel, &bytes)?;
-        }
-        out.message(&Odometry {
-            frame_seq: obs.frame_seq,
-            subtask_index: self.subtask_index,
-            x_m: obs.pose.x_m,
-            y_m: obs.pose.y_m,
-            yaw_rad: obs.pose.yaw_rad,
-        })?;
-        out.frame(&mut |frame| {
-            let h = &mut frame.header;
-            h.seq = obs.frame_seq;
-            h.stamp_ns = stamp_ns;
-            h.set_t_world_camera(&obs.t_world_camera);
-            h.set_pinhole_intrinsics(&obs.intrinsics);
-            h.width = obs.image.width;
-            h.height = obs.image.height;
-            frame.rgb_used_mut().copy_from_slice(&obs.image.rgb);
-            frame.depth_used_m_mut().copy_from_slice(&obs.image.depth_m);
-            frame.seal();
-        })
+        crate::sim_stage::publish_observation(
+            obs,
+            self.subtask_index,
+            self.config.detections_channel,
+            out,
+        )
     }
 
     fn on_command(&mut self, bytes: &[u8]) -> Result<(), StageError> {
@@ -335,6 +307,8 @@ mod tests {
     use super::*;
     use cgfm_wire::control::ControlMode;
     use cgfm_wire::map::OccupancyGrid;
+    use cgfm_wire::perception::DetectionBatch;
+    use cgfm_wire::sensor::Odometry;
     use cgfm_wire::sensor::RgbdFrame;
 
     #[derive(Default)]

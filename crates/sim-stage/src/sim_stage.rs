@@ -248,43 +248,12 @@ impl SimStage {
         let Some(obs) = &self.pending else {
             return Ok(());
         };
-        let stamp_ns = cgfm_stage::monotonic_now_ns();
-        let batch = DetectionBatch {
-            frame_seq: obs.frame_seq,
-            stamp_ns,
-            detections: obs.detections.clone(),
-        };
-        if self.config.detections_channel == DETECTIONS {
-            out.message(&batch)?;
-        } else {
-            let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
-                stage: String::new(),
-                reason: format!("encoding for {}: {e}", self.config.detections_channel.name),
-            })?;
-            out.bytes(self.config.detections_channel, &bytes)?;
-        }
-        out.message(&Odometry {
-            frame_seq: obs.frame_seq,
-            subtask_index: self.subtask as u32,
-            x_m: obs.pose.x_m,
-            y_m: obs.pose.y_m,
-            yaw_rad: obs.pose.yaw_rad,
-        })?;
-        out.frame(&mut |frame| {
-            let h = &mut frame.header;
-            h.seq = obs.frame_seq;
-            // The clock every stage measures end-to-end latency against; no stage's
-            // decisions read it, so lock-step results stay reproducible.
-            h.stamp_ns = stamp_ns;
-            h.set_t_world_camera(&obs.t_world_camera);
-            h.set_pinhole_intrinsics(&obs.intrinsics);
-            // The size of the pixels copied below, whatever the intrinsics say.
-            h.width = obs.image.width;
-            h.height = obs.image.height;
-            frame.rgb_used_mut().copy_from_slice(&obs.image.rgb);
-            frame.depth_used_m_mut().copy_from_slice(&obs.image.depth_m);
-            frame.seal();
-        })
+        publish_observation(
+            obs,
+            self.subtask as u32,
+            self.config.detections_channel,
+            out,
+        )
     }
 
     fn on_action(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
@@ -485,6 +454,55 @@ impl Stage for SimStage {
         }
         Ok(())
     }
+}
+
+/// Publishes one observation as the graph expects it, in this order: the simulated
+/// detector's batch (on `detections_channel`), the odometry, the frame — one sequence
+/// number and one stamp for all three. The episode simulator and the robot-like mode
+/// share it.
+pub(crate) fn publish_observation(
+    obs: &Observation,
+    subtask_index: u32,
+    detections_channel: Channel,
+    out: &mut dyn Outbox,
+) -> Result<(), StageError> {
+    let stamp_ns = cgfm_stage::monotonic_now_ns();
+    let batch = DetectionBatch {
+        frame_seq: obs.frame_seq,
+        stamp_ns,
+        detections: obs.detections.clone(),
+    };
+    if detections_channel == DETECTIONS {
+        out.message(&batch)?;
+    } else {
+        let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
+            stage: String::new(),
+            reason: format!("encoding for {}: {e}", detections_channel.name),
+        })?;
+        out.bytes(detections_channel, &bytes)?;
+    }
+    out.message(&Odometry {
+        frame_seq: obs.frame_seq,
+        subtask_index,
+        x_m: obs.pose.x_m,
+        y_m: obs.pose.y_m,
+        yaw_rad: obs.pose.yaw_rad,
+    })?;
+    out.frame(&mut |frame| {
+        let h = &mut frame.header;
+        h.seq = obs.frame_seq;
+        // The clock every stage measures end-to-end latency against; no stage's
+        // decisions read it, so lock-step results stay reproducible.
+        h.stamp_ns = stamp_ns;
+        h.set_t_world_camera(&obs.t_world_camera);
+        h.set_pinhole_intrinsics(&obs.intrinsics);
+        // The size of the pixels copied below, whatever the intrinsics say.
+        h.width = obs.image.width;
+        h.height = obs.image.height;
+        frame.rgb_used_mut().copy_from_slice(&obs.image.rgb);
+        frame.depth_used_m_mut().copy_from_slice(&obs.image.depth_m);
+        frame.seal();
+    })
 }
 
 #[cfg(test)]
