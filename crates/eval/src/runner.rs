@@ -384,7 +384,6 @@ pub fn run_episode_full(
         &goal_shapes(scene, episode, subtask),
     );
     let mut trajectory: Vec<[f64; 2]> = vec![[sim.pose().x_m, sim.pose().y_m]];
-    let mut last_stop_cell_viewpoint_m = None;
     loop {
         let obs = sim.observe();
         let action = agent.handle(&AgentObservation {
@@ -410,9 +409,6 @@ pub fn run_episode_full(
         let event = sim.act(sim_action(action))?;
         let pose = sim.pose();
         trajectory.push([pose.x_m, pose.y_m]);
-        if stop_cell_viewpoint_m.is_some() {
-            last_stop_cell_viewpoint_m = stop_cell_viewpoint_m;
-        }
         let StepEvent::SubtaskEnded { record, next_goal } = event else {
             continue;
         };
@@ -450,7 +446,8 @@ pub fn run_episode_full(
                 end_reason.starts_with(VERIFIED_PREFIX),
                 [pose.x_m, pose.y_m],
             ),
-            stop_cell_viewpoint_m: last_stop_cell_viewpoint_m.filter(|_| !score.success),
+            // The subtask ended on this action: a stop's measurement, else none.
+            stop_cell_viewpoint_m: stop_cell_viewpoint_m.filter(|_| !score.success),
         };
         let picture = pictures.then(|| {
             let boxes: Vec<[[f64; 2]; 4]> = goal_shapes(scene, episode, subtask)
