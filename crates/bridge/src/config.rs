@@ -115,7 +115,7 @@ struct RawRos {
 
 /// `ros2_camera_mount = { forward_m, left_m, pitch_deg, yaw_deg }` (base frame as REP
 /// 103's `base_link`: x forward, y left; pitch positive looks down, yaw positive left).
-#[derive(Debug, Default, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawMount {
     #[serde(default)]
@@ -664,7 +664,7 @@ fn check_camera_routes(ros2_in: &[RosRoute], height_m: Option<f64>) -> Result<()
 
 /// The static camera-to-base transform from the height and the optional mount table.
 fn camera_mount(height_m: Option<f64>, raw: Option<&RawMount>) -> Result<CameraMount, ConfigError> {
-    let raw = raw.map_or_else(RawMount::default, |r| RawMount { ..*r });
+    let raw = raw.copied().unwrap_or_default();
     for (key, value, limit) in [
         ("forward_m", raw.forward_m, 2.0),
         ("left_m", raw.left_m, 2.0),

@@ -30,7 +30,7 @@ use gltf::mesh::Mode;
 
 use crate::error::MeshImportError;
 use crate::gltf_model::{mesh_nodes, open_document, transform};
-use crate::model::bounds;
+use crate::model::{bounds, triangle_normal};
 
 /// The header habitat-sim requires on the first line of a `*.semantic.txt`
 /// (`SemanticScene::loadHM3DHouse`).
@@ -392,13 +392,7 @@ fn triangle_instances(
 /// Twice the area and the unit normal's z of a triangle, and its centre's z.
 fn triangle_shape(soup: &ColouredSoup, t: &[u32; 3]) -> (f64, f64, f64) {
     let [a, b, c] = t.map(|i| soup.vertices[i as usize].map(f64::from));
-    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-    let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-    let n = [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ];
+    let n = triangle_normal(a, b, c);
     let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
     let nz = if len > 0.0 { n[2] / len } else { 0.0 };
     (len, nz, (a[2] + b[2] + c[2]) / 3.0)

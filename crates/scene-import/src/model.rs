@@ -133,19 +133,24 @@ impl CategoryMap {
     }
 }
 
+/// The (b − a) × (c − a) normal of a triangle: its length is twice the area.
+pub(crate) fn triangle_normal(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
+    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+    [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ]
+}
+
 /// Area-weighted mean colour of a mesh's triangles, as the nearest palette name.
 fn dominant_colour(mesh: &MeshData) -> &'static str {
     let mut sum = [0f64; 3];
     let mut total = 0f64;
     for (t, rgb) in mesh.triangles.iter().zip(&mesh.triangle_rgb) {
         let [a, b, c] = t.map(|i| mesh.vertices[i as usize].map(f64::from));
-        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
+        let n = triangle_normal(a, b, c);
         let area = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
         for k in 0..3 {
             sum[k] += area * f64::from(rgb[k]);
