@@ -345,7 +345,7 @@ impl SideStage {
     }
 }
 
-fn graph_status(domain: &str) -> Option<String> {
+pub(crate) fn graph_status(domain: &str) -> Option<String> {
     match cgfm_launch::control::request(domain, &Request::Status, Duration::from_secs(2)) {
         Ok(Response::Status { stages, .. }) => {
             let mut text = String::from(

@@ -38,7 +38,7 @@ pub struct SeedList(pub Vec<u64>);
 /// More seeds than any evaluation would run: a typo such as "1-10000000" fails fast.
 const MAX_SEEDS: u64 = 10_000;
 
-fn parse_seeds(text: &str) -> Result<SeedList, String> {
+pub(crate) fn parse_seeds(text: &str) -> Result<SeedList, String> {
     let mut seeds: Vec<u64> = Vec::new();
     for part in text.split(',').map(str::trim) {
         let number = |s: &str| {
@@ -353,7 +353,7 @@ fn paired_comparisons(policies: &[Policy], runs: &[&SeedResults]) -> Vec<PairedC
         .collect()
 }
 
-fn paired_heading(comparisons: &[PairedComparison]) -> String {
+pub(crate) fn paired_heading(comparisons: &[PairedComparison]) -> String {
     let pairs = comparisons.first().map_or(0, |c| c.overall.sr.n);
     format!(
         "Paired differences (percentage points; subtasks paired by seed, episode and \

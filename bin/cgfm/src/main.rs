@@ -19,6 +19,7 @@ mod launch;
 mod map;
 mod record;
 mod replay;
+mod robot_eval;
 mod scene;
 mod soak;
 mod view;
@@ -64,6 +65,8 @@ enum Command {
     Soak(soak::Args),
     /// Run lifelong episodes in-process on the simulator and print SR/SPL per policy.
     Eval(eval::Args),
+    /// SR/SPL with continuous motion: the robot graph on the robot-like simulator, per policy.
+    RobotEval(robot_eval::Args),
     /// Benchmarks with a baseline in the same run.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -112,6 +115,7 @@ fn main() -> std::process::ExitCode {
         Command::Scene(args) => scene::run(args),
         Command::Episodes(args) => episodes::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::RobotEval(args) => robot_eval::run(args),
         Command::Soak(args) => soak::run(args),
         Command::Bench(BenchCommand::Core(args)) => bench_core::run(args),
         Command::Bench(BenchCommand::Render(args)) => bench_render::run(args),

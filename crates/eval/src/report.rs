@@ -190,6 +190,7 @@ pub struct FailureBreakdown {
     pub beside_goal_median_m: Option<f64>,
     /// Stopped at another object.
     pub wrong_object: usize,
+    /// Ran out of the step budget (or, with continuous motion, of time).
     pub out_of_steps: usize,
     /// Stopped with nothing left to explore (or no destination).
     pub gave_up: usize,
@@ -222,7 +223,7 @@ impl FailureBreakdown {
                     }
                 }
                 Some(StopMiss::WrongObject { .. }) => b.wrong_object += 1,
-                None if o.end_reason.starts_with("step budget") => b.out_of_steps += 1,
+                None if o.end_reason.ends_with("budget exhausted") => b.out_of_steps += 1,
                 None => b.gave_up += 1,
             }
         }
@@ -234,7 +235,7 @@ impl FailureBreakdown {
     /// "80 failures: 40 stopped beside the goal (median 0.52 m from a viewpoint), …".
     pub fn line(&self) -> String {
         format!(
-            "{} failures: {} stopped beside the goal (median {} from a viewpoint; {} of them had chosen a stop cell on a viewpoint), {} at another object, {} out of steps, {} gave up; in {} a true goal instance had been rejected",
+            "{} failures: {} stopped beside the goal (median {} from a viewpoint; {} of them had chosen a stop cell on a viewpoint), {} at another object, {} out of budget, {} gave up; in {} a true goal instance had been rejected",
             self.failures,
             self.beside_goal,
             self.beside_goal_median_m
@@ -836,6 +837,8 @@ mod tests {
                 Some(StopMiss::WrongObject { viewpoint_m: 7.0 }),
             ),
             with(false, "step budget exhausted", None),
+            // Continuous motion's budget is a time.
+            with(false, "time budget exhausted", None),
             with(false, "nothing left to explore", None),
         ];
         let b = FailureBreakdown::of(&outcomes);
@@ -847,12 +850,12 @@ mod tests {
                 b.out_of_steps,
                 b.gave_up
             ),
-            (7, 3, 2, 1, 1)
+            (8, 3, 2, 2, 1)
         );
         assert_eq!(b.beside_goal_median_m, Some(0.5));
         assert_eq!(b.beside_goal_cell_on_viewpoint, 1);
         assert!(b.line().starts_with(
-            "7 failures: 3 stopped beside the goal (median 0.50 m from a viewpoint; 1 of them had chosen a stop cell on a viewpoint)"
+            "8 failures: 3 stopped beside the goal (median 0.50 m from a viewpoint; 1 of them had chosen a stop cell on a viewpoint)"
         ));
     }
 }

@@ -15,11 +15,12 @@
 
 mod episode;
 mod robot;
+mod scoring;
 mod sim_stage;
 pub mod simulated_detector;
 
 pub use episode::{DemoEpisode, demo_episode, demo_episode_at};
-pub use robot::{RobotSimConfig, RobotSimCounters, RobotSimStage};
+pub use robot::{RobotEpisodes, RobotSimConfig, RobotSimCounters, RobotSimStage};
 pub use sim_stage::{EpisodeResult, NextEpisode, SimStage, SimStageConfig};
 
 /// Why the simulator stage could not be built or stopped working.

@@ -4,14 +4,18 @@
 //! the scored episode to `--result` when the last one ends, and every episode as one
 //! JSON line to `$CGFM_RUN_DIR/episodes.jsonl`. With `--robot` it is a robot instead
 //! (docs/robot.md, robot-like simulator mode): the seed's house and start, no episode,
-//! velocity commands in, the camera at `--camera-hz`, goals from the operator.
+//! velocity commands in, the camera at `--camera-hz`, goals from the operator; with
+//! `--robot --episode-goals` the robot runs the seed's episodes instead, its goals from
+//! this stage, each subtask ended by a Stop or by `--subtask-time-s` and scored as in
+//! episode mode (what `cgfm robot-eval` launches).
 
 use std::path::PathBuf;
 
 use cgfm_sim::body::AgentPose;
 use cgfm_sim::noise::{DepthNoiseConfig, OdometryNoiseConfig};
 use cgfm_sim_stage::{
-    RobotSimConfig, RobotSimStage, SimStage, SimStageConfig, demo_episode, demo_episode_at,
+    NextEpisode, RobotEpisodes, RobotSimConfig, RobotSimStage, SimStage, SimStageConfig,
+    demo_episode, demo_episode_at,
 };
 use cgfm_stage::StageError;
 use clap::Parser;
@@ -84,6 +88,16 @@ struct Args {
     /// Robot mode: depth noise σ per metre of depth (0: none).
     #[arg(long, default_value_t = 0.0)]
     depth_sigma_per_m: f64,
+    /// Robot mode: run and score the seed's episodes (--episodes of them, each with
+    /// --min-subtasks..--max-subtasks subtasks) instead of taking operator goals:
+    /// task/goal out, nav/destination in, a subtask ends at a Stop order or after
+    /// --subtask-time-s, scored as in episode mode.
+    #[arg(long, env = "CGFM_SIM_EPISODE_GOALS", requires = "robot")]
+    episode_goals: bool,
+    /// Robot mode with --episode-goals: time per subtask, simulated seconds (the
+    /// continuous counterpart of --max-steps).
+    #[arg(long, env = "CGFM_SIM_SUBTASK_TIME_S", default_value_t = 150.0)]
+    subtask_time_s: f64,
 }
 
 /// Robot mode's camera when none is given: a robot's RGB-D camera.
@@ -92,7 +106,12 @@ const ROBOT_DEFAULT_SIZE: (u32, u32) = (640, 480);
 /// The robot-like simulator for `args`: the house and start pose of the seed's episode
 /// (its tasks unused), noise seeded from the seed.
 fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
-    let demo = demo_episode(args.seed, (1, 1), args.max_steps).map_err(StageError::from)?;
+    let subtasks = if args.episode_goals {
+        (args.min_subtasks, args.max_subtasks)
+    } else {
+        (1, 1)
+    };
+    let demo = demo_episode(args.seed, subtasks, args.max_steps).map_err(StageError::from)?;
     let start = demo.episode.start_state();
     let mut sim_config = demo.run.sim;
     sim_config.camera.width = args.width.unwrap_or(ROBOT_DEFAULT_SIZE.0);
@@ -141,7 +160,45 @@ fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
         camera_hz = args.camera_hz,
         "robot-like simulator"
     );
-    RobotSimStage::new(demo.scene, pose, sim_config, config).map_err(StageError::from)
+    let stage =
+        RobotSimStage::new(demo.scene, pose, sim_config, config).map_err(StageError::from)?;
+    if !args.episode_goals {
+        return Ok(stage);
+    }
+    if !(args.subtask_time_s.is_finite() && args.subtask_time_s > 0.0) {
+        return Err(StageError::Failed {
+            stage: "sim".to_owned(),
+            reason: format!(
+                "--subtask-time-s {}: must be a positive number of seconds",
+                args.subtask_time_s
+            ),
+        });
+    }
+    let run_dir = std::env::var_os("CGFM_RUN_DIR").map(PathBuf::from);
+    stage
+        .with_episodes(RobotEpisodes {
+            episode: demo.episode,
+            subtask_time: std::time::Duration::from_secs_f64(args.subtask_time_s),
+            result_path: args
+                .result
+                .clone()
+                .or_else(|| run_dir.as_ref().map(|d| d.join("result.json"))),
+            episodes_path: run_dir.as_ref().map(|d| d.join("episodes.jsonl")),
+            next: Some(next_episodes(args, subtasks)),
+        })
+        .map_err(StageError::from)
+}
+
+/// Episodes 1, 2, … of the seed after the first, until --episodes ran (0: endless).
+fn next_episodes(args: &Args, subtasks: (usize, usize)) -> NextEpisode {
+    let (seed, episodes, max_steps) = (args.seed, args.episodes, args.max_steps);
+    Box::new(move |done| {
+        if episodes != 0 && done >= episodes {
+            return Ok(None);
+        }
+        let demo = demo_episode_at(seed, done, subtasks, max_steps)?;
+        Ok(Some((demo.scene, demo.episode, demo.run.sim)))
+    })
 }
 
 fn main() -> std::process::ExitCode {
@@ -159,7 +216,6 @@ fn main() -> std::process::ExitCode {
         if let Some(h) = args.height {
             sim_config.camera.height = h;
         }
-        let camera = sim_config.camera;
         let run_dir = std::env::var_os("CGFM_RUN_DIR").map(PathBuf::from);
         let stage = SimStage::new(
             demo.scene,
@@ -181,15 +237,6 @@ fn main() -> std::process::ExitCode {
             },
         )
         .map_err(StageError::from)?;
-        let (seed, episodes, max_steps) = (args.seed, args.episodes, args.max_steps);
-        Ok(stage.with_next_episodes(Box::new(move |done| {
-            if episodes != 0 && done >= episodes {
-                return Ok(None);
-            }
-            let demo = demo_episode_at(seed, done, subtasks, max_steps)?;
-            let mut sim_config = demo.run.sim;
-            sim_config.camera = camera;
-            Ok(Some((demo.scene, demo.episode, sim_config)))
-        })))
+        Ok(stage.with_next_episodes(next_episodes(&args, subtasks)))
     })
 }

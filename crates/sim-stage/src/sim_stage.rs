@@ -6,24 +6,20 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use cgfm_agent::GoalSpec as AgentGoal;
-use cgfm_eval::report::{StopMiss, SubtaskOutcome};
-use cgfm_eval::runner::{goal_for, goal_shapes, modality_of, stop_miss};
+use cgfm_eval::report::SubtaskOutcome;
 use cgfm_sim::episode::Episode;
-use cgfm_sim::metrics::score_subtask;
 use cgfm_sim::scene::Scene;
 use cgfm_sim::{Observation, SimConfig, Simulator, StepEvent};
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::nav::{ACTION, Action, NavAction};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
 use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
-use cgfm_wire::task::{GOAL, Goal, GoalSpec as WireGoal, RESULT, StopMissRecord, SubtaskResult};
+use cgfm_wire::task::{GOAL, RESULT};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
-use cgfm_stages::files::{append_line, write_atomic};
-
 use crate::SimStageError;
+use crate::scoring::{AfterSubtask, Budget, ScoreFiles, Scorekeeper};
 
 /// How the simulator stage runs.
 #[derive(Clone, Debug)]
@@ -76,20 +72,14 @@ pub struct EpisodeResult {
 /// `perception/detections`, `sensor/odometry`, `sensor/rgbd` out.
 pub struct SimStage {
     sim: Simulator,
-    scene: Scene,
-    episode: Episode,
+    score: Scorekeeper,
     config: SimStageConfig,
-    subtask: usize,
-    goal: Option<(Goal, String)>,
     /// The frame waiting for its action.
     pending: Option<Observation>,
     last_sent: Duration,
     now: Duration,
     started: bool,
-    result: EpisodeResult,
     finished: bool,
-    next_episode: Option<NextEpisode>,
-    episodes_done: usize,
     /// Added to the simulator's frame numbers: frames count on across episodes.
     frame_offset: u64,
     /// Free-running: the newest action not applied yet, and the frame of the last one
@@ -113,28 +103,20 @@ impl SimStage {
             )));
         }
         let mut sim = Simulator::new(scene.clone(), sim_config)?;
-        sim.start_episode(episode.clone())?;
-        let result = EpisodeResult {
-            episode_id: episode.episode_id.clone(),
-            outcomes: Vec::new(),
-            trajectories: vec![vec![[sim.pose().x_m, sim.pose().y_m]]],
-            viewpoints: vec![episode.viewpoints_m(0)],
+        let files = ScoreFiles {
+            result_path: config.result_path.clone(),
+            episodes_path: config.episodes_path.clone(),
         };
+        let score = Scorekeeper::start(&mut sim, scene, episode, files)?;
         Ok(Self {
             sim,
-            scene,
-            episode,
+            score,
             config,
-            subtask: 0,
-            goal: None,
             pending: None,
             last_sent: Duration::ZERO,
             now: Duration::ZERO,
             started: false,
-            result,
             finished: false,
-            next_episode: None,
-            episodes_done: 0,
             frame_offset: 0,
             latest_action: None,
             acted_frame: None,
@@ -143,7 +125,7 @@ impl SimStage {
 
     /// Runs further episodes after this one, as `next` provides them.
     pub fn with_next_episodes(mut self, next: NextEpisode) -> Self {
-        self.next_episode = Some(next);
+        self.score.set_next_episodes(next);
         self
     }
 
@@ -154,95 +136,19 @@ impl SimStage {
         obs
     }
 
-    /// Writes the finished episode and starts the next one, if any; false when the run
-    /// is over.
-    fn next_episode(&mut self) -> Result<bool, StageError> {
-        self.episodes_done += 1;
-        if let Some(path) = &self.config.episodes_path {
-            let line = serde_json::to_string(&self.result).map_err(|e| StageError::Failed {
-                stage: "sim".to_owned(),
-                reason: format!("encoding the result: {e}"),
-            })?;
-            append_line(path, &line).map_err(SimStageError::from)?;
-        }
-        let Some(next) = self.next_episode.as_mut() else {
-            return Ok(false);
-        };
-        let Some((scene, episode, sim_config)) = next(self.episodes_done)? else {
-            return Ok(false);
-        };
-        let last_frame = self.observe().frame_seq;
-        let mut sim = Simulator::new(scene.clone(), sim_config).map_err(SimStageError::from)?;
-        sim.start_episode(episode.clone())
-            .map_err(SimStageError::from)?;
-        tracing::info!(episode = %episode.episode_id, "next episode");
-        self.result = EpisodeResult {
-            episode_id: episode.episode_id.clone(),
-            outcomes: Vec::new(),
-            trajectories: vec![vec![[sim.pose().x_m, sim.pose().y_m]]],
-            viewpoints: vec![episode.viewpoints_m(0)],
-        };
-        self.sim = sim;
-        self.scene = scene;
-        self.episode = episode;
-        self.subtask = 0;
-        self.frame_offset = last_frame + 1;
-        self.goal = Some(self.make_goal()?);
-        Ok(true)
-    }
-
     /// Whether the last subtask has ended.
     pub fn finished(&self) -> bool {
         self.finished
     }
 
     pub fn result(&self) -> &EpisodeResult {
-        &self.result
-    }
-
-    /// The goal of the current subtask in both forms (wire message, summary).
-    fn make_goal(&self) -> Result<(Goal, String), SimStageError> {
-        let sim_goal = self.sim.goal().ok_or(SimStageError::NoGoal {
-            subtask: self.subtask,
-        })?;
-        let goal = goal_for(
-            &self.scene,
-            &self.episode,
-            self.subtask,
-            self.sim.config(),
-            &sim_goal,
-        )
-        .ok_or(SimStageError::NoGoal {
-            subtask: self.subtask,
-        })?;
-        let summary = goal.summary();
-        let spec = match goal {
-            AgentGoal::Category { category } => WireGoal::Category(category),
-            AgentGoal::Language { description } => WireGoal::Language(description),
-            AgentGoal::Image {
-                detections,
-                width_px,
-                height_px,
-            } => WireGoal::ImageDetections {
-                detections,
-                width_px,
-                height_px,
-            },
-        };
-        Ok((
-            Goal {
-                episode_id: self.episode.episode_id.clone(),
-                subtask_index: self.subtask as u32,
-                spec,
-            },
-            summary,
-        ))
+        self.score.result()
     }
 
     /// Publishes the current goal and the frame waiting for its action.
     fn send(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
         self.last_sent = self.now;
-        if let Some((goal, _)) = &self.goal {
+        if let Some(goal) = self.score.goal() {
             out.message(goal)?;
         }
         let Some(obs) = &self.pending else {
@@ -250,7 +156,7 @@ impl SimStage {
         };
         publish_observation(
             obs,
-            self.subtask as u32,
+            self.score.subtask() as u32,
             self.config.detections_channel,
             out,
         )
@@ -285,101 +191,25 @@ impl SimStage {
         };
         let event = self.sim.act(sim_action).map_err(SimStageError::from)?;
         let pose = self.sim.pose();
-        if let Some(t) = self.result.trajectories.last_mut() {
-            t.push([pose.x_m, pose.y_m]);
-        }
+        self.score.record_position([pose.x_m, pose.y_m]);
         if let StepEvent::SubtaskEnded { record, next_goal } = event {
-            let score = score_subtask(&record);
-            let goal = self
-                .goal
-                .as_ref()
-                .map(|(_, s)| s.clone())
-                .unwrap_or_default();
-            self.result.outcomes.push(SubtaskOutcome {
-                episode_id: self.episode.episode_id.clone(),
-                subtask_index: record.subtask_index,
-                modality: modality_of(record.modality),
-                goal,
-                success: score.success,
-                spl: score.spl,
-                actions: record.steps,
-                path_m: record.path_length_m,
-                shortest_m: record.shortest_path_m,
-                end_reason: if record.called_stop {
-                    "stopped".to_owned()
-                } else {
-                    "step budget exhausted".to_owned()
-                },
-                // Explore / retrieve needs the agent's graph, which lives in another
-                // process.
-                kind: None,
-                goal_rejected: None,
-                stop_cell_viewpoint_m: None,
-                // The agent's end reason lives in another process: every stop counts
-                // as a claim here.
-                stop_miss: stop_miss(
-                    &goal_shapes(&self.scene, &self.episode, record.subtask_index),
-                    &record,
-                    score.success,
-                    true,
-                    [pose.x_m, pose.y_m],
-                ),
-            });
-            if let Some(outcome) = self.result.outcomes.last() {
-                out.message(&SubtaskResult {
-                    episode_id: outcome.episode_id.clone(),
-                    subtask_index: record.subtask_index as u32,
-                    modality: outcome.modality.name().to_owned(),
-                    goal: outcome.goal.clone(),
-                    success: outcome.success,
-                    spl: outcome.spl,
-                    actions: outcome.actions,
-                    path_m: outcome.path_m,
-                    shortest_m: outcome.shortest_m,
-                    end_reason: outcome.end_reason.clone(),
-                    stop_miss: outcome.stop_miss.map(|m| match m {
-                        StopMiss::BesideGoal { viewpoint_m } => StopMissRecord {
-                            beside_goal: true,
-                            viewpoint_m,
-                        },
-                        StopMiss::WrongObject { viewpoint_m } => StopMissRecord {
-                            beside_goal: false,
-                            viewpoint_m,
-                        },
-                    }),
-                })?;
-            }
-            tracing::info!(
-                subtask = record.subtask_index,
-                success = score.success,
-                spl = score.spl,
-                steps = record.steps,
-                "subtask ended"
-            );
-            if next_goal.is_none() {
-                tracing::info!(episode = %self.result.episode_id, "episode finished");
-                let finished_result = self.result.clone();
-                if !self.next_episode()? {
+            match self.score.subtask_ended(
+                &self.sim,
+                &record,
+                next_goal.is_some(),
+                Budget::Steps,
+                out,
+            )? {
+                AfterSubtask::NextSubtask => {}
+                AfterSubtask::NextEpisode(sim) => {
+                    let last_frame = self.observe().frame_seq;
+                    self.sim = *sim;
+                    self.frame_offset = last_frame + 1;
+                }
+                AfterSubtask::Finished => {
                     self.finished = true;
-                    self.goal = None;
-                    if let Some(path) = &self.config.result_path {
-                        let text = serde_json::to_string_pretty(&finished_result).map_err(|e| {
-                            StageError::Failed {
-                                stage: "sim".to_owned(),
-                                reason: format!("encoding the result: {e}"),
-                            }
-                        })?;
-                        write_atomic(path, &text).map_err(SimStageError::from)?;
-                    }
                     return Ok(());
                 }
-            } else {
-                self.subtask += 1;
-                self.goal = Some(self.make_goal()?);
-                self.result.trajectories.push(vec![[pose.x_m, pose.y_m]]);
-                self.result
-                    .viewpoints
-                    .push(self.episode.viewpoints_m(self.subtask));
             }
         }
         if self.config.free_running {
@@ -424,7 +254,6 @@ impl Stage for SimStage {
         if !self.started {
             // Same order as the in-process runner: goal first, then the first frame.
             self.started = true;
-            self.goal = Some(self.make_goal()?);
             self.pending = Some(self.observe());
             return self.send(out);
         }

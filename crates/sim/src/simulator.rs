@@ -318,6 +318,14 @@ impl Simulator {
                 collided: outcome.collided,
             });
         }
+        self.end_subtask(called_stop)
+    }
+
+    /// Ends the current subtask where the body stands: with `subtask_stop` (`called_stop`)
+    /// or because a budget ran out. The robot-like mode ends subtasks this way, its body
+    /// driven by [`Simulator::drive`] and its budget a time.
+    pub fn end_subtask(&mut self, called_stop: bool) -> Result<StepEvent, SimError> {
+        let running = self.running.as_mut().ok_or(SimError::EpisodeFinished)?;
         let record = SubtaskRecord {
             episode_id: running.episode.episode_id.clone(),
             subtask_index: running.subtask,
