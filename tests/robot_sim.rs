@@ -3,7 +3,9 @@
 //! safety stops over the bus (e-stop within one control period, stale odometry → zero).
 //! This test process plays the base driver and the planner: it publishes odometry and a
 //! route and reads `control/cmd_vel`. And the whole robot graph of config/sim-robot.toml
-//! on the robot-like simulator: an operator goal reached with continuous motion.
+//! on the robot-like simulator: an operator goal reached with continuous motion; and
+//! `cgfm robot-eval` on config/sim-robot-eval.toml: an episode run and scored with
+//! continuous motion.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
@@ -234,16 +236,42 @@ fn workspace_root() -> PathBuf {
 /// simulator's arguments replaced by `sim_args`, and health and start-up timeouts
 /// generous enough for debug builds on a loaded machine.
 fn sim_robot_graph(domain: &str, scratch: &Scratch, sim_args: &[&str]) -> PathBuf {
-    let path = workspace_root().join("config/sim-robot.toml");
-    let text = std::fs::read_to_string(&path).expect("config/sim-robot.toml");
-    let mut graph: toml::Table = text.parse().expect("config/sim-robot.toml parses");
+    test_graph(
+        "sim-robot.toml",
+        &[
+            "sim",
+            "mapping",
+            "field",
+            "reasoning",
+            "planner",
+            "goals",
+            "controller",
+        ],
+        domain,
+        scratch,
+        sim_args,
+    )
+}
+
+/// `config/<file>` as a test runs it (see [`sim_robot_graph`]); `stages` are the names
+/// it must have, in order.
+fn test_graph(
+    file: &str,
+    stages: &[&str],
+    domain: &str,
+    scratch: &Scratch,
+    sim_args: &[&str],
+) -> PathBuf {
+    let path = workspace_root().join("config").join(file);
+    let text = std::fs::read_to_string(&path).expect("the graph file reads");
+    let mut graph: toml::Table = text.parse().expect("the graph file parses");
     graph.insert("domain".into(), domain.into());
-    let stages = graph
+    let entries = graph
         .get_mut("stage")
         .and_then(toml::Value::as_array_mut)
         .expect("[[stage]] entries");
     let mut names = Vec::new();
-    for stage in stages.iter_mut() {
+    for stage in entries.iter_mut() {
         let stage = stage.as_table_mut().expect("a stage table");
         let name = stage["name"].as_str().expect("stage name").to_owned();
         let command = stage["command"].as_str().expect("stage command").to_owned();
@@ -259,23 +287,8 @@ fn sim_robot_graph(domain: &str, scratch: &Scratch, sim_args: &[&str]) -> PathBu
         stage.insert("startup_timeout_ms".into(), 60_000.into());
         names.push(name);
     }
-    assert_eq!(
-        names,
-        [
-            "sim",
-            "mapping",
-            "field",
-            "reasoning",
-            "planner",
-            "goals",
-            "controller"
-        ],
-        "config/sim-robot.toml changed shape"
-    );
-    scratch.write(
-        "sim-robot.toml",
-        &toml::to_string(&graph).expect("graph TOML"),
-    )
+    assert_eq!(names, stages, "config/{file} changed shape");
+    scratch.write(file, &toml::to_string(&graph).expect("graph TOML"))
 }
 
 fn gauge(stage: &cgfm_launch::control::StageStatus, name: &str) -> Option<f64> {
@@ -340,4 +353,96 @@ fn the_robot_graph_on_the_simulator_reaches_an_operator_goal() {
         "no stage restarted: {:?}",
         launcher.status()
     );
+}
+
+#[test]
+fn robot_eval_runs_and_scores_an_episode_with_continuous_motion() {
+    let domain = unique_domain("robot-eval");
+    let scratch = Scratch::new(&domain);
+    // The graph cgfm robot-eval launches, with a camera a debug build keeps up with.
+    let graph = test_graph(
+        "sim-robot-eval.toml",
+        &[
+            "sim",
+            "mapping",
+            "field",
+            "reasoning",
+            "planner",
+            "controller",
+        ],
+        &domain,
+        &scratch,
+        &[
+            "--robot",
+            "--episode-goals",
+            "--width",
+            "160",
+            "--height",
+            "120",
+        ],
+    );
+    let out = scratch.path("run");
+    let started = Instant::now();
+    let output = Command::new(binary("cgfm"))
+        .args(["robot-eval", "--seeds", "6", "--episodes", "1"])
+        .args(["--min-subtasks", "2", "--max-subtasks", "2"])
+        .args(["--subtask-time-s", "20", "--policies", "cgfm"])
+        .args(["--timeout-s", "240", "--config"])
+        .arg(&graph)
+        .arg("--out")
+        .arg(&out)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run cgfm robot-eval");
+    println!(
+        "cgfm robot-eval: {:.1} s\n{}",
+        started.elapsed().as_secs_f64(),
+        text(&output)
+    );
+    assert!(output.status.success(), "{}", text(&output));
+    let said = text(&output);
+    assert!(said.contains("| cgfm |"), "the SR/SPL table: {said}");
+
+    // The run's own record: both subtasks, each ended by a Stop or by its 20 s.
+    let lines =
+        std::fs::read_to_string(out.join("cgfm-seed6/episodes.jsonl")).expect("episodes.jsonl");
+    let episodes: Vec<serde_json::Value> = lines
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("an episode line"))
+        .collect();
+    assert_eq!(episodes.len(), 1);
+    let outcomes = episodes[0]["outcomes"].as_array().expect("outcomes");
+    assert_eq!(outcomes.len(), 2);
+    let mut ended_by_time = 0;
+    for o in outcomes {
+        let reason = o["end_reason"].as_str().expect("end reason");
+        assert!(
+            reason == "stopped" || reason == "time budget exhausted",
+            "{reason}"
+        );
+        ended_by_time += usize::from(reason == "time budget exhausted");
+        if o["success"].as_bool() == Some(true) {
+            assert_eq!(reason, "stopped", "success needs a Stop");
+            assert!(o["spl"].as_f64().is_some_and(|spl| spl > 0.0 && spl <= 1.0));
+        }
+        assert!(o["shortest_m"].as_f64().is_some_and(|m| m > 0.0), "{o}");
+    }
+    let driven: f64 = outcomes.iter().filter_map(|o| o["path_m"].as_f64()).sum();
+    assert!(driven > 0.2, "the robot drove {driven} m");
+    // The referee's gauges agree with the record.
+    let status = std::fs::read_to_string(out.join("cgfm-seed6/status.md")).expect("status.md");
+    let sim_row = status
+        .lines()
+        .find(|l| l.starts_with("| sim |"))
+        .expect("the sim stage's row");
+    assert!(
+        sim_row.contains(&format!(", timeouts {ended_by_time}"))
+            && sim_row.contains(&format!(", stops {}", 2 - ended_by_time)),
+        "{sim_row}"
+    );
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("report.json")).expect("report.json"),
+    )
+    .expect("report parses");
+    assert_eq!(report["per_seed"][0][0]["policy"], "cgfm");
 }

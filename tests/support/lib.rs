@@ -10,14 +10,14 @@
 // the spot, with the message saying why.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::process::{Command, ExitStatus, Output};
 use std::time::{Duration, Instant};
 
 use cgfm_launch::control::StageStatus;
+use cgfm_launch::harness::{GraphSpec, LaunchedGraph};
 use cgfm_stage::examples::SinkReport;
-use nix::sys::signal::{Signal, kill, killpg};
+use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 
 /// `target/<profile>/<name>`, next to the folder holding the test executable.
@@ -100,10 +100,12 @@ pub fn sink_stage(report: &Path, sink_args: &[&str], extra: &str) -> String {
 
 /// A running `cgfm launch`, in its own process group so that dropping it takes every
 /// stage down with it, whatever state the test left it in.
+/// A launched graph (`cgfm_launch::harness`) that a test can watch: waits panic with the
+/// launcher's log; dropping it stops the graph, kills what its process group left, and
+/// removes the domain's bus resources (and prints the log when the test failed).
 pub struct Launcher {
     pub domain: String,
-    child: Option<Child>,
-    log: PathBuf,
+    graph: LaunchedGraph,
 }
 
 impl Launcher {
@@ -111,8 +113,6 @@ impl Launcher {
         Self::start_with_env(graph, domain, extra_args, &[], Duration::from_secs(10))
     }
 
-    /// As [`Self::start`], with extra environment for the launcher (and so its stages)
-    /// and a longer wait for every stage to run (stages that load models).
     pub fn start_with_env(
         graph: &Path,
         domain: &str,
@@ -120,25 +120,18 @@ impl Launcher {
         env: &[(&str, &std::ffi::OsStr)],
         running_within: Duration,
     ) -> Self {
-        let log = graph.with_extension("log");
-        let log_file = std::fs::File::create(&log).expect("launcher log");
-        let child = Command::new(binary("cgfm"))
-            .arg("launch")
-            .arg(graph)
-            .args(["--domain", domain])
-            .args(extra_args)
-            .env("CGFM_LOG", "info")
-            .envs(env.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(log_file.try_clone().expect("log file"))
-            .stderr(log_file)
-            .process_group(0)
-            .spawn()
-            .expect("start cgfm launch");
+        let mut spec = GraphSpec::new(binary("cgfm"), graph, domain, graph.with_extension("log"))
+            .own_process_group()
+            .env("CGFM_LOG", "info");
+        for (key, value) in env {
+            spec = spec.env(key, value);
+        }
+        for arg in extra_args {
+            spec = spec.arg(arg);
+        }
         let launcher = Self {
             domain: domain.to_owned(),
-            child: Some(child),
-            log,
+            graph: LaunchedGraph::start(spec).expect("start cgfm launch"),
         };
         launcher.wait_for(running_within, "every stage running", |stages| {
             stages.iter().all(|s| s.state == "running")
@@ -146,7 +139,6 @@ impl Launcher {
         launcher
     }
 
-    /// `cgfm ctl --domain D ARGS…`.
     pub fn ctl(&self, args: &[&str]) -> Output {
         Command::new(binary("cgfm"))
             .arg("ctl")
@@ -156,17 +148,10 @@ impl Launcher {
             .expect("run cgfm ctl")
     }
 
-    /// `cgfm ctl status --json`, parsed.
     pub fn status(&self) -> Vec<StageStatus> {
-        let output = self.ctl(&["status", "--json"]);
-        assert!(
-            output.status.success(),
-            "ctl status failed: {}\n{}",
-            String::from_utf8_lossy(&output.stderr),
-            self.log_text()
-        );
-        let value: serde_json::Value = serde_json::from_slice(&output.stdout).expect("status JSON");
-        serde_json::from_value(value["stages"].clone()).expect("stage list")
+        self.graph
+            .status()
+            .unwrap_or_else(|e| panic!("status: {e}\n{}", self.log_text()))
     }
 
     pub fn stage(&self, name: &str) -> StageStatus {
@@ -176,7 +161,9 @@ impl Launcher {
             .unwrap_or_else(|| panic!("no stage {name}"))
     }
 
-    /// Polls status until `done` holds; panics with the launcher log after `timeout`.
+    /// Polls the status until `done` holds. Unlike the harness's own wait it does not
+    /// stop when the launcher has ended: tests of a launcher that exits on purpose read
+    /// its end with [`Launcher::wait_exit`].
     pub fn wait_for(
         &self,
         timeout: Duration,
@@ -185,7 +172,7 @@ impl Launcher {
     ) -> Vec<StageStatus> {
         let started = Instant::now();
         loop {
-            if let Some(stages) = self.try_status()
+            if let Some(stages) = self.graph.try_status()
                 && done(&stages)
             {
                 return stages;
@@ -193,7 +180,7 @@ impl Launcher {
             if started.elapsed() > timeout {
                 panic!(
                     "timed out after {timeout:?} waiting for {what}; status {:?}\n--- launcher log ---\n{}",
-                    self.try_status(),
+                    self.graph.try_status(),
                     self.log_text()
                 );
             }
@@ -201,50 +188,21 @@ impl Launcher {
         }
     }
 
-    fn try_status(&self) -> Option<Vec<StageStatus>> {
-        ctl_status(&self.domain)
-    }
-
     pub fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        self.graph.log_text()
     }
 
-    /// Waits for the launcher to exit by itself (e.g. after `--for`).
     pub fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
-        let child = self.child.as_mut().expect("launcher running");
-        let started = Instant::now();
-        loop {
-            if let Some(status) = child.try_wait().expect("wait launcher") {
-                self.child = None;
-                return status;
-            }
-            assert!(
-                started.elapsed() < timeout,
-                "launcher did not exit within {timeout:?}\n{}",
-                self.log_text()
-            );
-            std::thread::sleep(Duration::from_millis(25));
+        match self.graph.wait_exit(timeout) {
+            Ok(status) => status,
+            Err(e) => panic!("{e}\n{}", self.log_text()),
         }
     }
 }
 
 impl Drop for Launcher {
     fn drop(&mut self) {
-        let Some(mut child) = self.child.take() else {
-            return;
-        };
-        let pid = Pid::from_raw(child.id() as i32);
-        let _ = kill(pid, Signal::SIGTERM);
-        let started = Instant::now();
-        while started.elapsed() < Duration::from_secs(5) {
-            if matches!(child.try_wait(), Ok(Some(_))) {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        // Whatever is left of the group (launcher, stages, replacements) goes now.
-        let _ = killpg(pid, Signal::SIGKILL);
-        let _ = child.wait();
+        let _ = self.graph.stop(Duration::from_secs(5));
         let _ = cgfm_bus::remove_stale_resources(&self.domain);
         if std::thread::panicking() {
             eprintln!(
@@ -256,7 +214,6 @@ impl Drop for Launcher {
     }
 }
 
-/// The sink's latest report, once it exists and parses.
 pub fn read_report(path: &Path) -> Option<SinkReport> {
     let bytes = std::fs::read(path).ok()?;
     serde_json::from_slice(&bytes).ok()

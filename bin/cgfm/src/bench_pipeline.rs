@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use cgfm_launch::control::{Response, StageStatus};
+use cgfm_launch::control::StageStatus;
 use serde::Serialize;
 
 use crate::drill::GraphRun;
@@ -199,14 +199,6 @@ fn graph_with_camera_rate(
     toml::to_string(&value).context("writing the graph file")
 }
 
-fn statuses(run: &GraphRun) -> Option<Vec<StageStatus>> {
-    let value = run.status()?;
-    match serde_json::from_value::<Response>(value).ok()? {
-        Response::Status { stages, .. } => Some(stages),
-        _ => None,
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.camera_hz.is_finite() && args.camera_hz > 0.0,
@@ -311,7 +303,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::thread::sleep(every);
         run.ensure_alive()?;
         let t_s = started.elapsed().as_secs_f64();
-        let Some(stages) = statuses(&run) else {
+        let Some(stages) = run.status() else {
             continue;
         };
         for s in &stages {

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use cgfm_eval::report::{PolicySummary, markdown_table};
-use cgfm_launch::control::{Request, Response};
+use cgfm_launch::harness::{GraphSpec, LaunchedGraph};
 use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -56,24 +56,38 @@ pub struct Args {
     view_port: u16,
 }
 
-/// Stops the launcher (SIGTERM: it shuts its stages down) when dropped; the kernel sends
-/// it the same SIGTERM if this process dies first. Its output goes to `launcher.log` in
-/// the run folder, not through a pipe to this process: a launcher writing into the pipe
-/// of a dead parent would die of SIGPIPE before it stopped its stages cleanly.
-pub(crate) struct Launcher {
-    child: Child,
+/// Launcher stderr lines quoted when it ends before the episode.
+const LAUNCHER_TAIL_LINES: usize = cgfm_launch::harness::LOG_TAIL_LINES;
+
+/// `cgfm launch config --domain domain --exit-on-failure` with `env`, its output into
+/// `log_path` (not through a pipe to this process: a launcher writing into the pipe of a
+/// dead parent would die of SIGPIPE before it stopped its stages cleanly); stopped
+/// (SIGTERM: it shuts its stages down) when dropped.
+/// Fails if the launcher has ended before `what` finished, quoting the end of its log.
+pub(crate) fn ensure_running(launcher: &mut LaunchedGraph, what: &str) -> anyhow::Result<()> {
+    if let Some(exit) = launcher.exited()? {
+        anyhow::bail!(
+            "the launcher ended ({exit}) before {what} finished; the end of {}:\n{}",
+            launcher.log_path().display(),
+            cgfm_launch::harness::log_tail(launcher.log_path(), LAUNCHER_TAIL_LINES).join("\n")
+        );
+    }
+    Ok(())
 }
 
-/// Launcher stderr lines quoted when it ends before the episode.
-const LAUNCHER_TAIL_LINES: usize = 20;
-
-impl Drop for Launcher {
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-            let _ = self.child.wait();
-        }
+pub(crate) fn launch_graph(
+    config: &Path,
+    domain: &str,
+    env: &[(&str, std::ffi::OsString)],
+    log_path: &Path,
+) -> anyhow::Result<LaunchedGraph> {
+    let exe = std::env::current_exe().context("finding the cgfm executable")?;
+    let mut spec = GraphSpec::new(exe, config, domain, log_path).exit_on_failure();
+    for (key, value) in env {
+        spec = spec.env(key, value);
     }
+    eprintln!("the launcher's log is {}", log_path.display());
+    Ok(LaunchedGraph::start(spec)?)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -151,14 +165,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None
     };
     let log_path = out.join("launcher.log");
-    let mut launcher = Launcher::start(&args.config, &domain, &env, &log_path)?;
+    let mut launcher = launch_graph(&args.config, &domain, &env, &log_path)?;
     let timeout = Duration::try_from_secs_f64(args.timeout_s).context("--timeout-s")?;
     let mut status_text: Option<String> = None;
     let result: EpisodeResult = loop {
         std::thread::sleep(Duration::from_millis(100));
-        launcher.check_running(&log_path)?;
+        ensure_running(&mut launcher, "the episode")?;
         if status_text.is_none() && started.elapsed() > Duration::from_secs(2) {
-            status_text = graph_status(&domain);
+            status_text = graph_status(&launcher);
         }
         if let Ok(text) = std::fs::read_to_string(&result_path) {
             break serde_json::from_str(&text)
@@ -171,7 +185,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     };
     if status_text.is_none() {
-        status_text = graph_status(&domain);
+        status_text = graph_status(&launcher);
     }
     drop(launcher);
     if let Some(recorder) = recorder {
@@ -209,50 +223,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
-}
-
-impl Launcher {
-    /// `cgfm launch config --domain domain --exit-on-failure` with `env`, its output into
-    /// `log_path`.
-    pub(crate) fn start(
-        config: &Path,
-        domain: &str,
-        env: &[(&str, std::ffi::OsString)],
-        log_path: &Path,
-    ) -> anyhow::Result<Self> {
-        let exe = std::env::current_exe().context("finding the cgfm executable")?;
-        let mut command = Command::new(exe);
-        command.arg("launch").arg(config).args(["--domain", domain]);
-        for (key, value) in env {
-            command.env(key, value);
-        }
-        let log = std::fs::File::create(log_path)
-            .with_context(|| format!("creating {}", log_path.display()))?;
-        eprintln!("the launcher's log is {}", log_path.display());
-        command
-            .arg("--exit-on-failure")
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().context("launcher log")?)
-            .stderr(log);
-        cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
-        Ok(Self {
-            child: command
-                .spawn()
-                .with_context(|| format!("launching {}", config.display()))?,
-        })
-    }
-
-    /// An error quoting the end of `log_path` if the launcher has ended.
-    pub(crate) fn check_running(&mut self, log_path: &Path) -> anyhow::Result<()> {
-        if let Some(exit) = self.child.try_wait().context("waiting for the launcher")? {
-            anyhow::bail!(
-                "the launcher ended ({exit}) before the episode finished; the end of {}:\n{}",
-                log_path.display(),
-                crate::drill::log_tail(log_path, LAUNCHER_TAIL_LINES).join("\n")
-            );
-        }
-        Ok(())
-    }
 }
 
 /// A `cgfm` subcommand run as a stage on the demo's domain beside the graph (the
@@ -305,7 +275,7 @@ impl SideStage {
                 anyhow::bail!(
                     "the {stage} ended ({exit}) before it started; the end of {}:\n{}",
                     log_path.display(),
-                    crate::drill::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
+                    cgfm_launch::harness::log_tail(&log_path, LAUNCHER_TAIL_LINES).join("\n")
                 );
             }
             if started.elapsed() > SIDE_STAGE_TIMEOUT {
@@ -339,47 +309,45 @@ impl SideStage {
             exit.success(),
             "the {stage} failed ({exit}); the end of {}:\n{}",
             self.log_path.display(),
-            crate::drill::log_tail(&self.log_path, LAUNCHER_TAIL_LINES).join("\n")
+            cgfm_launch::harness::log_tail(&self.log_path, LAUNCHER_TAIL_LINES).join("\n")
         );
         Ok(())
     }
 }
 
-pub(crate) fn graph_status(domain: &str) -> Option<String> {
-    match cgfm_launch::control::request(domain, &Request::Status, Duration::from_secs(2)) {
-        Ok(Response::Status { stages, .. }) => {
-            let mut text = String::from(
-                "| stage | state | pid | restarts | uptime s | heartbeat ms | rate Hz | in | out | last latency ms | rejected | gauges |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
-            );
-            for s in stages {
-                let gauges: Vec<String> = s
-                    .metrics
-                    .gauges
-                    .iter()
-                    .map(|(name, value)| format!("{name} {value}"))
-                    .collect();
-                text.push_str(&format!(
-                    "| {} | {} | {} | {} | {:.1} | {} | {:.1} | {} | {} | {} | {} | {} |\n",
-                    s.name,
-                    s.state,
-                    s.pid.map_or("-".into(), |p| p.to_string()),
-                    s.restarts,
-                    s.uptime_s.unwrap_or(0.0),
-                    s.ms_since_heartbeat.map_or("-".into(), |m| m.to_string()),
-                    s.metrics.rate_hz,
-                    s.metrics.counters.messages_in,
-                    s.metrics.counters.messages_out,
-                    s.metrics
-                        .last_latency_ms
-                        .map_or("-".into(), |l| format!("{l:.2}")),
-                    s.metrics.counters.rejected_inputs,
-                    gauges.join(", ")
-                ));
-            }
-            Some(text)
-        }
-        _ => None,
+/// The launched graph's status as a Markdown table (`None` while the launcher does not
+/// answer).
+pub(crate) fn graph_status(launcher: &LaunchedGraph) -> Option<String> {
+    let stages = launcher.try_status()?;
+    let mut text = String::from(
+        "| stage | state | pid | restarts | uptime s | heartbeat ms | rate Hz | in | out | last latency ms | rejected | gauges |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+    );
+    for s in stages {
+        let gauges: Vec<String> = s
+            .metrics
+            .gauges
+            .iter()
+            .map(|(name, value)| format!("{name} {value}"))
+            .collect();
+        text.push_str(&format!(
+            "| {} | {} | {} | {} | {:.1} | {} | {:.1} | {} | {} | {} | {} | {} |\n",
+            s.name,
+            s.state,
+            s.pid.map_or("-".into(), |p| p.to_string()),
+            s.restarts,
+            s.uptime_s.unwrap_or(0.0),
+            s.ms_since_heartbeat.map_or("-".into(), |m| m.to_string()),
+            s.metrics.rate_hz,
+            s.metrics.counters.messages_in,
+            s.metrics.counters.messages_out,
+            s.metrics
+                .last_latency_ms
+                .map_or("-".into(), |l| format!("{l:.2}")),
+            s.metrics.counters.rejected_inputs,
+            gauges.join(", ")
+        ));
     }
+    Some(text)
 }
 
 /// `report.json` (the keys of `cgfm eval --json`), `report.md` (titled by `command`) and

@@ -7,20 +7,18 @@
 //! The launched graph and its status polling ([`GraphRun`]) are shared with `cgfm soak`.
 
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader, Write};
-use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::Context;
+use cgfm_launch::control::StageStatus;
+use cgfm_launch::harness::{GraphSpec, LaunchedGraph};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use rand::SeedableRng;
 use rand::seq::IndexedRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use serde_json::Value;
 
 use crate::episode_args::{EpisodeEnv, EpisodeShape};
 
@@ -141,13 +139,12 @@ impl DrillReport {
     }
 }
 
-/// A `cgfm launch` of a graph in a fresh domain, stopped (SIGTERM, then SIGKILL) on drop.
-/// The launcher gets SIGTERM when this process dies (it then stops its stages), and it
-/// ends the graph with a non-zero exit as soon as a stage gives up (`--exit-on-failure`).
+/// A graph launched for an episode run (`cgfm_launch::harness`): a fresh run folder (no
+/// earlier result, no earlier memory), the episode and `CGFM_RUN_DIR` in its
+/// environment, `--exit-on-failure`, stopped (SIGTERM, then SIGKILL) on drop.
 pub(crate) struct GraphRun {
-    pub domain: String,
     pub run_dir: PathBuf,
-    child: Child,
+    graph: LaunchedGraph,
 }
 
 impl GraphRun {
@@ -161,97 +158,58 @@ impl GraphRun {
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("creating {}", run_dir.display()))?;
         let run_dir = std::path::absolute(run_dir).context("run folder")?;
-        // A fresh episode: no earlier result, no earlier memory.
         for stale in ["result.json", "episodes.jsonl", "mapping-checkpoint.bin"] {
             let _ = std::fs::remove_file(run_dir.join(stale));
         }
-        let log_path = run_dir.join("launcher.log");
-        let log = std::fs::File::create(&log_path)
-            .with_context(|| format!("creating {}", log_path.display()))?;
-        let exe = std::env::current_exe().context("finding the cgfm executable")?;
-        let mut command = Command::new(exe);
-        command
-            .arg("launch")
-            .arg(config)
-            .args(["--domain", domain, "--exit-on-failure"])
-            .envs(episode.vars())
-            .env("CGFM_RUN_DIR", &run_dir)
-            .envs(extra_env.iter().map(|(k, v)| (k, v)))
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().context("launcher log")?)
-            .stderr(log);
-        cgfm_bus::die_with_parent_by(&mut command, Signal::SIGTERM);
-        let child = command
-            .spawn()
-            .with_context(|| format!("launching {}", config.display()))?;
+        let mut spec = GraphSpec::new(
+            std::env::current_exe().context("finding the cgfm executable")?,
+            config,
+            domain,
+            run_dir.join("launcher.log"),
+        )
+        .exit_on_failure()
+        .env("CGFM_RUN_DIR", &run_dir);
+        for (key, value) in episode
+            .vars()
+            .iter()
+            .map(|(k, v)| (*k, v.as_str()))
+            .chain(extra_env.iter().map(|(k, v)| (*k, v.as_str())))
+        {
+            spec = spec.env(key, value);
+        }
         Ok(Self {
-            domain: domain.to_owned(),
             run_dir,
-            child,
+            graph: LaunchedGraph::start(spec)?,
         })
     }
 
     /// The launcher's process id.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.graph.pid()
     }
 
-    /// The launcher's status answer as JSON (read raw, so fields added to the status —
-    /// gauges — are seen without this tool knowing their type).
-    pub fn status(&self) -> Option<Value> {
-        let mut stream =
-            UnixStream::connect(cgfm_launch::control::socket_path(&self.domain)).ok()?;
-        stream.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-        stream.write_all(b"{\"request\":\"status\"}\n").ok()?;
-        let mut line = String::new();
-        BufReader::new(&stream).read_line(&mut line).ok()?;
-        let value: Value = serde_json::from_str(&line).ok()?;
-        value.get("stages").is_some().then_some(value)
+    /// Every stage's status, `None` while the launcher does not answer.
+    pub fn status(&self) -> Option<Vec<StageStatus>> {
+        self.graph.try_status()
     }
 
-    /// Fails if the launcher already ended, quoting the end of its log (which names the
-    /// failed stage and its last stderr lines).
+    /// Fails if the launcher already ended, quoting the end of its log.
     pub fn ensure_alive(&mut self) -> anyhow::Result<()> {
-        match self.ended()? {
-            Some(exit) => Err(self.ended_error(exit)),
-            None => Ok(()),
-        }
+        Ok(self.graph.ensure_running()?)
     }
 
     /// The launcher's exit status, once it ended.
     pub fn ended(&mut self) -> anyhow::Result<Option<std::process::ExitStatus>> {
-        self.child.try_wait().context("waiting for the launcher")
+        Ok(self.graph.exited()?)
     }
 
     /// Why the run cannot go on after the launcher ended with `exit`.
     pub fn ended_error(&self, exit: std::process::ExitStatus) -> anyhow::Error {
-        let log = self.run_dir.join("launcher.log");
-        anyhow::anyhow!(
-            "the launcher ended ({exit}); the end of {}:\n{}",
-            log.display(),
-            log_tail(&log, LOG_TAIL_LINES).join("\n")
-        )
+        self.graph.ended_error(exit).into()
     }
 
-    /// Polls until every stage is `running`.
-    pub fn wait_all_running(&mut self, timeout: Duration) -> anyhow::Result<Value> {
-        let started = Instant::now();
-        loop {
-            self.ensure_alive()?;
-            if let Some(status) = self.status()
-                && stages(&status)
-                    .iter()
-                    .all(|s| s["state"].as_str() == Some("running"))
-            {
-                return Ok(status);
-            }
-            anyhow::ensure!(
-                started.elapsed() < timeout,
-                "not every stage running after {:.0} s",
-                timeout.as_secs_f64()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+    pub fn wait_all_running(&mut self, timeout: Duration) -> anyhow::Result<Vec<StageStatus>> {
+        Ok(self.graph.wait_all_running(timeout)?)
     }
 
     pub fn result_written(&self) -> bool {
@@ -259,88 +217,22 @@ impl GraphRun {
     }
 
     /// SIGTERM (the launcher stops its stages and cleans up), SIGKILL after `grace`.
-    pub fn stop(&mut self, grace: Duration) -> anyhow::Result<()> {
-        if self.child.try_wait()?.is_none() {
-            let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGTERM);
-            let started = Instant::now();
-            while self.child.try_wait()?.is_none() {
-                if started.elapsed() > grace {
-                    let _ = self.child.kill();
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        }
-        Ok(())
+    pub fn stop(&mut self, grace: Duration) -> anyhow::Result<std::process::ExitStatus> {
+        Ok(self.graph.stop(grace)?)
     }
 }
 
-impl Drop for GraphRun {
-    fn drop(&mut self) {
-        let _ = self.stop(Duration::from_secs(10));
-    }
-}
-
-/// Lines of the launcher log quoted when the launcher ended early.
-const LOG_TAIL_LINES: usize = 20;
-
-/// The last `lines` non-empty lines of a log file (its last 64 KiB at most), without
-/// colour codes.
-pub(crate) fn log_tail(path: &Path, lines: usize) -> Vec<String> {
-    use std::io::{Read, Seek, SeekFrom};
-    const WINDOW: u64 = 64 * 1024;
-    let Ok(mut file) = std::fs::File::open(path) else {
-        return vec![format!("({} is missing)", path.display())];
-    };
-    let len = file.metadata().map_or(0, |m| m.len());
-    let mut bytes = Vec::new();
-    if file
-        .seek(SeekFrom::Start(len.saturating_sub(WINDOW)))
-        .is_err()
-        || file.read_to_end(&mut bytes).is_err()
-    {
-        return vec![format!("({} is unreadable)", path.display())];
-    }
-    let tail = cgfm_launch::LineTail::new(lines);
-    for line in String::from_utf8_lossy(&bytes).lines() {
-        tail.push(line);
-    }
-    tail.lines()
-}
-
-/// The `stages` array of a status answer.
-pub(crate) fn stages(status: &Value) -> &[Value] {
-    status["stages"].as_array().map_or(&[], Vec::as_slice)
-}
-
-pub(crate) fn stage<'a>(status: &'a Value, name: &str) -> Option<&'a Value> {
-    stages(status)
-        .iter()
-        .find(|s| s["name"].as_str() == Some(name))
-}
-
-fn pid_of(stage: &Value) -> Option<u32> {
-    stage["pid"].as_u64().and_then(|p| u32::try_from(p).ok())
-}
-
-/// A stage's gauge from the status: `metrics.gauges` as `[name, value]` pairs, or a
-/// `gauges` object.
-fn gauge(stage: &Value, name: &str) -> Option<f64> {
-    let pairs = stage["metrics"]["gauges"].as_array().into_iter().flatten();
-    pairs
-        .filter_map(|pair| match pair.as_array().map(Vec::as_slice) {
-            Some([key, value]) if key.as_str() == Some(name) => value.as_f64(),
-            _ => None,
-        })
-        .next()
-        .or_else(|| stage["gauges"][name].as_f64())
+/// The stage called `name`.
+pub(crate) fn stage<'a>(stages: &'a [StageStatus], name: &str) -> Option<&'a StageStatus> {
+    stages.iter().find(|s| s.name == name)
 }
 
 /// The scene graph's node count: the largest `graph_nodes` gauge any stage reports in
 /// its heartbeat.
-fn gauge_nodes(status: &Value) -> Option<u64> {
-    stages(status)
+fn gauge_nodes(stages: &[StageStatus]) -> Option<u64> {
+    stages
         .iter()
-        .filter_map(|s| gauge(s, "graph_nodes"))
+        .filter_map(|s| s.metrics.gauge("graph_nodes"))
         .map(|n| n as u64)
         .max()
 }
@@ -349,11 +241,13 @@ fn gauge_nodes(status: &Value) -> Option<u64> {
 /// `graph_nodes + nodes_removed` (pruning and merges remove nodes by design; a kill must
 /// not lose any, so the restored graph plus what was pruned since is compared with the
 /// count before the kill).
-fn gauge_nodes_kept_or_removed(status: &Value) -> Option<u64> {
-    stages(status)
+fn gauge_nodes_kept_or_removed(stages: &[StageStatus]) -> Option<u64> {
+    stages
         .iter()
         .filter_map(|s| {
-            gauge(s, "graph_nodes").map(|n| n + gauge(s, "nodes_removed").unwrap_or(0.0))
+            s.metrics
+                .gauge("graph_nodes")
+                .map(|n| n + s.metrics.gauge("nodes_removed").unwrap_or(0.0))
         })
         .map(|n| n as u64)
         .max()
@@ -423,10 +317,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &[],
     )?;
     let status = graph.wait_all_running(Duration::from_secs(60))?;
-    let names: Vec<String> = stages(&status)
-        .iter()
-        .filter_map(|s| s["name"].as_str().map(str::to_owned))
-        .collect();
+    let names: Vec<String> = status.iter().map(|s| s.name.clone()).collect();
     let victims: Vec<String> = if args.stages.is_empty() {
         names.iter().filter(|n| *n != "sim").cloned().collect()
     } else {
@@ -541,8 +432,8 @@ fn kill_and_watch(
         graph.ensure_alive()?;
         if let Some(status) = graph.status()
             && let Some(s) = stage(&status, name)
-            && s["state"].as_str() == Some("running")
-            && let Some(pid) = pid_of(s)
+            && s.state == "running"
+            && let Some(pid) = s.pid
         {
             break (status, pid);
         }
@@ -572,8 +463,8 @@ fn kill_and_watch(
         graph.ensure_alive()?;
         if let Some(status) = graph.status()
             && let Some(s) = stage(&status, name)
-            && s["state"].as_str() == Some("running")
-            && let Some(p) = pid_of(s).filter(|p| *p != pid)
+            && s.state == "running"
+            && let Some(p) = s.pid.filter(|p| *p != pid)
         {
             respawn_ms = Some(killed.elapsed().as_secs_f64() * 1e3);
             new_pid = Some(p);

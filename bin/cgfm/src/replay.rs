@@ -16,7 +16,7 @@ use cgfm_record::{RecordingEnd, ReplayConfig, ReplayMode, ReplayOutcome, ReplayS
 use cgfm_sim_stage::EpisodeResult;
 use cgfm_stage::StageOptions;
 
-use crate::demo::{Launcher, write_report};
+use crate::demo::{launch_graph, write_report};
 use crate::scene::write_text;
 
 #[derive(clap::Args)]
@@ -125,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 ("CGFM_RUN_DIR", out.clone().into()),
                 ("CGFM_MODE", "lockstep".into()),
             ];
-            Some(Launcher::start(
+            Some(launch_graph(
                 &args.config,
                 &options.domain,
                 &env,

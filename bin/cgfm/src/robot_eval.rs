@@ -20,7 +20,7 @@ use cgfm_eval::report::{
 };
 use cgfm_sim_stage::EpisodeResult;
 
-use crate::demo::{Launcher, graph_status};
+use crate::demo::{ensure_running, graph_status, launch_graph};
 use crate::episode_args::EpisodeShape;
 use crate::eval::{SeedList, paired_heading, parse_seeds};
 use crate::scene::write_text;
@@ -196,11 +196,11 @@ fn run_graph(
     );
     let log_path = dir.join("launcher.log");
     let started = Instant::now();
-    let mut launcher = Launcher::start(&args.config, &domain, &env, &log_path)?;
+    let mut launcher = launch_graph(&args.config, &domain, &env, &log_path)?;
     let mut reported = 0;
     loop {
         std::thread::sleep(Duration::from_millis(500));
-        launcher.check_running(&log_path)?;
+        ensure_running(&mut launcher, "the run")?;
         let done = std::fs::read_to_string(&episodes_path).map_or(0, |t| t.lines().count());
         if done > reported {
             reported = done;
@@ -224,7 +224,7 @@ fn run_graph(
         );
     }
     // The graph's gauges at the end (frames skipped, collisions, stops, timeouts).
-    if let Some(status) = graph_status(&domain) {
+    if let Some(status) = graph_status(&launcher) {
         write_text(&dir.join("status.md"), &status)?;
     }
     drop(launcher);

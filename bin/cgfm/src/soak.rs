@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::drill::{GraphRun, stages};
+use crate::drill::GraphRun;
 use crate::episode_args::EpisodeShape;
 
 /// Clock ticks per second of /proc/<pid>/stat times: USER_HZ, 100 in Linux's user ABI.
@@ -276,9 +276,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let status = graph.status();
         let mut processes: Vec<(String, u32)> = vec![("launcher".to_owned(), graph.pid())];
         if let Some(status) = &status {
-            for s in stages(status) {
-                if let (Some(name), Some(pid)) = (s["name"].as_str(), s["pid"].as_u64()) {
-                    processes.push((name.to_owned(), pid as u32));
+            for s in status {
+                if let Some(pid) = s.pid {
+                    processes.push((s.name.clone(), pid));
                 }
             }
         }
@@ -320,7 +320,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let sim_out = status
             .as_ref()
             .and_then(|s| crate::drill::stage(s, "sim"))
-            .and_then(|s| s["metrics"]["messages_out"].as_u64());
+            .map(|s| s.metrics.counters.messages_out);
         if let Some(out) = sim_out
             && out != sim_progress.0
         {

@@ -9,10 +9,13 @@
 //! - [`control`]: the JSON-lines protocol on the launcher's Unix socket, used by
 //!   `cgfm ctl` ([`control::request`]).
 //! - [`tail`]: the last stderr lines of a child, quoted when it fails.
+//! - [`harness`]: a graph launched as a child `cgfm launch` ([`harness::LaunchedGraph`]),
+//!   for the tools and tests that run and watch whole graphs.
 
 pub mod access;
 pub mod config;
 pub mod control;
+pub mod harness;
 mod resolve;
 pub mod supervisor;
 pub mod tail;
