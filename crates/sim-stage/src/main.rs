@@ -116,19 +116,11 @@ fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
     let mut sim_config = demo.run.sim;
     sim_config.camera.width = args.width.unwrap_or(ROBOT_DEFAULT_SIZE.0);
     sim_config.camera.height = args.height.unwrap_or(ROBOT_DEFAULT_SIZE.1);
-    if !(args.command_timeout_s.is_finite() && args.command_timeout_s > 0.0) {
-        return Err(StageError::Failed {
-            stage: "sim".to_owned(),
-            reason: format!(
-                "--command-timeout-s {}: must be a positive number of seconds",
-                args.command_timeout_s
-            ),
-        });
-    }
+    let command_timeout = positive_seconds("--command-timeout-s", args.command_timeout_s)?;
     let config = RobotSimConfig {
         physics_hz: args.physics_hz,
         camera_hz: args.camera_hz,
-        command_timeout: std::time::Duration::from_secs_f64(args.command_timeout_s),
+        command_timeout,
         odometry_noise: OdometryNoiseConfig {
             translation_sigma_per_m: args.odometry_sigma_per_m,
             rotation_sigma_per_rad: args.odometry_sigma_per_rad,
@@ -165,20 +157,12 @@ fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
     if !args.episode_goals {
         return Ok(stage);
     }
-    if !(args.subtask_time_s.is_finite() && args.subtask_time_s > 0.0) {
-        return Err(StageError::Failed {
-            stage: "sim".to_owned(),
-            reason: format!(
-                "--subtask-time-s {}: must be a positive number of seconds",
-                args.subtask_time_s
-            ),
-        });
-    }
+    let subtask_time = positive_seconds("--subtask-time-s", args.subtask_time_s)?;
     let run_dir = std::env::var_os("CGFM_RUN_DIR").map(PathBuf::from);
     stage
         .with_episodes(RobotEpisodes {
             episode: demo.episode,
-            subtask_time: std::time::Duration::from_secs_f64(args.subtask_time_s),
+            subtask_time,
             result_path: args
                 .result
                 .clone()
@@ -187,6 +171,17 @@ fn robot_stage(args: &Args) -> Result<RobotSimStage, StageError> {
             next: Some(next_episodes(args, subtasks)),
         })
         .map_err(StageError::from)
+}
+
+/// `value` seconds of `flag`, refused unless a positive finite number.
+fn positive_seconds(flag: &str, value: f64) -> Result<std::time::Duration, StageError> {
+    if !(value.is_finite() && value > 0.0) {
+        return Err(StageError::Failed {
+            stage: "sim".to_owned(),
+            reason: format!("{flag} {value}: must be a positive number of seconds"),
+        });
+    }
+    Ok(std::time::Duration::from_secs_f64(value))
 }
 
 /// Episodes 1, 2, … of the seed after the first, until --episodes ran (0: endless).
