@@ -144,7 +144,8 @@ impl SceneNode {
         self.attributes.sort();
         self.attributes.dedup();
         self.attributes.truncate(config.max_attributes);
-        self.views.extend(views);
+        self.views
+            .extend(views.into_iter().map(|v| bounded_view(config, v)));
         self.views.sort_by(|a, b| {
             b.quality
                 .total_cmp(&a.quality)
@@ -232,6 +233,11 @@ pub struct GraphConfig {
     pub min_feature_similarity: f32,
     /// Observation views kept per node (§II-B1 I_i).
     pub max_views: usize,
+    /// A view's image crop is shrunk to at most this many pixels a side when the node
+    /// keeps it (0: as detected). Full-resolution crops of a 640×480 camera made a
+    /// house's graph outgrow the 16 MiB mapping checkpoint within one episode; 160 px is
+    /// the simulator's whole 160×120 frame, so its crops are kept as they are.
+    pub max_crop_side_px: u32,
     /// Objects seen in the same frame within this distance get an edge (MSGNav: 3.5 m).
     pub edge_max_distance_m: f64,
     /// A node's running means weigh at most this many past observations.
@@ -310,6 +316,7 @@ impl Default for GraphConfig {
             min_overlap: 0.2,
             min_feature_similarity: 0.75,
             max_views: 5,
+            max_crop_side_px: 160,
             edge_max_distance_m: 3.5,
             merge_weight_cap: 20,
             max_feedback: 8,
@@ -506,7 +513,7 @@ impl SceneGraph {
                     let node = touched
                         .remove(&id)
                         .or_else(|| self.nodes.get(&id).cloned())
-                        .unwrap_or_else(|| new_node(id, det, frame_seq));
+                        .unwrap_or_else(|| new_node(config, id, det, frame_seq));
                     let merged = merge_detection(config, node, det, frame_seq);
                     touched.insert(id, merged);
                     id
@@ -514,7 +521,7 @@ impl SceneGraph {
                 None => {
                     let id = NodeId(next_id);
                     next_id += 1;
-                    let mut node = new_node(id, det, frame_seq);
+                    let mut node = new_node(config, id, det, frame_seq);
                     node.views.truncate(config.max_views);
                     touched.insert(id, node);
                     report.created.push(id);
@@ -709,7 +716,18 @@ fn absorb_node(config: &GraphConfig, keep: &SceneNode, absorb: &SceneNode) -> Sc
     node
 }
 
-fn new_node(id: NodeId, det: &Detection, frame_seq: u64) -> SceneNode {
+/// `view` with its crop within [`GraphConfig::max_crop_side_px`].
+fn bounded_view(config: &GraphConfig, mut view: ObservationView) -> ObservationView {
+    if let Some(crop) = &view.crop
+        && config.max_crop_side_px > 0
+        && crop.width.max(crop.height) > config.max_crop_side_px
+    {
+        view.crop = Some(crop.fitted(config.max_crop_side_px));
+    }
+    view
+}
+
+fn new_node(config: &GraphConfig, id: NodeId, det: &Detection, frame_seq: u64) -> SceneNode {
     let mut feature = det.feature.clone();
     if !normalize(&mut feature) {
         feature.clear();
@@ -725,7 +743,7 @@ fn new_node(id: NodeId, det: &Detection, frame_seq: u64) -> SceneNode {
         position_m: det.centroid_world,
         extent_m: det.extent_world_m,
         feature,
-        views: vec![det.view.clone()],
+        views: vec![bounded_view(config, det.view.clone())],
         observation_count: 1,
         first_seen_seq: frame_seq,
         last_seen_seq: frame_seq,
@@ -917,6 +935,7 @@ fn relation_between(
 mod tests {
     use super::*;
     use crate::camera::t_world_camera;
+    use crate::detection::ImageCrop;
     use proptest::prelude::*;
 
     fn det(
@@ -943,6 +962,60 @@ mod tests {
                 crop: None,
             },
         }
+    }
+
+    #[test]
+    fn kept_views_carry_crops_of_at_most_max_crop_side_px() {
+        let cfg = GraphConfig::default();
+        let crop = |w: u32, h: u32| ImageCrop {
+            width: w,
+            height: h,
+            rgb: vec![200; (w * h * 3) as usize],
+        };
+        let mut big = det("sofa", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 1);
+        big.view.crop = Some(crop(400, 300));
+        let mut g = SceneGraph::new();
+        let report = g.integrate(&cfg, 1, &[big.clone()]);
+        let id = report.created[0];
+        let kept = g.node(id).expect("node").views[0]
+            .crop
+            .clone()
+            .expect("crop");
+        assert_eq!((kept.width, kept.height), (160, 120));
+        assert!(kept.rgb.iter().all(|&v| v == 200), "a flat crop stays flat");
+        // A merged view is bounded too; a small one is kept exactly.
+        let mut again = big.clone();
+        again.view.frame_seq = 2;
+        again.view.quality = 9.0;
+        again.view.crop = Some(crop(640, 100));
+        let mut small = big;
+        small.view.frame_seq = 3;
+        small.view.quality = 8.0;
+        small.view.crop = Some(crop(90, 60));
+        g.integrate(&cfg, 2, &[again]);
+        g.integrate(&cfg, 3, &[small]);
+        let sizes: Vec<(u32, u32)> = g
+            .node(id)
+            .expect("node")
+            .views
+            .iter()
+            .filter_map(|v| v.crop.as_ref().map(|c| (c.width, c.height)))
+            .collect();
+        assert_eq!(sizes, vec![(160, 25), (90, 60), (160, 120)]);
+        // 0 keeps crops as detected.
+        let raw = GraphConfig {
+            max_crop_side_px: 0,
+            ..GraphConfig::default()
+        };
+        let mut whole = det("bed", 4.0, 4.0, 0.4, 0.8, vec![0.0, 1.0], 4);
+        whole.view.crop = Some(crop(400, 300));
+        let mut g = SceneGraph::new();
+        let id = g.integrate(&raw, 4, &[whole]).created[0];
+        let kept = g.node(id).expect("node").views[0]
+            .crop
+            .clone()
+            .expect("crop");
+        assert_eq!((kept.width, kept.height), (400, 300));
     }
 
     #[test]
