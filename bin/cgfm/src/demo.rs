@@ -59,10 +59,6 @@ pub struct Args {
 /// Launcher stderr lines quoted when it ends before the episode.
 const LAUNCHER_TAIL_LINES: usize = cgfm_launch::harness::LOG_TAIL_LINES;
 
-/// `cgfm launch config --domain domain --exit-on-failure` with `env`, its output into
-/// `log_path` (not through a pipe to this process: a launcher writing into the pipe of a
-/// dead parent would die of SIGPIPE before it stopped its stages cleanly); stopped
-/// (SIGTERM: it shuts its stages down) when dropped.
 /// Fails if the launcher has ended before `what` finished, quoting the end of its log.
 pub(crate) fn ensure_running(launcher: &mut LaunchedGraph, what: &str) -> anyhow::Result<()> {
     if let Some(exit) = launcher.exited()? {
@@ -75,6 +71,10 @@ pub(crate) fn ensure_running(launcher: &mut LaunchedGraph, what: &str) -> anyhow
     Ok(())
 }
 
+/// `cgfm launch config --domain domain --exit-on-failure` with `env`, its output into
+/// `log_path` (not through a pipe to this process: a launcher writing into the pipe of a
+/// dead parent would die of SIGPIPE before it stopped its stages cleanly); stopped
+/// (SIGTERM: it shuts its stages down) when dropped.
 pub(crate) fn launch_graph(
     config: &Path,
     domain: &str,

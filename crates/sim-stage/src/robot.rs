@@ -32,7 +32,7 @@ use cgfm_wire::task::{GOAL, Goal, RESULT};
 use cgfm_wire::{Channel, decode};
 
 use crate::scoring::{AfterSubtask, Budget, ScoreFiles, Scorekeeper};
-use crate::{EpisodeResult, NextEpisode, SimStageError};
+use crate::{NextEpisode, SimStageError};
 
 /// Physics running further behind than this (a long render on a loaded machine) drops
 /// the rest: the robot loses that time instead of jumping.
@@ -248,11 +248,6 @@ impl RobotSimStage {
             finished: false,
         });
         Ok(self)
-    }
-
-    /// With episodes: the episode running (or the last one, once the run is over).
-    pub fn episode_result(&self) -> Option<&EpisodeResult> {
-        self.episodes.as_ref().map(|r| r.score.result())
     }
 
     /// With episodes: whether the last subtask has ended.
@@ -794,7 +789,7 @@ mod tests {
         assert_eq!(ended[1].end_reason, "time budget exhausted");
         assert!(!ended[1].success);
         assert!(stage.finished());
-        let written: EpisodeResult = serde_json::from_str(
+        let written: crate::EpisodeResult = serde_json::from_str(
             &std::fs::read_to_string(dir.join("result.json")).expect("result written"),
         )
         .expect("result parses");
