@@ -78,6 +78,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "cgfm-stage",
             "cgfm-stages",
             "cgfm-sim-stage",
+            "cgfm-wire",
         ],
     ),
     ("cgfm-frame-source", &["cgfm-stage"]),

@@ -2,7 +2,10 @@
 //! agent as separate processes over iceoryx2, config/sim.toml) and the in-process runner
 //! behind `cgfm eval` give identical per-subtask results for the same seed, on two
 //! episodes (seeds 1 and 2, two subtasks each, 80-action budget, to keep CI fast), and
-//! the demo's report.json equals `cgfm eval --episodes 1`'s JSON for the same seed.
+//! the demo's report.json equals `cgfm eval --episodes 1`'s JSON for the same seed. The
+//! demo graph's perception process (the simulator's detector on `sim/truth`) may be
+//! killed mid-episode without changing a bit: it continues its detector stream from its
+//! checkpoint.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
@@ -10,11 +13,16 @@
 
 use std::path::PathBuf;
 use std::process::Command;
+use std::time::Duration;
 
 use cgfm_agent::Policy;
+use cgfm_eval::report::SubtaskOutcome;
 use cgfm_eval::runner::run_episode;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Scratch, binary, test_embedder, unique_domain};
+use cgfm_stages::MappingCheckpoint;
+use cgfm_system_tests::{
+    Launcher, Scratch, binary, kill_9, stage_toml, test_embedder, unique_domain, wait_until,
+};
 
 const SUBTASKS: usize = 2;
 const MAX_STEPS: u32 = 80;
@@ -26,10 +34,152 @@ fn workspace_root() -> PathBuf {
         .to_path_buf()
 }
 
+/// Asserts that the graph's outcomes are bit for bit the in-process run's.
+fn assert_same_outcomes(graph: &[SubtaskOutcome], in_process: &[SubtaskOutcome], seed: u64) {
+    assert_eq!(graph.len(), in_process.len(), "seed {seed}: subtask count");
+    for (g, p) in graph.iter().zip(in_process) {
+        let what = format!("seed {seed}, subtask {}", p.subtask_index);
+        assert_eq!(g.subtask_index, p.subtask_index, "{what}");
+        assert_eq!(g.modality, p.modality, "{what}: modality");
+        assert_eq!(g.goal, p.goal, "{what}: goal");
+        assert_eq!(g.success, p.success, "{what}: success");
+        assert_eq!(g.actions, p.actions, "{what}: actions");
+        // Bit-identical: the same code saw the same frames in the same order.
+        assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
+        assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
+        assert_eq!(
+            g.shortest_m.to_bits(),
+            p.shortest_m.to_bits(),
+            "{what}: shortest path"
+        );
+        assert!(g.actions > 0, "{what}: the agent acted");
+    }
+}
+
+fn in_process(seed: u64, subtasks: usize, max_steps: u32) -> Vec<SubtaskOutcome> {
+    let demo = demo_episode(seed, (subtasks, subtasks), max_steps).expect("episode");
+    run_episode(
+        &demo.scene,
+        &demo.episode,
+        Policy::Cgfm,
+        &test_embedder(),
+        &demo.run,
+        false,
+    )
+    .expect("in-process episode")
+    .into_iter()
+    .map(|r| r.outcome)
+    .collect()
+}
+
+/// Runs seed 1's episode (`KILL_SUBTASKS` subtasks) on the demo graph's stages, killing the
+/// perception process with SIGKILL mid-episode when `kill` is set; returns the result and
+/// mapping's last checkpoint (its scene graph and grid).
+fn perception_run(kill: bool) -> (EpisodeResult, MappingCheckpoint) {
+    let domain = unique_domain(if kill {
+        "lockstep-kill"
+    } else {
+        "lockstep-whole"
+    });
+    let scratch = Scratch::new(&domain);
+    let result_path = scratch.path("result.json");
+    let mapping_checkpoint = scratch.path("mapping-checkpoint.bin");
+    let mut graph = stage_toml(
+        "sim",
+        &binary("cgfm-sim-stage"),
+        &format!(
+            r#""--truth", "--seed", "1", "--min-subtasks", "{KILL_SUBTASKS}", "--max-subtasks", "{KILL_SUBTASKS}", "--max-steps", "{KILL_MAX_STEPS}", "--result", "{}""#,
+            result_path.display()
+        ),
+        20,
+        "on-failure",
+    );
+    graph.push_str(&stage_toml(
+        "perception",
+        &binary("cgfm-perception"),
+        &format!(
+            r#""--sim-truth", "--checkpoint", "{}""#,
+            scratch.path("perception-checkpoint.bin").display()
+        ),
+        20,
+        "on-failure",
+    ));
+    graph.push_str(&stage_toml(
+        "mapping",
+        &binary("cgfm-mapping"),
+        &format!(r#""--checkpoint", "{}""#, mapping_checkpoint.display()),
+        20,
+        "on-failure",
+    ));
+    for (name, bin) in [
+        ("field", "cgfm-field"),
+        ("reasoning", "cgfm-reasoning"),
+        ("planner", "cgfm-planner"),
+    ] {
+        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
+    }
+    let graph = scratch.write("graph.toml", &graph);
+    let launcher = Launcher::start(&graph, &domain, &[]);
+    if kill {
+        let stages = launcher.wait_for(Duration::from_secs(60), "the graph acting", |s| {
+            s.iter()
+                .find(|s| s.name == "planner")
+                .is_some_and(|p| p.metrics.counters.messages_out >= 40)
+        });
+        assert!(
+            !result_path.exists(),
+            "the episode ended before the kill; lengthen it (KILL_SUBTASKS, KILL_MAX_STEPS)"
+        );
+        let perception = stages
+            .iter()
+            .find(|s| s.name == "perception")
+            .and_then(|s| s.pid)
+            .expect("perception runs");
+        kill_9(perception);
+    }
+    let text = wait_until(Duration::from_secs(180), "the episode's result", || {
+        std::fs::read_to_string(&result_path).ok()
+    });
+    if kill {
+        assert!(
+            launcher.stage("perception").restarts >= 1,
+            "perception was restarted"
+        );
+    }
+    drop(launcher);
+    let result: EpisodeResult = serde_json::from_str(&text).expect("result.json parses");
+    let checkpoint = MappingCheckpoint::read(&mapping_checkpoint)
+        .expect("readable mapping checkpoint")
+        .expect("mapping checkpointed");
+    (result, checkpoint)
+}
+
+const KILL_SUBTASKS: usize = 3;
+const KILL_MAX_STEPS: u32 = 200;
+
+#[test]
+fn perception_killed_mid_episode_changes_no_result() {
+    let (whole, whole_map) = perception_run(false);
+    let (killed, killed_map) = perception_run(true);
+    let in_process = in_process(1, KILL_SUBTASKS, KILL_MAX_STEPS);
+    assert_same_outcomes(&whole.outcomes, &in_process, 1);
+    assert_same_outcomes(&killed.outcomes, &in_process, 1);
+    // Outcomes can survive a few different detections; the scene graph cannot (every
+    // detection's score and box is in it): the restarted detector continued the stream.
+    assert!(whole_map.graph.node_count() > 0, "the graph has nodes");
+    assert!(
+        killed_map.graph == whole_map.graph,
+        "the scene graph after the kill differs from the one without it"
+    );
+    assert!(
+        killed_map.grid == whole_map.grid,
+        "the occupancy grid differs"
+    );
+}
+
 #[test]
 fn lock_step_graph_matches_in_process_run_for_two_episodes() {
     let scratch = Scratch::new(&unique_domain("lockstep"));
-    let embedder = test_embedder();
     for seed in [1u64, 2] {
         let out = scratch.path(&format!("demo-{seed}"));
         let output = Command::new(binary("cgfm"))
@@ -63,40 +213,13 @@ fn lock_step_graph_matches_in_process_run_for_two_episodes() {
         }
 
         let demo = demo_episode(seed, (SUBTASKS, SUBTASKS), MAX_STEPS).expect("episode");
-        let in_process = run_episode(
-            &demo.scene,
-            &demo.episode,
-            Policy::Cgfm,
-            &embedder,
-            &demo.run,
-            false,
-        )
-        .expect("in-process episode");
         assert_eq!(graph.episode_id, demo.episode.episode_id);
-        assert_eq!(
-            graph.outcomes.len(),
-            in_process.len(),
-            "seed {seed}: subtask count"
-        );
         assert_eq!(graph.outcomes.len(), SUBTASKS);
-        for (g, p) in graph.outcomes.iter().zip(&in_process) {
-            let p = &p.outcome;
-            let what = format!("seed {seed}, subtask {}", p.subtask_index);
-            assert_eq!(g.subtask_index, p.subtask_index, "{what}");
-            assert_eq!(g.modality, p.modality, "{what}: modality");
-            assert_eq!(g.goal, p.goal, "{what}: goal");
-            assert_eq!(g.success, p.success, "{what}: success");
-            assert_eq!(g.actions, p.actions, "{what}: actions");
-            // Bit-identical: the same code saw the same frames in the same order.
-            assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
-            assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
-            assert_eq!(
-                g.shortest_m.to_bits(),
-                p.shortest_m.to_bits(),
-                "{what}: shortest path"
-            );
-            assert!(g.actions > 0, "{what}: the agent acted");
-        }
+        assert_same_outcomes(
+            &graph.outcomes,
+            &in_process(seed, SUBTASKS, MAX_STEPS),
+            seed,
+        );
         assert!(
             out.join("pictures/subtask_00.png").is_file(),
             "seed {seed}: subtask picture"

@@ -230,16 +230,13 @@ fn launched_stage_runs_the_simulated_detector_on_rendered_frames() {
     let pose = t_world_camera(x, y, yaw, camera.height_m);
     let k = camera.intrinsics();
     let mut reference = SimulatedDetector::new(&scene, DetectorConfig::perfect());
-    let mut expected = reference.detect(
-        &scene,
-        &DetectorInput {
-            frame_seq: 0,
-            t_world_camera: &pose,
-            intrinsics: &k,
-            image: &image,
-            labels: &labels,
-        },
-    );
+    let mut expected = reference.detect(&DetectorInput {
+        frame_seq: 0,
+        t_world_camera: &pose,
+        intrinsics: &k,
+        image: &image,
+        labels: &labels,
+    });
     assert!(!expected.is_empty(), "the test view sees objects");
     let key = |d: &cgfm_core::detection::Detection| (d.category.clone(), d.view.bbox_px);
     expected.sort_by_key(key);

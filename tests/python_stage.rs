@@ -572,14 +572,14 @@ print("ok")
 const SUBTASKS: usize = 2;
 const MAX_STEPS: u32 = 80;
 
-/// config/sim.toml with the simulator's detections on `perception/raw_detections` and
-/// the Python relay (plus `extra` stages) in between.
+/// config/sim.toml with the perception stage's detections on `perception/raw_detections`
+/// and the Python relay (plus `extra` stages) in between it and mapping.
 fn relay_graph(scratch: &Scratch, extra: &str) -> PathBuf {
     let root = workspace_root();
     let base = std::fs::read_to_string(root.join("config/sim.toml")).expect("config/sim.toml");
     let base = base.replacen(
-        "command = \"cgfm-sim-stage\"",
-        "command = \"cgfm-sim-stage\"\nargs = [\"--raw-detections\"]",
+        "args = [\"--sim-truth\"]",
+        "args = [\"--sim-truth\", \"--raw-detections\"]",
         1,
     );
     assert!(

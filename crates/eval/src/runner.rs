@@ -132,7 +132,7 @@ pub fn image_goal_detections(
         labels: &labels,
     };
     let detections = detector
-        .detect(scene, &input)
+        .detect(&input)
         .into_iter()
         .map(|mut d| {
             d.centroid_world = Point3::origin();

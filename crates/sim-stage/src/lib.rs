@@ -9,7 +9,9 @@
 //! - [`demo_episode`] — the episode a seed gives, derived exactly as `cgfm eval` derives
 //!   it, so that the graph and the in-process run can be compared.
 //! - [`simulated_detector`] — the simulated detector behind the perception stage's
-//!   `chain = "simulated"`.
+//!   `chain = "simulated"` (labels recovered by ray casting a scene file).
+//! - [`truth`] — the simulated detector as a perception process on the simulator's own
+//!   labels (`sim/truth`): the demo graph's perception stage, exact to the in-process run.
 //!
 //! The binary `cgfm-sim-stage` wires [`SimStage`] to the bus.
 
@@ -18,6 +20,7 @@ mod robot;
 mod scoring;
 mod sim_stage;
 pub mod simulated_detector;
+pub mod truth;
 
 pub use episode::{DemoEpisode, demo_episode, demo_episode_at};
 pub use robot::{RobotEpisodes, RobotSimConfig, RobotSimCounters, RobotSimStage};

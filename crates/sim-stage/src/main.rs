@@ -28,7 +28,7 @@ enum RunMode {
 
 #[derive(Parser)]
 #[command(
-    about = "Simulator stage: sensor/rgbd, sensor/odometry, perception/detections, task/goal out; nav/action in"
+    about = "Simulator stage: sensor/rgbd, sensor/odometry, perception/detections (or sim/truth), task/goal out; nav/action in"
 )]
 struct Args {
     /// Episode seed (`cgfm demo --seed` sets CGFM_DEMO_SEED).
@@ -59,8 +59,13 @@ struct Args {
     result: Option<PathBuf>,
     /// Publish the simulated detector's batches on `perception/raw_detections` instead of
     /// `perception/detections`, for a stage in between (e.g. examples/python's relay).
-    #[arg(long, env = "CGFM_SIM_RAW_DETECTIONS")]
+    #[arg(long, env = "CGFM_SIM_RAW_DETECTIONS", conflicts_with = "truth")]
     raw_detections: bool,
+    /// Publish each frame's instance labels on `sim/truth` instead of detections, for a
+    /// perception stage that runs the simulated detector on them (`cgfm-perception
+    /// --sim-truth`, as config/sim.toml does). Episode mode only.
+    #[arg(long, env = "CGFM_SIM_TRUTH", conflicts_with = "robot")]
+    truth: bool,
     /// Robot-like mode: the seed's house and start pose, no episode; applies
     /// control/cmd_vel continuously and publishes frames at --camera-hz (--mode and the
     /// episode settings do not apply). The stage's rate_hz should be at least
@@ -228,6 +233,7 @@ fn main() -> std::process::ExitCode {
                 } else {
                     cgfm_wire::perception::DETECTIONS
                 },
+                truth: args.truth,
                 ..SimStageConfig::default()
             },
         )

@@ -413,7 +413,7 @@ impl RobotSimStage {
         crate::sim_stage::publish_observation(
             obs,
             self.subtask_index,
-            self.config.detections_channel,
+            crate::sim_stage::Detections::Batch(self.config.detections_channel),
             out,
         )
     }

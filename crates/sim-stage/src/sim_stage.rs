@@ -14,12 +14,14 @@ use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::nav::{ACTION, Action, NavAction};
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
 use cgfm_wire::sensor::{MAX_HEIGHT, MAX_WIDTH, ODOMETRY, Odometry, RGBD};
+use cgfm_wire::sim::{SimTruth, TRUTH};
 use cgfm_wire::task::{GOAL, RESULT};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
 use crate::SimStageError;
 use crate::scoring::{AfterSubtask, Budget, ScoreFiles, Scorekeeper};
+use crate::truth::truth_of;
 
 /// How the simulator stage runs.
 #[derive(Clone, Debug)]
@@ -38,6 +40,10 @@ pub struct SimStageConfig {
     /// Where the simulated detector's batches go: `perception/detections` (mapping reads
     /// them), or `perception/raw_detections` for a stage in between (docs/python.md).
     pub detections_channel: Channel,
+    /// Publish each frame's instance labels on `sim/truth` instead of detections: a
+    /// perception stage runs the detector (`cgfm-perception --sim-truth`, the demo
+    /// graph). `detections_channel` is then unused.
+    pub truth: bool,
 }
 
 /// The next episode after `index` episodes ran: scene, episode and simulator settings,
@@ -53,6 +59,7 @@ impl Default for SimStageConfig {
             episodes_path: None,
             free_running: false,
             detections_channel: DETECTIONS,
+            truth: false,
         }
     }
 }
@@ -74,8 +81,9 @@ pub struct SimStage {
     sim: Simulator,
     score: Scorekeeper,
     config: SimStageConfig,
-    /// The frame waiting for its action.
+    /// The frame waiting for its action, and its labels when they are published.
     pending: Option<Observation>,
+    pending_truth: Option<SimTruth>,
     last_sent: Duration,
     now: Duration,
     started: bool,
@@ -103,6 +111,7 @@ impl SimStage {
             )));
         }
         let mut sim = Simulator::new(scene.clone(), sim_config)?;
+        sim.set_detecting(!config.truth);
         let files = ScoreFiles {
             result_path: config.result_path.clone(),
             episodes_path: config.episodes_path.clone(),
@@ -113,6 +122,7 @@ impl SimStage {
             score,
             config,
             pending: None,
+            pending_truth: None,
             last_sent: Duration::ZERO,
             now: Duration::ZERO,
             started: false,
@@ -129,10 +139,15 @@ impl SimStage {
         self
     }
 
-    /// The simulator's observation with frame numbers continuing across episodes.
+    /// The simulator's observation with frame numbers continuing across episodes (and
+    /// its labels, when they are published).
     fn observe(&mut self) -> Observation {
         let mut obs = self.sim.observe();
         obs.frame_seq += self.frame_offset;
+        self.pending_truth = self.config.truth.then(|| {
+            let episode_id = &self.score.result().episode_id;
+            truth_of(&self.sim, episode_id, obs.frame_seq, self.frame_offset)
+        });
         obs
     }
 
@@ -154,12 +169,11 @@ impl SimStage {
         let Some(obs) = &self.pending else {
             return Ok(());
         };
-        publish_observation(
-            obs,
-            self.score.subtask() as u32,
-            self.config.detections_channel,
-            out,
-        )
+        let detections = match &self.pending_truth {
+            Some(truth) => Detections::Truth(truth),
+            None => Detections::Batch(self.config.detections_channel),
+        };
+        publish_observation(obs, self.score.subtask() as u32, detections, out)
     }
 
     fn on_action(&mut self, action: &NavAction, out: &mut dyn Outbox) -> Result<(), StageError> {
@@ -204,6 +218,7 @@ impl SimStage {
                 AfterSubtask::NextEpisode(sim) => {
                     let last_frame = self.observe().frame_seq;
                     self.sim = *sim;
+                    self.sim.set_detecting(!self.config.truth);
                     self.frame_offset = last_frame + 1;
                 }
                 AfterSubtask::Finished => {
@@ -227,7 +242,12 @@ impl Stage for SimStage {
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![GOAL, RESULT, self.config.detections_channel, ODOMETRY, RGBD]
+        let detections = if self.config.truth {
+            TRUTH
+        } else {
+            self.config.detections_channel
+        };
+        vec![GOAL, RESULT, detections, ODOMETRY, RGBD]
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
@@ -285,30 +305,43 @@ impl Stage for SimStage {
     }
 }
 
+/// What goes out with a frame for perception.
+pub(crate) enum Detections<'a> {
+    /// The simulated detector's batch, on this channel.
+    Batch(Channel),
+    /// The frame's labels on `sim/truth`, for a perception stage to detect on.
+    Truth(&'a SimTruth),
+}
+
 /// Publishes one observation as the graph expects it, in this order: the simulated
-/// detector's batch (on `detections_channel`), the odometry, the frame — one sequence
+/// detector's batch (or the labels it needs), the odometry, the frame — one sequence
 /// number and one stamp for all three. The episode simulator and the robot-like mode
 /// share it.
 pub(crate) fn publish_observation(
     obs: &Observation,
     subtask_index: u32,
-    detections_channel: Channel,
+    detections: Detections<'_>,
     out: &mut dyn Outbox,
 ) -> Result<(), StageError> {
     let stamp_ns = cgfm_stage::monotonic_now_ns();
-    let batch = DetectionBatch {
-        frame_seq: obs.frame_seq,
-        stamp_ns,
-        detections: obs.detections.clone(),
-    };
-    if detections_channel == DETECTIONS {
-        out.message(&batch)?;
-    } else {
-        let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
-            stage: String::new(),
-            reason: format!("encoding for {}: {e}", detections_channel.name),
-        })?;
-        out.bytes(detections_channel, &bytes)?;
+    match detections {
+        Detections::Truth(truth) => out.message(truth)?,
+        Detections::Batch(channel) => {
+            let batch = DetectionBatch {
+                frame_seq: obs.frame_seq,
+                stamp_ns,
+                detections: obs.detections.clone(),
+            };
+            if channel == DETECTIONS {
+                out.message(&batch)?;
+            } else {
+                let bytes = cgfm_wire::encode(&batch).map_err(|e| StageError::Failed {
+                    stage: String::new(),
+                    reason: format!("encoding for {}: {e}", channel.name),
+                })?;
+                out.bytes(channel, &bytes)?;
+            }
+        }
     }
     out.message(&Odometry {
         frame_seq: obs.frame_seq,

@@ -30,7 +30,6 @@ pub struct SimulatedConfig {
 const RAY_LIMIT_M: f64 = 100.0;
 
 pub struct SimulatedChain {
-    scene: Scene,
     raycaster: Raycaster,
     detector: SimulatedDetector,
     image: RgbdImage,
@@ -52,7 +51,6 @@ impl SimulatedChain {
             detector: SimulatedDetector::new(&scene, config),
             image: RgbdImage::new(1, 1),
             labels: LabelImage::new(1, 1),
-            scene,
         }
     }
 
@@ -96,7 +94,7 @@ impl SimulatedChain {
             image: &self.image,
             labels: &self.labels,
         };
-        self.detector.detect(&self.scene, &input)
+        self.detector.detect(&input)
     }
 }
 
@@ -168,16 +166,13 @@ mod tests {
         let mut reference = SimulatedDetector::new(&scene, DetectorConfig::perfect());
         let pose = t_world_camera(x, y, yaw, camera.height_m);
         let k = camera.intrinsics();
-        let expected = reference.detect(
-            &scene,
-            &DetectorInput {
-                frame_seq: 9,
-                t_world_camera: &pose,
-                intrinsics: &k,
-                image: &image,
-                labels: &labels,
-            },
-        );
+        let expected = reference.detect(&DetectorInput {
+            frame_seq: 9,
+            t_world_camera: &pose,
+            intrinsics: &k,
+            image: &image,
+            labels: &labels,
+        });
         let got = chain.detect_frame(&frame);
         assert_eq!(got, expected);
     }

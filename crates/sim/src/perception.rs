@@ -67,12 +67,46 @@ impl DetectorConfig {
     }
 }
 
+/// What the detector knows of a scene: per instance label (label `i + 1` is
+/// `instances[i]`) the category and attribute words a perfect recogniser would report,
+/// and the scene's categories that a confused label is drawn from. The simulator hands
+/// it over with each frame's labels (`sim/truth`), so a perception process runs the same
+/// detector without the scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InstanceTable {
+    pub categories: Vec<String>,
+    pub instances: Vec<InstanceInfo>,
+}
+
+/// One instance of an [`InstanceTable`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InstanceInfo {
+    pub category: String,
+    pub attributes: Vec<String>,
+}
+
+impl InstanceTable {
+    pub fn of(scene: &Scene) -> Self {
+        Self {
+            categories: scene.categories(),
+            instances: scene
+                .objects
+                .iter()
+                .map(|o| InstanceInfo {
+                    category: o.category.clone(),
+                    attributes: o.attributes.words(),
+                })
+                .collect(),
+        }
+    }
+}
+
 /// The simulated detector (stateful only through its random stream).
 #[derive(Clone, Debug)]
 pub struct SimulatedDetector {
     config: DetectorConfig,
     rng: ChaCha8Rng,
-    categories: Vec<String>,
+    table: InstanceTable,
 }
 
 /// One frame as the detector sees it.
@@ -87,19 +121,35 @@ pub struct DetectorInput<'a> {
 
 impl SimulatedDetector {
     pub fn new(scene: &Scene, config: DetectorConfig) -> Self {
+        Self::with_table(InstanceTable::of(scene), config)
+    }
+
+    /// The detector of a scene known only by its [`InstanceTable`]; the same random
+    /// stream as [`SimulatedDetector::new`] on that scene.
+    pub fn with_table(table: InstanceTable, config: DetectorConfig) -> Self {
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
-        Self {
-            config,
-            rng,
-            categories: scene.categories(),
-        }
+        Self { config, rng, table }
     }
 
     pub fn config(&self) -> &DetectorConfig {
         &self.config
     }
 
-    pub fn detect(&mut self, scene: &Scene, input: &DetectorInput<'_>) -> Vec<Detection> {
+    pub fn table(&self) -> &InstanceTable {
+        &self.table
+    }
+
+    /// Where the random stream stands (words drawn since the seed): with
+    /// [`SimulatedDetector::set_stream_position`] a restarted detector continues exactly.
+    pub fn stream_position(&self) -> u128 {
+        self.rng.get_word_pos()
+    }
+
+    pub fn set_stream_position(&mut self, position: u128) {
+        self.rng.set_word_pos(position);
+    }
+
+    pub fn detect(&mut self, input: &DetectorInput<'_>) -> Vec<Detection> {
         let (w, h) = (input.image.width, input.image.height);
         let max_range = self.config.max_range_m as f32;
         let mut masks: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
@@ -114,19 +164,24 @@ impl SimulatedDetector {
             if pixels.len() < self.config.min_mask_px {
                 continue;
             }
-            let Some(object) = scene.objects.get(label as usize - 1) else {
+            let Some(object) = self.table.instances.get(label as usize - 1) else {
                 continue;
             };
             if self.rng.random_bool(self.config.miss_rate.clamp(0.0, 1.0)) {
                 continue;
             }
             let mut category = object.category.clone();
+            let attributes = object.attributes.clone();
             if self
                 .rng
                 .random_bool(self.config.label_confusion_rate.clamp(0.0, 1.0))
             {
-                let others: Vec<&String> =
-                    self.categories.iter().filter(|c| **c != category).collect();
+                let others: Vec<&String> = self
+                    .table
+                    .categories
+                    .iter()
+                    .filter(|c| **c != category)
+                    .collect();
                 if let Some(c) = others.choose(&mut self.rng) {
                     category = (*c).clone();
                 }
@@ -135,14 +190,7 @@ impl SimulatedDetector {
             let score =
                 (0.55 + 0.4 * (area / 3000.0).min(1.0) + self.rng.random_range(-0.05..0.05))
                     .clamp(0.05, 1.0);
-            if let Some(d) = self.lift(
-                input,
-                &pixels,
-                category,
-                object.attributes.words(),
-                score,
-                w,
-            ) {
+            if let Some(d) = self.lift(input, &pixels, category, attributes, score, w) {
                 detections.push(d);
             }
         }
@@ -159,7 +207,7 @@ impl SimulatedDetector {
 
     /// A spurious detection on a background patch (wall, floor).
     fn false_positive(&mut self, input: &DetectorInput<'_>, w: u32, h: u32) -> Option<Detection> {
-        let category = self.categories.choose(&mut self.rng)?.clone();
+        let category = self.table.categories.choose(&mut self.rng)?.clone();
         let colour = PALETTE
             .choose(&mut self.rng)
             .map(|(n, _)| (*n).to_owned())?;
@@ -338,7 +386,7 @@ mod tests {
             image: &image,
             labels: &labels,
         };
-        let mut detections = detector.detect(&scene, &input);
+        let mut detections = detector.detect(&input);
         detections.sort_by(|a, b| a.category.cmp(&b.category));
         assert_eq!(detections.len(), 2);
         let lamp = &detections[0];
@@ -390,14 +438,14 @@ mod tests {
         };
         assert!(
             SimulatedDetector::new(&scene, blind)
-                .detect(&scene, &input)
+                .detect(&input)
                 .is_empty()
         );
         let confused = DetectorConfig {
             label_confusion_rate: 1.0,
             ..DetectorConfig::perfect()
         };
-        let d = SimulatedDetector::new(&scene, confused).detect(&scene, &input);
+        let d = SimulatedDetector::new(&scene, confused).detect(&input);
         assert_eq!(d.len(), 2);
         // With two categories, confusion swaps each label for the other: what is called
         // a lamp stands where the table is (y = 0), not where the lamp is (y = 1.5).
@@ -412,7 +460,7 @@ mod tests {
             ..DetectorConfig::perfect()
         };
         let mut detector = SimulatedDetector::new(&scene, hallucinating);
-        let total: usize = (0..20).map(|_| detector.detect(&scene, &input).len()).sum();
+        let total: usize = (0..20).map(|_| detector.detect(&input).len()).sum();
         assert!(total > 40, "false positives appear: {total}");
     }
 }

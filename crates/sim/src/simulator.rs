@@ -94,6 +94,9 @@ pub struct Simulator {
     body: AgentBody,
     nav: NavGrid,
     detector: SimulatedDetector,
+    /// Whether [`Simulator::observe`] runs the detector (off when a perception process
+    /// runs it on the published labels instead).
+    detecting: bool,
     pose: AgentPose,
     frame_seq: u64,
     labels: LabelImage,
@@ -117,6 +120,7 @@ impl Simulator {
             body,
             nav,
             detector,
+            detecting: true,
             pose: AgentPose {
                 x_m: 0.0,
                 y_m: 0.0,
@@ -218,6 +222,32 @@ impl Simulator {
         })
     }
 
+    /// Whether observations carry the simulated detector's output (the default). Off,
+    /// they carry none and the detector's random stream does not move: a perception
+    /// process runs the same detector on [`Simulator::labels`] instead.
+    pub fn set_detecting(&mut self, detecting: bool) {
+        self.detecting = detecting;
+    }
+
+    /// Instance labels of the last rendered frame — ground truth, for a simulated
+    /// detector only (never the agent's).
+    pub fn labels(&self) -> &LabelImage {
+        &self.labels
+    }
+
+    /// What the detector knows of the scene, and its settings: with
+    /// [`Simulator::labels`], everything a detector outside the simulator needs to give
+    /// exactly this simulator's detections.
+    pub fn detector(&self) -> &SimulatedDetector {
+        &self.detector
+    }
+
+    /// The simulator's own number of the last rendered frame (1 for the first of a
+    /// scene): the one the detector stamps on its views.
+    pub fn frame_seq(&self) -> u64 {
+        self.frame_seq
+    }
+
     /// Renders the current view and runs the simulated detector on it.
     pub fn observe(&mut self) -> Observation {
         self.observe_reporting(self.pose, None)
@@ -266,7 +296,11 @@ impl Simulator {
             image: &image,
             labels: &self.labels,
         };
-        let detections = self.detector.detect(&self.scene, &input);
+        let detections = if self.detecting {
+            self.detector.detect(&input)
+        } else {
+            Vec::new()
+        };
         Observation {
             frame_seq: self.frame_seq,
             pose: reported,

@@ -25,6 +25,28 @@ pub trait Detector {
     /// Where it runs (`cpu`, `cuda`).
     fn provider(&self) -> &'static str;
     fn detect(&mut self, frame: &CapturedFrame) -> Result<Vec<Detection>, String>;
+
+    /// Channels it reads besides the frames (the simulator's labels, `sim/truth`).
+    fn inputs(&self) -> Vec<Channel> {
+        Vec::new()
+    }
+
+    /// A message on one of [`Detector::inputs`]; an error is counted as a bad input.
+    fn message(&mut self, _channel: Channel, _bytes: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+
+    /// Frames are detected as they arrive, once [`Detector::ready`] says so (a detector
+    /// the frames' source paces, as the simulator in lock-step), instead of at the
+    /// stage's own rate (a camera's newest frame, as fast as the models allow).
+    fn on_arrival(&self) -> bool {
+        false
+    }
+
+    /// Whether everything frame `seq` needs has arrived.
+    fn ready(&self, _seq: u64) -> bool {
+        true
+    }
 }
 
 /// The ONNX chain (CLIP / YOLO / SAM, lifted with the frame's depth) as a [`Detector`].
@@ -92,12 +114,17 @@ impl PerceptionStatus {
 pub struct PerceptionStage {
     chain: Box<dyn Detector>,
     pending: Option<CapturedFrame>,
+    /// The last batch published: a frame that comes again gets it again, not a second
+    /// detection (the simulator re-sends a frame nobody acted on).
+    last_batch: Option<DetectionBatch>,
     status: PerceptionStatus,
     latencies_ms: VecDeque<f64>,
     status_path: Option<PathBuf>,
     last_log: Option<Instant>,
     /// The camera restarted: its next sequence number is not a gap.
     source_restarted: bool,
+    /// `perception/detections`, or `perception/raw_detections` for a stage in between.
+    output: Channel,
 }
 
 impl PerceptionStage {
@@ -111,12 +138,32 @@ impl PerceptionStage {
         Self {
             chain,
             pending: None,
+            last_batch: None,
             status,
             latencies_ms: VecDeque::with_capacity(LATENCY_WINDOW),
             status_path,
             last_log: None,
             source_restarted: false,
+            output: DETECTIONS,
         }
+    }
+
+    /// Publishes on `output` instead of `perception/detections` (`perception/
+    /// raw_detections`: a stage in between, e.g. a Python filter, forwards them).
+    pub fn with_output(mut self, output: Channel) -> Self {
+        self.output = output;
+        self
+    }
+
+    fn publish(&self, batch: &DetectionBatch, out: &mut dyn Outbox) -> Result<(), StageError> {
+        if self.output == DETECTIONS {
+            return out.message(batch);
+        }
+        let bytes = cgfm_wire::encode(batch).map_err(|e| StageError::Failed {
+            stage: "perception".into(),
+            reason: format!("encoding for {}: {e}", self.output.name),
+        })?;
+        out.bytes(self.output, &bytes)
     }
 
     pub fn status(&self) -> &PerceptionStatus {
@@ -145,6 +192,11 @@ impl PerceptionStage {
     /// Runs the chain on the pending frame, if any; returns its detection batch.
     pub fn process_pending(&mut self) -> Option<DetectionBatch> {
         let frame = self.pending.take()?;
+        if let Some(last) = &self.last_batch
+            && last.frame_seq == frame.seq
+        {
+            return Some(last.clone());
+        }
         let started = Instant::now();
         let result = self.chain.detect(&frame);
         let latency_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -154,11 +206,13 @@ impl PerceptionStage {
                 self.status.frames_processed += 1;
                 self.record_latency(latency_ms);
                 self.status.detections_published += detections.len() as u64;
-                Some(DetectionBatch {
+                let batch = DetectionBatch {
                     frame_seq: frame.seq,
                     stamp_ns: frame.stamp_ns,
                     detections,
-                })
+                };
+                self.last_batch = Some(batch.clone());
+                Some(batch)
             }
             Err(error) => {
                 self.status.chain_errors += 1;
@@ -167,6 +221,19 @@ impl PerceptionStage {
                 None
             }
         }
+    }
+
+    /// On-arrival detectors: detects the pending frame once the detector has all it
+    /// needs for it.
+    fn detect_when_ready(&mut self, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let ready = self
+            .pending
+            .as_ref()
+            .is_some_and(|f| self.chain.ready(f.seq));
+        if ready && let Some(batch) = self.process_pending() {
+            self.publish(&batch, out)?;
+        }
+        Ok(())
     }
 
     fn record_latency(&mut self, latency_ms: f64) {
@@ -221,38 +288,55 @@ impl PerceptionStage {
 
 impl Stage for PerceptionStage {
     fn inputs(&self) -> Vec<Channel> {
-        vec![RGBD]
+        let mut inputs = vec![RGBD];
+        inputs.extend(self.chain.inputs());
+        inputs
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![DETECTIONS]
+        vec![self.output]
     }
 
-    fn handle(&mut self, input: Input<'_>, _out: &mut dyn Outbox) -> Result<(), StageError> {
-        let Input::Frame(frame) = input else {
-            return Ok(());
-        };
-        match CapturedFrame::copy_from(frame) {
-            Ok(captured) => self.accept(captured),
-            Err(error) => {
-                self.status.frames_corrupt += 1;
-                tracing::warn!(seq = frame.header.seq, "corrupt frame: {error}");
+    fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
+        match input {
+            Input::Frame(frame) => match CapturedFrame::copy_from(frame) {
+                Ok(captured) => self.accept(captured),
+                Err(error) => {
+                    self.status.frames_corrupt += 1;
+                    tracing::warn!(seq = frame.header.seq, "corrupt frame: {error}");
+                }
+            },
+            Input::Message { channel, bytes } => {
+                if let Err(reason) = self.chain.message(channel, bytes) {
+                    return Err(StageError::BadInput {
+                        channel: channel.name.to_owned(),
+                        reason,
+                    });
+                }
             }
+            _ => {}
+        }
+        if self.chain.on_arrival() {
+            self.detect_when_ready(out)?;
         }
         Ok(())
     }
 
     fn tick(&mut self, _now: Duration, out: &mut dyn Outbox) -> Result<(), StageError> {
-        if let Some(batch) = self.process_pending() {
-            out.message(&batch)?;
+        if self.chain.on_arrival() {
+            self.detect_when_ready(out)?;
+        } else if let Some(batch) = self.process_pending() {
+            self.publish(&batch, out)?;
         }
         self.log_now_and_then();
         self.write_status()
     }
 
     fn peer_restarted(&mut self, _peer: &str, _out: &mut dyn Outbox) -> Result<(), StageError> {
-        // A restarted camera counts from 0 again: no gap to count.
+        // A restarted camera counts from 0 again: no gap to count, and its frame numbers
+        // name other frames.
         self.source_restarted = true;
+        self.last_batch = None;
         Ok(())
     }
 }

@@ -19,6 +19,7 @@ pub mod nav;
 pub mod perception;
 pub mod reason;
 pub mod sensor;
+pub mod sim;
 pub mod status;
 pub mod task;
 

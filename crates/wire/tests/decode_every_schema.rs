@@ -13,6 +13,7 @@ use cgfm_wire::nav::{Action, NavAction, NavDestination, NavProgress, NavStatus};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
+use cgfm_wire::sim::SimTruth;
 use cgfm_wire::status::Heartbeat;
 use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus, SubtaskResult};
 use cgfm_wire::{Message, decode, encode};
@@ -43,6 +44,7 @@ macro_rules! every_message {
             $f::<VelocityCommand>(),
             $f::<EStop>(),
             $f::<SubtaskResult>(),
+            $f::<SimTruth>(),
         ]
     };
 }

@@ -34,6 +34,7 @@ use cgfm_wire::nav::{
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
+use cgfm_wire::sim::{DetectorSettings, SimTruth, TruthInstance};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
 use cgfm_wire::task::{
     Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus, StopMissRecord, SubtaskResult,
@@ -510,6 +511,32 @@ fn check_every_message() -> Vec<u16> {
                     beside_goal: true,
                     viewpoint_m: 0.375,
                 }),
+            }],
+        ),
+        check_all(
+            "SimTruth",
+            &[SimTruth {
+                frame_seq: 40,
+                episode_id: "ep-1".to_owned(),
+                episode_first_seq: 30,
+                scene_frame_seq: 11,
+                detector: DetectorSettings {
+                    miss_rate: 0.125,
+                    false_positive_rate: 0.0625,
+                    label_confusion_rate: 0.25,
+                    min_mask_px: 40,
+                    max_range_m: 6.0,
+                    crops: true,
+                    seed: 7,
+                },
+                categories: vec!["chair".to_owned(), "mug".to_owned()],
+                instances: vec![TruthInstance {
+                    category: "mug".to_owned(),
+                    attributes: vec!["red".to_owned(), "ceramic".to_owned()],
+                }],
+                width: 4,
+                height: 2,
+                label_runs: vec![(0, 3), (1, 4), (u32::MAX, 1)],
             }],
         ),
     ]
