@@ -16,7 +16,8 @@ use serde::Serialize;
 
 use crate::drill::GraphRun;
 use crate::episode_args::EpisodeEnv;
-use crate::soak::{plot::LinePlot, read_proc};
+use crate::soak::read_proc;
+use cgfm_picture::plot::LinePlot;
 
 /// Clock ticks per second of /proc/<pid>/stat times (USER_HZ).
 const USER_HZ: f64 = 100.0;
@@ -429,7 +430,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let p50 = series_of(|s| s.p50_ms);
     let p99 = series_of(|s| s.p99_ms);
     LinePlot {
-        title: "frame to action latency ms (planner, last 4096 actions)",
+        title: "frame to action latency (planner, last 4096 actions)",
+        x_label: "seconds",
+        y_label: "ms",
         series: vec![("p50", &p50), ("p99", &p99)],
     }
     .write_png(&out.join("pipeline.png"))?;

@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use serde::Serialize;
 
+use cgfm_picture::plot::LinePlot;
+
 use crate::drill::GraphRun;
 use crate::episode_args::EpisodeShape;
 
@@ -425,15 +427,18 @@ fn write_outputs(out: &Path, report: &SoakReport) -> anyhow::Result<()> {
                 .collect()
         })
         .collect();
-    let plot = plot::LinePlot {
-        title: "RSS MIB OVER MINUTES",
+    let plot = LinePlot {
+        title: "resident memory per process",
+        x_label: "minutes",
+        y_label: "RSS, MiB",
         series: names
             .iter()
             .copied()
             .zip(series.iter().map(Vec::as_slice))
             .collect(),
     };
-    plot.write_png(&out.join("soak.png"))
+    plot.write_png(&out.join("soak.png"))?;
+    Ok(())
 }
 
 fn print_summary(report: &SoakReport) {
@@ -481,165 +486,6 @@ fn print_summary(report: &SoakReport) {
             "memory targets MISSED"
         }
     );
-}
-
-/// A minimal line plot into a PNG: axes with ticks and numbers, one colour per series,
-/// a legend; drawn on cgfm-picture's canvas, text in its 3×5 pixel font scaled up.
-pub(crate) mod plot {
-    use std::path::Path;
-
-    const WIDTH: usize = 960;
-    const HEIGHT: usize = 540;
-    const LEFT: usize = 90;
-    const RIGHT: usize = 200;
-    const TOP: usize = 40;
-    const BOTTOM: usize = 60;
-    const SCALE: usize = 2;
-    const COLOURS: [[u8; 3]; 8] = [
-        [31, 119, 180],
-        [255, 127, 14],
-        [44, 160, 44],
-        [214, 39, 40],
-        [148, 103, 189],
-        [140, 86, 75],
-        [227, 119, 194],
-        [23, 190, 207],
-    ];
-
-    pub struct LinePlot<'a> {
-        pub title: &'a str,
-        pub series: Vec<(&'a str, &'a [(f64, f64)])>,
-    }
-
-    /// cgfm-picture's canvas with the plot's pen: lines two pixels thick, text at the
-    /// plot's scale.
-    struct Canvas(cgfm_picture::Canvas);
-
-    impl Canvas {
-        fn new() -> Self {
-            Self(cgfm_picture::Canvas::new(
-                WIDTH as u32,
-                HEIGHT as u32,
-                [255, 255, 255],
-            ))
-        }
-
-        fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), colour: [u8; 3]) {
-            self.0.line([x0, y0], [x1, y1], colour);
-            self.0.line([x0, y0 + 1.0], [x1, y1 + 1.0], colour);
-        }
-
-        fn text(&mut self, x: usize, y: usize, text: &str, colour: [u8; 3]) {
-            self.0.text(x as i64, y as i64, text, colour, SCALE as u32);
-        }
-    }
-
-    fn text_width(text: &str) -> usize {
-        cgfm_picture::text_width_px(text, SCALE as u32) as usize
-    }
-
-    /// A round tick step giving about `target` ticks over `span`.
-    fn tick_step(span: f64, target: f64) -> f64 {
-        let raw = (span / target).max(f64::MIN_POSITIVE);
-        let magnitude = 10f64.powf(raw.log10().floor());
-        [1.0, 2.0, 5.0, 10.0]
-            .into_iter()
-            .map(|m| m * magnitude)
-            .find(|step| *step >= raw)
-            .unwrap_or(10.0 * magnitude)
-    }
-
-    fn label(value: f64, step: f64) -> String {
-        let decimals = if step >= 1.0 {
-            0
-        } else {
-            (-step.log10().floor()) as usize
-        };
-        format!("{value:.decimals$}")
-    }
-
-    impl LinePlot<'_> {
-        pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
-            let mut canvas = Canvas::new();
-            let points = self.series.iter().flat_map(|(_, s)| s.iter());
-            let (mut x_max, mut y_max) = (0.0f64, 0.0f64);
-            for &(x, y) in points {
-                x_max = x_max.max(x);
-                y_max = y_max.max(y);
-            }
-            let x_max = if x_max > 0.0 { x_max } else { 1.0 };
-            let y_max = if y_max > 0.0 { y_max * 1.05 } else { 1.0 };
-            let (plot_w, plot_h) = (
-                (WIDTH - LEFT - RIGHT) as f64,
-                (HEIGHT - TOP - BOTTOM) as f64,
-            );
-            let to_px = |x: f64, y: f64| {
-                (
-                    LEFT as f64 + x / x_max * plot_w,
-                    (HEIGHT - BOTTOM) as f64 - y / y_max * plot_h,
-                )
-            };
-            let (black, grey) = ([0, 0, 0], [225, 225, 225]);
-            let x_step = tick_step(x_max, 8.0);
-            let mut x = 0.0;
-            while x <= x_max + 1e-9 {
-                let (px, _) = to_px(x, 0.0);
-                canvas.line((px, TOP as f64), (px, (HEIGHT - BOTTOM) as f64), grey);
-                canvas.line(
-                    (px, (HEIGHT - BOTTOM) as f64),
-                    (px, (HEIGHT - BOTTOM + 6) as f64),
-                    black,
-                );
-                let text = label(x, x_step);
-                canvas.text(
-                    (px as usize).saturating_sub(text_width(&text) / 2),
-                    HEIGHT - BOTTOM + 12,
-                    &text,
-                    black,
-                );
-                x += x_step;
-            }
-            let y_step = tick_step(y_max, 6.0);
-            let mut y = 0.0;
-            while y <= y_max + 1e-9 {
-                let (_, py) = to_px(0.0, y);
-                canvas.line((LEFT as f64, py), ((WIDTH - RIGHT) as f64, py), grey);
-                canvas.line(((LEFT - 6) as f64, py), (LEFT as f64, py), black);
-                let text = label(y, y_step);
-                canvas.text(
-                    LEFT.saturating_sub(10 + text_width(&text)),
-                    (py as usize).saturating_sub(5),
-                    &text,
-                    black,
-                );
-                y += y_step;
-            }
-            let origin = to_px(0.0, 0.0);
-            canvas.line(origin, ((WIDTH - RIGHT) as f64, origin.1), black);
-            canvas.line(origin, (origin.0, TOP as f64), black);
-            canvas.text(LEFT, 12, self.title, black);
-            for (i, (name, series)) in self.series.iter().enumerate() {
-                let colour = COLOURS[i % COLOURS.len()];
-                for pair in series.windows(2) {
-                    canvas.line(
-                        to_px(pair[0].0, pair[0].1),
-                        to_px(pair[1].0, pair[1].1),
-                        colour,
-                    );
-                }
-                let legend_y = TOP + 10 + i * 22;
-                let legend_x = WIDTH - RIGHT + 16;
-                canvas.line(
-                    (legend_x as f64, legend_y as f64 + 4.0),
-                    (legend_x as f64 + 20.0, legend_y as f64 + 4.0),
-                    colour,
-                );
-                canvas.text(legend_x + 28, legend_y, name, colour);
-            }
-            cgfm_picture::write_png(path, &canvas.0)?;
-            Ok(())
-        }
-    }
 }
 
 #[cfg(test)]
