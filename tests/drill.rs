@@ -16,7 +16,7 @@ fn two_kills_during_an_episode() {
     let json = scratch.path("drill.json");
     let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
     let output = Command::new(binary("cgfm"))
-        .args(["drill", "--kills", "2", "--every-s", "1", "--seed", "7"])
+        .args(["drill", "--kills", "2", "--every-s", "1.5", "--seed", "7"])
         .args([
             "--min-subtasks",
             "3",

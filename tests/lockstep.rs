@@ -146,6 +146,14 @@ fn perception_run(kill: bool) -> (EpisodeResult, MappingCheckpoint) {
             "perception was restarted"
         );
     }
+    // Reasoning explored on the field stage's frontiers (C_t, U_t), not its own.
+    let reasoning = launcher.stage("reasoning");
+    let received = reasoning.metrics.gauge("frontiers_received").unwrap_or(0.0);
+    assert!(
+        received > 0.0 && reasoning.metrics.gauge("frontiers_local") == Some(0.0),
+        "reasoning's frontiers: {received} frames from the field stage, {:?} its own",
+        reasoning.metrics.gauge("frontiers_local")
+    );
     drop(launcher);
     let result: EpisodeResult = serde_json::from_str(&text).expect("result.json parses");
     let checkpoint = MappingCheckpoint::read(&mapping_checkpoint)
@@ -180,7 +188,9 @@ fn perception_killed_mid_episode_changes_no_result() {
 #[test]
 fn lock_step_graph_matches_in_process_run_for_two_episodes() {
     let scratch = Scratch::new(&unique_domain("lockstep"));
-    for seed in [1u64, 2] {
+    // Seed 1 twice in the same run folder: the second run must not continue the first's
+    // checkpoints (mapping's graph, perception's detector stream).
+    for seed in [1u64, 2, 1] {
         let out = scratch.path(&format!("demo-{seed}"));
         let output = Command::new(binary("cgfm"))
             .args(["demo", "--seed", &seed.to_string()])

@@ -462,6 +462,7 @@ fn every_message_type_round_trips_rust_python_rust_byte_for_byte() {
         task::GoalReply => "GoalReply",
         task::GoalStatus => "GoalStatus",
         task::SubtaskResult => "SubtaskResult",
+        sim::SimTruth => "SimTruth",
     };
     // The Python package knows exactly these types, by the same names.
     let output = python()

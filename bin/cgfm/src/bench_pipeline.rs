@@ -216,7 +216,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/bench-pipeline"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
+    cgfm_launch::harness::clear_stage_state(&out);
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("reading {}", args.config.display()))?;
     let graph = out.join("graph.toml");

@@ -105,8 +105,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let out = std::path::absolute(&out).context("run folder")?;
     let result_path = out.join("result.json");
     let _ = std::fs::remove_file(&result_path);
-    // A fresh episode: the agent must not restore an earlier run's graph.
-    let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
+    // A fresh episode: no stage may continue an earlier run's graph or detector stream.
+    cgfm_launch::harness::clear_stage_state(&out);
     let domain = format!("demo-{}", std::process::id());
     let mut env: Vec<(&str, std::ffi::OsString)> = args
         .episode

@@ -158,9 +158,10 @@ impl GraphRun {
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("creating {}", run_dir.display()))?;
         let run_dir = std::path::absolute(run_dir).context("run folder")?;
-        for stale in ["result.json", "episodes.jsonl", "mapping-checkpoint.bin"] {
+        for stale in ["result.json", "episodes.jsonl"] {
             let _ = std::fs::remove_file(run_dir.join(stale));
         }
+        cgfm_launch::harness::clear_stage_state(&run_dir);
         let mut spec = GraphSpec::new(
             std::env::current_exe().context("finding the cgfm executable")?,
             config,

@@ -119,8 +119,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "--config {}: no such graph file (run from the repository, or name it)",
                 args.config.display()
             );
-            // A fresh graph: mapping must not restore an earlier run's checkpoint.
-            let _ = std::fs::remove_file(out.join("mapping-checkpoint.bin"));
+            // A fresh graph: no stage may restore an earlier run's checkpoint.
+            cgfm_launch::harness::clear_stage_state(out);
             let env: [(&str, std::ffi::OsString); 2] = [
                 ("CGFM_RUN_DIR", out.clone().into()),
                 ("CGFM_MODE", "lockstep".into()),

@@ -165,13 +165,10 @@ fn run_graph(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let result_path = dir.join("result.json");
     let episodes_path = dir.join("episodes.jsonl");
-    for stale in [
-        &result_path,
-        &episodes_path,
-        &dir.join("mapping-checkpoint.bin"),
-    ] {
+    for stale in [&result_path, &episodes_path] {
         let _ = std::fs::remove_file(stale);
     }
+    cgfm_launch::harness::clear_stage_state(dir);
     let domain = format!("robot-eval-{}-{seed}-{}", policy.name(), std::process::id());
     let mut env: Vec<(&str, std::ffi::OsString)> = args
         .episode

@@ -18,13 +18,13 @@ use std::sync::Arc;
 use cgfm_core::detection::Detection;
 use cgfm_core::field::{FieldConfig, GoalQuery, SemanticField, relevance};
 use cgfm_core::frontier::extract_frontiers;
-use cgfm_core::geodesic::{DistanceField, geodesic_from};
+use cgfm_core::geodesic::{DistanceField, geodesic_from_point};
 use cgfm_core::graph::{
     GoalId, NodeId, SceneGraph, SceneNode, SpatialRelation, VerificationOutcome, ViewFeedback,
 };
 use cgfm_core::grid::{CellIndex, OccupancyGrid, TraversableMask};
 use cgfm_core::planner::wrap_angle;
-use cgfm_core::scoring::ExploreTarget;
+use cgfm_core::scoring::{ExploreTarget, ScoredFrontiers};
 use cgfm_embed::{EmbedError, TextEmbedder, cosine_similarity};
 
 use crate::agent::{AgentError, SubtaskLog};
@@ -60,7 +60,15 @@ pub struct WorldView<'a> {
 /// The semantic-frontier field for this frame, computed on demand (in process) or as
 /// received from the field stage.
 pub trait FieldAccess {
+    /// S: the field's values.
     fn field(&mut self) -> &SemanticField;
+
+    /// C_t and U_t as the field stage computed them for this frame's grid and pose, if
+    /// it did; otherwise the navigator computes them ([`scored_frontiers`]), the same
+    /// function on the same inputs.
+    fn frontiers(&mut self) -> Option<&ScoredFrontiers> {
+        None
+    }
 }
 
 impl FieldAccess for SemanticField {
@@ -944,18 +952,7 @@ impl Navigator {
         let (Some(grid), Some(mask)) = (world.grid, world.mask) else {
             return Ok(None);
         };
-        // Snap the robot onto the mask first (inflation can cover its own cell); a robot
-        // wedged deeper in the margin looks farther rather than turning in place forever.
-        let mut radius_m = self.config.snap_radius_m;
-        loop {
-            if let Some(d) = geodesic_from_any(grid, mask, pose.x_m, pose.y_m, radius_m) {
-                return Ok(Some(d));
-            }
-            radius_m += self.config.snap_radius_m;
-            if radius_m > self.config.max_snap_radius_m + 1e-9 || self.config.snap_radius_m <= 0.0 {
-                return Ok(None);
-            }
-        }
+        Ok(robot_distance(grid, mask, pose, &self.config))
     }
 
     /// An approach point for `node`: a reachable cell within the standoff of its
@@ -1189,27 +1186,34 @@ impl Navigator {
             .map(|s| s.visited_targets.clone())
             .unwrap_or_default();
         let radius = self.config.visited_radius_m;
-        let frontiers: Vec<_> = extract_frontiers(grid, mask, &distance, &self.config.frontier)
-            .into_iter()
-            .filter(|f| {
+        let uses_field = self.policy.uses_field();
+        let received = if uses_field {
+            field.frontiers().cloned()
+        } else {
+            None
+        };
+        let semantic_field = if uses_field {
+            field.field()
+        } else {
+            &self.no_field
+        };
+        let scored = received
+            .unwrap_or_else(|| {
+                scored_frontiers(grid, mask, &distance, semantic_field, &self.config)
+            })
+            .retain(|f| {
                 f.travel_distance_m.is_finite()
                     && f.travel_distance_m > self.config.waypoint_reached_m
                     && !visited
                         .iter()
                         .any(|v| (v.0 - f.waypoint_m.0).hypot(v.1 - f.waypoint_m.1) < radius)
-            })
-            .collect();
-        let semantic_field = if self.policy.uses_field() {
-            field.field()
-        } else {
-            &self.no_field
-        };
+            });
+        let frontiers = &scored.frontiers;
         let target = self.policy.explore_target(
             grid,
             semantic_field,
-            mask,
             &distance,
-            &frontiers,
+            &scored,
             &self.config.scoring,
         );
         let (cell, kind, look_at, excerpt) = match target {
@@ -1358,37 +1362,36 @@ fn context_categories(graph: &SceneGraph, node: NodeId, category: &str) -> Vec<S
     }
     out
 }
-/// Geodesic distances from the robot, starting at the nearest passable cell.
-fn geodesic_from_any(
+/// Geodesic distances from the robot at `pose`, snapped onto the mask first (inflation
+/// can cover its own cell; a robot wedged deeper in the margin looks farther rather than
+/// turning in place forever).
+pub fn robot_distance(
     grid: &OccupancyGrid,
     mask: &TraversableMask,
-    x_m: f64,
-    y_m: f64,
-    snap_radius_m: f64,
+    pose: Pose2,
+    config: &AgentConfig,
 ) -> Option<DistanceField> {
-    let (col, row) = grid.world_to_cell_signed(x_m, y_m);
-    let r = (snap_radius_m / grid.resolution_m()).ceil() as i64;
-    let mut best: Option<(CellIndex, i64)> = None;
-    for dr in -r..=r {
-        for dc in -r..=r {
-            let d2 = dr * dr + dc * dc;
-            let (c, rr) = (col + dc, row + dr);
-            if d2 > r * r
-                || c < 0
-                || rr < 0
-                || c >= i64::from(grid.width())
-                || rr >= i64::from(grid.height())
-            {
-                continue;
-            }
-            let cell = CellIndex::new(c as u32, rr as u32);
-            if mask.is_passable(cell) && best.is_none_or(|(_, bd)| d2 < bd) {
-                best = Some((cell, d2));
-            }
-        }
-    }
-    let (start, _) = best?;
-    Some(geodesic_from(mask, start))
+    geodesic_from_point(
+        grid,
+        mask,
+        (pose.x_m, pose.y_m),
+        config.snap_radius_m,
+        config.max_snap_radius_m,
+    )
+}
+
+/// C_t and U_t of a frame: the frontiers of `grid` reachable from `distance` (the robot's
+/// distance field), scored under `field` — what the field stage publishes and what the
+/// navigator computes itself when it has no field stage's.
+pub fn scored_frontiers(
+    grid: &OccupancyGrid,
+    mask: &TraversableMask,
+    distance: &DistanceField,
+    field: &SemanticField,
+    config: &AgentConfig,
+) -> ScoredFrontiers {
+    let frontiers = extract_frontiers(grid, mask, distance, &config.frontier);
+    ScoredFrontiers::score(grid, field, mask, frontiers, &config.scoring)
 }
 
 const MAX_APPROACH_HALF_EXTENT_M: f64 = 0.6;

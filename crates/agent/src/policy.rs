@@ -5,8 +5,10 @@
 use cgfm_core::field::SemanticField;
 use cgfm_core::frontier::Frontier;
 use cgfm_core::geodesic::DistanceField;
-use cgfm_core::grid::{OccupancyGrid, TraversableMask};
-use cgfm_core::scoring::{ExploreTarget, FrontierChoice, ScoringConfig, choose_explore_target};
+use cgfm_core::grid::OccupancyGrid;
+use cgfm_core::scoring::{
+    ExploreTarget, FrontierChoice, ScoredFrontiers, ScoringConfig, choose_scored_target,
+};
 use serde::{Deserialize, Serialize};
 
 /// How the agent explores.
@@ -44,16 +46,17 @@ impl Policy {
         matches!(self, Policy::Cgfm)
     }
 
-    /// The exploration destination under this policy.
+    /// The exploration destination under this policy, among the frame's frontiers (their
+    /// scores under the field count for CGFM-Nav only).
     pub fn explore_target(
         self,
         grid: &OccupancyGrid,
         field: &SemanticField,
-        traversable: &TraversableMask,
         robot_distance: &DistanceField,
-        frontiers: &[Frontier],
+        scored: &ScoredFrontiers,
         scoring: &ScoringConfig,
     ) -> ExploreTarget {
+        let frontiers = &scored.frontiers;
         let pick = |index: usize, choice: FrontierChoice| {
             let f = &frontiers[index];
             ExploreTarget::Frontier {
@@ -66,10 +69,14 @@ impl Policy {
         };
         let reachable = |f: &&Frontier| f.travel_distance_m.is_finite();
         match self {
-            Policy::Cgfm => {
-                choose_explore_target(grid, field, traversable, robot_distance, frontiers, scoring)
-                    .1
-            }
+            Policy::Cgfm => choose_scored_target(
+                grid,
+                field,
+                robot_distance,
+                frontiers,
+                &scored.scores,
+                scoring,
+            ),
             Policy::NearestFrontier => frontiers
                 .iter()
                 .enumerate()

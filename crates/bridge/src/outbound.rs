@@ -555,6 +555,7 @@ mod tests {
             height: 2,
             values: vec![0.0, 0.5, 1.0, 0.0],
             peak: Some((0, 1, 1.0)),
+            frontiers: None,
         };
         let bytes = translate(&mut out, RosMessage::FieldMarkers, &field).unwrap();
         let markers = ros2::decode_marker_array(&bytes).unwrap();

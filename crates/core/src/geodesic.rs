@@ -12,7 +12,7 @@
 //! the binary-heap version) at O(1) per queue operation. Distances are in cells (`f32`) inside
 //! and metres at the API.
 
-use crate::grid::{CellIndex, TraversableMask};
+use crate::grid::{CellIndex, OccupancyGrid, TraversableMask};
 
 /// √2 as used for diagonal steps everywhere (geodesics, field, A*).
 pub const DIAGONAL_STEP_CELLS: f32 = std::f32::consts::SQRT_2;
@@ -184,6 +184,63 @@ pub(crate) fn padded_dijkstra(
 }
 
 /// Geodesic distance from one cell to every traversable cell.
+/// Geodesic distances from a robot at (x, y): from the passable cell nearest to it within
+/// `snap_radius_m`, the radius widening by that step up to `max_snap_radius_m` (inflation
+/// can cover the robot's own cell; a robot wedged deeper in the margin looks farther
+/// rather than nowhere). `None` when no passable cell is that close, or the step is not
+/// positive and the first radius finds none.
+pub fn geodesic_from_point(
+    grid: &OccupancyGrid,
+    mask: &TraversableMask,
+    (x_m, y_m): (f64, f64),
+    snap_radius_m: f64,
+    max_snap_radius_m: f64,
+) -> Option<DistanceField> {
+    let mut radius_m = snap_radius_m;
+    loop {
+        if let Some(start) = nearest_passable(grid, mask, x_m, y_m, radius_m) {
+            return Some(geodesic_from(mask, start));
+        }
+        radius_m += snap_radius_m;
+        if radius_m > max_snap_radius_m + 1e-9 || snap_radius_m <= 0.0 {
+            return None;
+        }
+    }
+}
+
+/// The passable cell nearest to (x, y) within `radius_m` (ties: the first in row-major
+/// order of the offsets).
+fn nearest_passable(
+    grid: &OccupancyGrid,
+    mask: &TraversableMask,
+    x_m: f64,
+    y_m: f64,
+    radius_m: f64,
+) -> Option<CellIndex> {
+    let (col, row) = grid.world_to_cell_signed(x_m, y_m);
+    let r = (radius_m / grid.resolution_m()).ceil() as i64;
+    let mut best: Option<(CellIndex, i64)> = None;
+    for dr in -r..=r {
+        for dc in -r..=r {
+            let d2 = dr * dr + dc * dc;
+            let (c, rr) = (col + dc, row + dr);
+            if d2 > r * r
+                || c < 0
+                || rr < 0
+                || c >= i64::from(grid.width())
+                || rr >= i64::from(grid.height())
+            {
+                continue;
+            }
+            let cell = CellIndex::new(c as u32, rr as u32);
+            if mask.is_passable(cell) && best.is_none_or(|(_, bd)| d2 < bd) {
+                best = Some((cell, d2));
+            }
+        }
+    }
+    best.map(|(cell, _)| cell)
+}
+
 pub fn geodesic_from(mask: &TraversableMask, source: CellIndex) -> DistanceField {
     geodesic_from_sources(mask, &[source], f64::INFINITY)
 }

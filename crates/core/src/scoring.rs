@@ -176,6 +176,52 @@ pub fn frontier_score(
     }
 }
 
+/// The frontiers C_t of a frame with their scores U_t(f | q) under the field: the
+/// semantic-frontier field's frontier part (§II-B2), which the field stage publishes with
+/// S. `scores[i]` belongs to `frontiers[i]` (`scores[i].index == i`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScoredFrontiers {
+    pub frontiers: Vec<Frontier>,
+    pub scores: Vec<FrontierScore>,
+}
+
+impl ScoredFrontiers {
+    /// Scores `frontiers` under `field`.
+    pub fn score(
+        grid: &OccupancyGrid,
+        field: &SemanticField,
+        traversable: &TraversableMask,
+        frontiers: Vec<Frontier>,
+        config: &ScoringConfig,
+    ) -> Self {
+        let scores = frontiers
+            .iter()
+            .enumerate()
+            .map(|(i, f)| frontier_score(grid, field, traversable, f, i, config))
+            .collect();
+        Self { frontiers, scores }
+    }
+
+    /// The frontiers `keep` accepts, their scores renumbered to the kept list.
+    pub fn retain(self, mut keep: impl FnMut(&Frontier) -> bool) -> Self {
+        let mut kept = Self::default();
+        for (frontier, mut score) in self.frontiers.into_iter().zip(self.scores) {
+            if keep(&frontier) {
+                score.index = kept.frontiers.len();
+                kept.frontiers.push(frontier);
+                kept.scores.push(score);
+            }
+        }
+        kept
+    }
+
+    /// Whether the lists are consistent: one score per frontier, each naming its own.
+    pub fn is_consistent(&self) -> bool {
+        self.frontiers.len() == self.scores.len()
+            && self.scores.iter().enumerate().all(|(i, s)| s.index == i)
+    }
+}
+
 /// Score every frontier and choose the exploration destination.
 pub fn choose_explore_target(
     grid: &OccupancyGrid,
@@ -190,19 +236,29 @@ pub fn choose_explore_target(
         .enumerate()
         .map(|(i, f)| frontier_score(grid, field, traversable, f, i, config))
         .collect();
+    let target = choose_scored_target(grid, field, robot_distance, frontiers, &scores, config);
+    (scores, target)
+}
+
+/// The exploration destination among frontiers already scored (`scores[i]` of
+/// `frontiers[i]`, as [`ScoredFrontiers`] holds them).
+pub fn choose_scored_target(
+    grid: &OccupancyGrid,
+    field: &SemanticField,
+    robot_distance: &DistanceField,
+    frontiers: &[Frontier],
+    scores: &[FrontierScore],
+    config: &ScoringConfig,
+) -> ExploreTarget {
     if scores.is_empty() {
-        return (
-            scores,
-            semantic_peak_target(grid, field, robot_distance, config),
-        );
+        return semantic_peak_target(grid, field, robot_distance, config);
     }
     let best_semantic = scores
         .iter()
         .map(|s| s.semantic_mean)
         .fold(f32::NEG_INFINITY, f32::max);
     if config.gain_bonus > 0.0 {
-        let target = gain_bonus_target(frontiers, &scores, best_semantic, config);
-        return (scores, target);
+        return gain_bonus_target(frontiers, scores, best_semantic, config);
     }
     let keep = config.keep_fraction * best_semantic;
     let best =
@@ -213,15 +269,14 @@ pub fn choose_explore_target(
                 Some(b) if b.score >= s.score => Some(b),
                 _ => Some(s),
             });
-    let target = match best {
+    match best {
         Some(b)
-            if b.score >= config.confidence_threshold && field_discriminates(&scores, config) =>
+            if b.score >= config.confidence_threshold && field_discriminates(scores, config) =>
         {
             frontier_target(frontiers, b.index, b.score, FrontierChoice::BestScore)
         }
-        _ => weak_field_target(frontiers, &scores, config),
-    };
-    (scores, target)
+        _ => weak_field_target(frontiers, scores, config),
+    }
 }
 
 /// ApexNav's test: the frontiers' mean field values spread (sd) and the best stands out

@@ -21,6 +21,19 @@ const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
 /// Log lines an error quotes when the launcher ended.
 pub const LOG_TAIL_LINES: usize = 20;
 
+/// The files in a run folder (`$CGFM_RUN_DIR`) through which stages continue after a
+/// restart: mapping's graph and grid, perception's detector stream. A new run must not
+/// continue an earlier one's: [`clear_stage_state`] removes them.
+pub const STAGE_STATE_FILES: [&str; 2] = ["mapping-checkpoint.bin", "perception-checkpoint.bin"];
+
+/// Removes the [`STAGE_STATE_FILES`] an earlier run left in `run_dir` (those absent are
+/// fine), so that a graph launched on it starts fresh.
+pub fn clear_stage_state(run_dir: &Path) {
+    for name in STAGE_STATE_FILES {
+        let _ = std::fs::remove_file(run_dir.join(name));
+    }
+}
+
 /// Why a launched graph cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum HarnessError {

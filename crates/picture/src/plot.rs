@@ -157,7 +157,10 @@ impl DrawingBackend for CanvasBackend<'_> {
     ) -> Result<(u32, u32), DrawingErrorKind<CanvasError>> {
         let scale = font_scale(style.size());
         // A glyph's width of room after the text (legend boxes are sized by this).
-        Ok((text_width_px(text, scale) + 2 * scale, GLYPH_HEIGHT_PX * scale))
+        Ok((
+            text_width_px(text, scale) + 2 * scale,
+            GLYPH_HEIGHT_PX * scale,
+        ))
     }
 }
 

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::SimStageError;
 use crate::scoring::{AfterSubtask, Budget, ScoreFiles, Scorekeeper};
-use crate::truth::truth_of;
+use crate::truth::{TruthSource, new_source_id, truth_of};
 
 /// How the simulator stage runs.
 #[derive(Clone, Debug)]
@@ -84,6 +84,8 @@ pub struct SimStage {
     /// The frame waiting for its action, and its labels when they are published.
     pending: Option<Observation>,
     pending_truth: Option<SimTruth>,
+    /// Names this simulator process in `sim/truth` (its detector streams are its own).
+    source_id: u64,
     last_sent: Duration,
     now: Duration,
     started: bool,
@@ -123,6 +125,7 @@ impl SimStage {
             config,
             pending: None,
             pending_truth: None,
+            source_id: new_source_id(),
             last_sent: Duration::ZERO,
             now: Duration::ZERO,
             started: false,
@@ -145,8 +148,12 @@ impl SimStage {
         let mut obs = self.sim.observe();
         obs.frame_seq += self.frame_offset;
         self.pending_truth = self.config.truth.then(|| {
-            let episode_id = &self.score.result().episode_id;
-            truth_of(&self.sim, episode_id, obs.frame_seq, self.frame_offset)
+            let source = TruthSource {
+                source_id: self.source_id,
+                episode_id: &self.score.result().episode_id,
+                episode_first_seq: self.frame_offset,
+            };
+            truth_of(&self.sim, source, obs.frame_seq)
         });
         obs
     }

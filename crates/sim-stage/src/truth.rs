@@ -26,21 +26,33 @@ use cgfm_wire::sim::{DetectorSettings, SimTruth, TRUTH, TruthInstance};
 use cgfm_wire::{Channel, decode};
 use serde::{Deserialize, Serialize};
 
-/// The ground truth of the frame `sim` rendered last, published as frame `frame_seq` of
-/// the episode that started at frame `episode_first_seq`.
-pub fn truth_of(
-    sim: &Simulator,
-    episode_id: &str,
-    frame_seq: u64,
-    episode_first_seq: u64,
-) -> SimTruth {
+/// Where a frame's truth comes from: the simulator process (see [`new_source_id`]), the
+/// episode, and the frame number the episode started at.
+#[derive(Clone, Copy, Debug)]
+pub struct TruthSource<'a> {
+    pub source_id: u64,
+    pub episode_id: &'a str,
+    pub episode_first_seq: u64,
+}
+
+/// A value that differs between two starts of a simulator process (wall clock and pid).
+pub fn new_source_id() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    nanos ^ (u64::from(std::process::id()) << 40)
+}
+
+/// The ground truth of the frame `sim` rendered last, published as frame `frame_seq`.
+pub fn truth_of(sim: &Simulator, source: TruthSource<'_>, frame_seq: u64) -> SimTruth {
     let detector = sim.detector();
     let table = detector.table();
     let labels = sim.labels();
     SimTruth {
         frame_seq,
-        episode_id: episode_id.to_owned(),
-        episode_first_seq,
+        source_id: source.source_id,
+        episode_id: source.episode_id.to_owned(),
+        episode_first_seq: source.episode_first_seq,
         scene_frame_seq: sim.frame_seq(),
         detector: settings_of(detector.config()),
         categories: table.categories.clone(),
@@ -99,6 +111,7 @@ fn table_of(truth: &SimTruth) -> InstanceTable {
 /// Names one episode's detector stream.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StreamKey {
+    pub source_id: u64,
     pub episode_id: String,
     pub episode_first_seq: u64,
 }
@@ -106,6 +119,7 @@ pub struct StreamKey {
 impl StreamKey {
     fn of(truth: &SimTruth) -> Self {
         Self {
+            source_id: truth.source_id,
             episode_id: truth.episode_id.clone(),
             episode_first_seq: truth.episode_first_seq,
         }
@@ -124,6 +138,8 @@ pub struct TruthCheckpoint {
 
 impl Checkpointed for TruthCheckpoint {
     const SCHEMA_ID: u16 = 0x8002;
+    // Stream keys name the simulator process; a checkpoint of an earlier simulator run
+    // (or an earlier graph run in the same folder) is never continued.
     const VERSION: u16 = 1;
 }
 
@@ -345,6 +361,12 @@ mod tests {
         }
     }
 
+    const SOURCE: TruthSource<'static> = TruthSource {
+        source_id: 1,
+        episode_id: "ep",
+        episode_first_seq: 100,
+    };
+
     const ACTIONS: [Action; 4] = [
         Action::TurnLeft,
         Action::MoveForward,
@@ -356,7 +378,7 @@ mod tests {
     /// `detector`; the simulator then acts.
     fn feed(sim: &mut Simulator, detector: &mut TruthDetector, i: usize) -> CapturedFrame {
         let obs = sim.observe();
-        let truth = truth_of(sim, "ep", obs.frame_seq + 100, 100);
+        let truth = truth_of(sim, SOURCE, obs.frame_seq + 100);
         let bytes = encode(&truth).expect("encodes");
         detector.message(TRUTH, &bytes).expect("truth accepted");
         let mut f = frame(&obs);
@@ -391,7 +413,7 @@ mod tests {
                 let expected = own.observe().detections;
                 own.act(ACTIONS[i % ACTIONS.len()]).expect("act");
                 let obs = published.observe();
-                let truth = truth_of(&published, "ep", obs.frame_seq + 100, 100);
+                let truth = truth_of(&published, SOURCE, obs.frame_seq + 100);
                 published.act(ACTIONS[i % ACTIONS.len()]).expect("act");
                 let mut f = frame(&obs);
                 f.seq += 100;
@@ -438,6 +460,32 @@ mod tests {
     }
 
     #[test]
+    fn a_checkpoint_of_another_simulator_run_is_not_continued() {
+        let dir = std::env::temp_dir().join(format!("cgfm-truth-other-{}", std::process::id()));
+        let path = dir.join("perception-checkpoint.bin");
+        let _ = std::fs::remove_file(&path);
+        let frames = recorded();
+        let mut earlier = TruthDetector::new(Some(path.clone()));
+        for frame in &frames[..6] {
+            detect(&mut earlier, frame);
+        }
+        drop(earlier);
+        // The same episode from a new simulator process: its frames carry another source.
+        let mut later = TruthDetector::new(Some(path.clone()));
+        for (i, (f, truth, expected)) in frames.iter().enumerate() {
+            let mut truth: SimTruth = cgfm_wire::decode(truth).expect("decodes");
+            truth.source_id += 1;
+            let bytes = encode(&truth).expect("encodes");
+            let got = detect(&mut later, &(f.clone(), bytes, expected.clone()));
+            assert_eq!(
+                &got, expected,
+                "frame {i}: the stream started from its seed"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn truth_that_does_not_fit_the_frame_is_an_error_not_a_panic() {
         let (_, mut published) = pair();
         let mut detector = TruthDetector::new(None);
@@ -448,7 +496,7 @@ mod tests {
         assert!(error.contains("no sim/truth"), "{error}");
 
         let obs = published.observe();
-        let mut truth = truth_of(&published, "ep", 7, 0);
+        let mut truth = truth_of(&published, SOURCE, 7);
         truth.label_runs.pop();
         detector
             .message(TRUTH, &encode(&truth).expect("encodes"))

@@ -1,17 +1,24 @@
 //! [`FieldStage`]: the semantic-frontier field of the current goal (docs/design.md,
 //! `field`).
 //!
-//! In: `map/occupancy`, `graph/delta`, `task/goal`. Out: `field/frontiers`. Keeps a graph
-//! replica (resynchronised from mapping's snapshot on a gap or a mapping restart) and a
-//! [`FieldTracker`] updated locally per delta batch, and publishes the field for each
-//! frame it processed. A restarted field stage rebuilds its field on the first frame; the
-//! values are the same as if it had never stopped (local updates equal a rebuild).
+//! In: `map/occupancy`, `graph/delta`, `task/goal`, `sensor/odometry`. Out:
+//! `field/frontiers`. Keeps a graph replica (resynchronised from mapping's snapshot on a
+//! gap or a mapping restart) and a [`FieldTracker`] updated locally per delta batch, and
+//! publishes, for each frame it processed, the whole semantic-frontier field: S on the
+//! frame's grid with its peak, and the frame's frontiers C_t reachable from the frame's
+//! pose with their scores U_t (the navigator's own [`scored_frontiers`], so reasoning
+//! explores exactly as the in-process agent does). A restarted field stage rebuilds its
+//! field on the first frame; the values are the same as if it had never stopped (local
+//! updates equal a rebuild).
 
 use std::sync::Arc;
 
+use cgfm_agent::AgentConfig;
 use cgfm_agent::field_tracker::FieldTracker;
 use cgfm_agent::goal::goal_feature;
-use cgfm_core::field::{FieldConfig, GoalQuery};
+use cgfm_agent::mapping::traversable;
+use cgfm_agent::navigator::{robot_distance, scored_frontiers};
+use cgfm_core::field::{GoalQuery, SemanticField};
 use cgfm_core::graph::GoalId;
 use cgfm_core::grid::{CellRect, OccupancyGrid};
 use cgfm_embed::TextEmbedder;
@@ -20,15 +27,19 @@ use cgfm_wire::Channel;
 use cgfm_wire::field::{FIELD, FieldFrame};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
+use cgfm_wire::sensor::{ODOMETRY, Odometry};
 use cgfm_wire::task::{GOAL, Goal};
 
 use crate::StagesError;
-use crate::frames::{FrameQueue, agent_goal, decode_grid, decode_input};
+use crate::frames::{FrameQueue, agent_goal, decode_grid, decode_input, pose_of};
 use crate::latency::LatencyWindow;
 use crate::replica::{GraphReplica, Received};
 
 /// The field stage.
 pub struct FieldStage {
+    /// The mask, the robot's snap radii, frontier extraction and scoring: the
+    /// navigator's settings, so the frontiers are the ones it would compute.
+    config: AgentConfig,
     tracker: FieldTracker,
     embedder: Arc<TextEmbedder>,
     replica: GraphReplica,
@@ -37,6 +48,7 @@ pub struct FieldStage {
     active: Option<(String, u32)>,
     grids: FrameQueue<OccupancyGrid>,
     batches: FrameQueue<GraphDeltaBatch>,
+    odometry: FrameQueue<Odometry>,
     last: Option<FieldFrame>,
     published: u64,
     /// Batches superseded by a newer one before their field was computed.
@@ -48,15 +60,17 @@ pub struct FieldStage {
 }
 
 impl FieldStage {
-    pub fn new(config: FieldConfig, embedder: Arc<TextEmbedder>) -> Self {
+    pub fn new(config: AgentConfig, embedder: Arc<TextEmbedder>) -> Self {
         Self {
-            tracker: FieldTracker::new(config),
+            tracker: FieldTracker::new(config.field.clone()),
+            config,
             embedder,
             replica: GraphReplica::new(),
             goal: None,
             active: None,
             grids: FrameQueue::new(4),
             batches: FrameQueue::new(64),
+            odometry: FrameQueue::new(64),
             last: None,
             published: 0,
             skipped_batches: 0,
@@ -75,9 +89,13 @@ impl FieldStage {
             let (Some(batch), Some(grid)) = (self.batches.take(seq), self.grids.take(seq)) else {
                 return Ok(());
             };
-            self.process(&batch, &grid, out)?;
+            let Some(odometry) = self.odometry.take(seq) else {
+                return Ok(());
+            };
+            self.process(&batch, &grid, &odometry, out)?;
             self.batches.drop_through(seq);
             self.grids.drop_through(seq);
+            self.odometry.drop_through(seq);
         }
         Ok(())
     }
@@ -110,6 +128,9 @@ impl FieldStage {
     fn next_ready(&self) -> Option<u64> {
         let seq = self.batches.newest_seq()?;
         self.grids.get(seq)?;
+        // The frame's pose, for the frontiers' travel distances (mapping integrated the
+        // frame with the same odometry).
+        self.odometry.get(seq)?;
         let goal = self.goal.as_ref()?;
         let batch = self.batches.get(seq)?;
         (goal.subtask_index == batch.subtask_index).then_some(seq)
@@ -119,6 +140,7 @@ impl FieldStage {
         &mut self,
         batch: &GraphDeltaBatch,
         grid: &OccupancyGrid,
+        odometry: &Odometry,
         out: &mut dyn Outbox,
     ) -> Result<(), StageError> {
         if self
@@ -155,11 +177,25 @@ impl FieldStage {
         );
         let has_goal = self.tracker.query().is_some();
         let field = self.tracker.sync(grid);
-        let values = if has_goal && field.dimensions() == Some((grid.width(), grid.height())) {
+        let current = has_goal && field.dimensions() == Some((grid.width(), grid.height()));
+        let values = if current {
             field.values().to_vec()
         } else {
             vec![0.0; grid.len()]
         };
+        // Scored under the values as published (zero without a goal), as reasoning would.
+        let mask = traversable(&self.config, grid);
+        let frontiers =
+            robot_distance(grid, &mask, pose_of(odometry), &self.config).map(|distance| {
+                let zero;
+                let scored_under = if current {
+                    field
+                } else {
+                    zero = SemanticField::new(self.config.field.clone());
+                    &zero
+                };
+                scored_frontiers(grid, &mask, &distance, scored_under, &self.config)
+            });
         let frame = FieldFrame {
             frame_seq: batch.frame_seq,
             stamp_ns: batch.stamp_ns,
@@ -173,6 +209,7 @@ impl FieldStage {
             height: grid.height(),
             values,
             peak: field.peak().map(|(c, v)| (c.col, c.row, v)),
+            frontiers,
         };
         out.message(&frame)?;
         self.latency.record(frame.stamp_ns);
@@ -184,7 +221,7 @@ impl FieldStage {
 
 impl Stage for FieldStage {
     fn inputs(&self) -> Vec<Channel> {
-        vec![GOAL, DELTA, OCCUPANCY]
+        vec![GOAL, DELTA, OCCUPANCY, ODOMETRY]
     }
 
     fn outputs(&self) -> Vec<Channel> {
@@ -216,6 +253,10 @@ impl Stage for FieldStage {
                 let batch = decode_input::<GraphDeltaBatch>(DELTA, bytes)?;
                 self.on_batch(batch, out)?;
             }
+            Input::Message { channel, bytes } if channel == ODOMETRY => {
+                let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;
+                self.odometry.insert(odometry.frame_seq, odometry);
+            }
             _ => {}
         }
         self.try_publish(out)
@@ -231,6 +272,7 @@ impl Stage for FieldStage {
             "sim" => {
                 self.batches.clear();
                 self.grids.clear();
+                self.odometry.clear();
                 self.last = None;
             }
             _ => {}

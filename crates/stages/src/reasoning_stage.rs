@@ -14,11 +14,12 @@ use std::time::Duration;
 use cgfm_agent::AgentConfig;
 use cgfm_agent::mapping::traversable;
 use cgfm_agent::nav::{AgentAction, RouteEnd};
-use cgfm_agent::navigator::{Navigator, StepOutcome, WorldView};
+use cgfm_agent::navigator::{FieldAccess, Navigator, StepOutcome, WorldView};
 use cgfm_core::detection::Detection;
 use cgfm_core::field::SemanticField;
 use cgfm_core::graph::{GoalId, NodeId};
 use cgfm_core::grid::{OccupancyGrid, TraversableMask};
+use cgfm_core::scoring::ScoredFrontiers;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::Channel;
 use cgfm_wire::field::{FIELD, FieldFrame};
@@ -95,6 +96,23 @@ struct PictureState {
     pending: bool,
 }
 
+/// The semantic-frontier field of a frame as the field stage sent it: S, and C_t / U_t
+/// when they were computed for exactly this frame.
+struct ReceivedField {
+    values: SemanticField,
+    frontiers: Option<ScoredFrontiers>,
+}
+
+impl FieldAccess for ReceivedField {
+    fn field(&mut self) -> &SemanticField {
+        &self.values
+    }
+
+    fn frontiers(&mut self) -> Option<&ScoredFrontiers> {
+        self.frontiers.as_ref()
+    }
+}
+
 /// The frame being decided: everything the navigator saw when it started it.
 struct Deciding {
     frame_seq: u64,
@@ -103,7 +121,7 @@ struct Deciding {
     attempt: u32,
     grid: OccupancyGrid,
     mask: TraversableMask,
-    field: SemanticField,
+    field: ReceivedField,
     assignments: Vec<(NodeId, Detection)>,
     image_size_px: (u32, u32),
     /// The follow order waiting for the planner's answer.
@@ -141,6 +159,11 @@ pub struct ReasoningStage {
     latency: LatencyWindow,
     /// Frames superseded before they were decided (free-running).
     skipped_frames: u64,
+    /// Frames decided with the field stage's frontiers for exactly that frame, and frames
+    /// whose frontiers the navigator had to score itself (free-running lag, a policy
+    /// without the field, a field stage not there).
+    frontiers_received: u64,
+    frontiers_local: u64,
     /// Builds a fresh navigator for a new episode.
     make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
     /// With a motion gate: the pose, subtask and time of the last frame decided.
@@ -171,6 +194,8 @@ impl ReasoningStage {
             picture: PictureState::default(),
             latency: LatencyWindow::default(),
             skipped_frames: 0,
+            frontiers_received: 0,
+            frontiers_local: 0,
             make_navigator,
             last_decided: None,
         })
@@ -225,7 +250,7 @@ impl ReasoningStage {
         if uses_field && self.config.lockstep && field_frame.is_none() {
             return Ok(());
         }
-        let field_frame = field_frame.cloned().or_else(|| {
+        let mut field_frame = field_frame.cloned().or_else(|| {
             // Free-running: the newest field there is.
             self.fields
                 .newest_seq()
@@ -276,12 +301,24 @@ impl ReasoningStage {
                 .map_err(|e| StageError::from(StagesError::Agent(e)))?;
             self.active = Some(key);
         }
-        let field = field_frame
+        // The field stage's frontiers hold for this frame's grid and pose only (in
+        // free-running the newest field may be older: then the navigator scores its own).
+        let frontiers = field_frame
+            .as_mut()
+            .filter(|f| f.frame_seq == seq)
+            .and_then(|f| f.frontiers.take());
+        let values = field_frame
             .filter(|f| f.has_goal)
             .and_then(|f| {
                 SemanticField::from_values(self.agent_config.field.clone(), &grid, f.values)
             })
             .unwrap_or_else(|| SemanticField::new(self.agent_config.field.clone()));
+        if frontiers.is_some() {
+            self.frontiers_received += 1;
+        } else {
+            self.frontiers_local += 1;
+        }
+        let field = ReceivedField { values, frontiers };
         let mask = traversable(&self.agent_config, &grid);
         if self.config.motion_gate.is_some() {
             self.last_decided = Some((odometry, subtask_index, self.now));
@@ -359,7 +396,7 @@ impl ReasoningStage {
                 self.done_at = self.now;
                 if let Some(d) = self.deciding.take() {
                     self.picture.grid = Some(d.grid);
-                    self.picture.field = Some(d.field);
+                    self.picture.field = Some(d.field.values);
                 }
                 if action == AgentAction::Stop {
                     self.write_picture()?;
@@ -458,6 +495,8 @@ impl Stage for ReasoningStage {
     fn gauges(&self) -> Vec<(&'static str, f64)> {
         let mut gauges = self.replica.gauges();
         gauges.push(("skipped_frames", self.skipped_frames as f64));
+        gauges.push(("frontiers_received", self.frontiers_received as f64));
+        gauges.push(("frontiers_local", self.frontiers_local as f64));
         gauges.extend(self.latency.gauges());
         gauges
     }

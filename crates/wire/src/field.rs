@@ -1,9 +1,12 @@
-//! `field/frontiers` — the semantic-frontier field S(x | q) of the current goal, published
-//! by the field stage once per graph delta it processed (in lock-step: once per frame);
-//! read by reasoning (frontier scoring, the semantic peak) and by viewers. Latest-only:
+//! `field/frontiers` — the semantic-frontier field F_t = (S_t, C_t, U_t) of the current
+//! goal: S(x | q) on the frame's grid, its peak, and the frame's frontiers with their
+//! scores U(f | q) from the frame's pose. Published by the field stage once per graph delta
+//! it processed (in lock-step: once per frame); read by reasoning (the exploration
+//! destination, the semantic peak) and by viewers. Latest-only:
 //! only the newest field matters, and in lock-step reasoning consumes each one before
 //! the next can exist.
 
+use cgfm_core::scoring::ScoredFrontiers;
 use serde::{Deserialize, Serialize};
 
 use crate::{Channel, Delivery, Message};
@@ -35,10 +38,14 @@ pub struct FieldFrame {
     pub values: Vec<f32>,
     /// The highest value and its cell (column, row), if any is positive.
     pub peak: Option<(u32, u32, f32)>,
+    /// C_t and U_t: the frontiers of the frame's grid reachable from the frame's pose
+    /// (travel distances from there), scored under S. `None` when the frame's odometry
+    /// did not come or the pose is off the traversable map.
+    pub frontiers: Option<ScoredFrontiers>,
 }
 
 impl Message for FieldFrame {
     const CHANNEL: Channel = FIELD;
     const SCHEMA_ID: u16 = 14;
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 }

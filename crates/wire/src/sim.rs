@@ -44,9 +44,13 @@ pub struct TruthInstance {
 pub struct SimTruth {
     /// Sequence number of the `sensor/rgbd` frame these labels belong to.
     pub frame_seq: u64,
+    /// A new value each time a simulator process starts (a restarted simulator begins
+    /// its episodes anew): with `episode_id` and `episode_first_seq` it names one detector
+    /// stream, so that a checkpoint of an earlier run is never continued.
+    pub source_id: u64,
     pub episode_id: String,
-    /// The frame sequence number the episode started at: with `episode_id` it names
-    /// one detector stream (the same house may come back in a later episode).
+    /// The frame sequence number the episode started at (the same house may come back in
+    /// a later episode).
     pub episode_first_seq: u64,
     /// The simulator's own number of this frame within its scene (1 for the first),
     /// which the detector stamps on its observation views.
@@ -121,6 +125,7 @@ mod tests {
     fn truth(width: u32, height: u32, labels: &[u32]) -> SimTruth {
         SimTruth {
             frame_seq: 1,
+            source_id: 5,
             episode_id: "e".into(),
             episode_first_seq: 0,
             scene_frame_seq: 1,

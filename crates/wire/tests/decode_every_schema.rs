@@ -92,6 +92,7 @@ fn field_frame() -> impl Strategy<Value = FieldFrame> {
             height: h,
             peak: Some((0, 0, values[0])),
             values,
+            frontiers: None,
         })
     })
 }

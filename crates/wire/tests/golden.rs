@@ -18,11 +18,13 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use cgfm_core::detection::{Detection, ImageCrop, ObservationView};
+use cgfm_core::frontier::Frontier;
 use cgfm_core::graph::{
     GoalId, GraphDelta, NodeId, SceneEdge, SceneGraph, SceneNode, SpatialRelation, VerdictRecord,
     VerificationOutcome, VerificationRecord, ViewFeedback,
 };
-use cgfm_core::grid::CellRect;
+use cgfm_core::grid::{CellIndex, CellRect};
+use cgfm_core::scoring::{FrontierScore, ScoredFrontiers};
 use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
@@ -393,6 +395,22 @@ fn field_frame() -> FieldFrame {
         height: 2,
         values: vec![0.0, 0.25, 0.5, 0.75, 1.0, 0.125],
         peak: Some((1, 1, 1.0)),
+        frontiers: Some(ScoredFrontiers {
+            frontiers: vec![Frontier {
+                cells: vec![CellIndex::new(2, 0), CellIndex::new(2, 1)],
+                size_m: 0.25,
+                centroid_m: (-3.125, 2.125),
+                waypoint: CellIndex::new(1, 1),
+                waypoint_m: (-3.25, 2.25),
+                travel_distance_m: 1.5,
+            }],
+            scores: vec![FrontierScore {
+                index: 0,
+                semantic_mean: 0.5,
+                travel_distance_m: 1.5,
+                score: 0.375,
+            }],
+        }),
     }
 }
 
@@ -517,6 +535,7 @@ fn check_every_message() -> Vec<u16> {
             "SimTruth",
             &[SimTruth {
                 frame_seq: 40,
+                source_id: 0x1234_5678_9abc,
                 episode_id: "ep-1".to_owned(),
                 episode_first_seq: 30,
                 scene_frame_seq: 11,

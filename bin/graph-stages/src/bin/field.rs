@@ -7,7 +7,7 @@ use cgfm_stages::FieldStage;
 fn main() -> std::process::ExitCode {
     cgfm_stage::run_main("field", 20.0, |_| {
         Ok(FieldStage::new(
-            AgentConfig::default().field,
+            AgentConfig::default(),
             text_embedder("field")?,
         ))
     })
