@@ -19,7 +19,9 @@ use cgfm_core::detection::{Detection, ObservationView};
 use cgfm_core::graph::{GraphConfig, SceneGraph};
 use cgfm_launch::control::StageStatus;
 use cgfm_stages::{Checkpointed, MAX_CHECKPOINT_BYTES, MappingCheckpoint, write_checkpoint};
-use cgfm_system_tests::{Launcher, Scratch, binary, stage_toml, unique_domain, wait_until};
+use cgfm_system_tests::{
+    Launcher, Scratch, binary, downstream_stages_toml, stage_toml, unique_domain, wait_until,
+};
 use nalgebra::{Point3, Vector3};
 use nix::sys::signal::{Signal, kill, killpg};
 use nix::unistd::Pid;
@@ -260,13 +262,7 @@ fn a_full_disk_is_reported_and_mapping_keeps_running() {
         "on-failure",
     );
     graph.push_str(&mapping_stage(&checkpoint));
-    for (name, bin) in [
-        ("field", "cgfm-field"),
-        ("reasoning", "cgfm-reasoning"),
-        ("planner", "cgfm-planner"),
-    ] {
-        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
-    }
+    graph.push_str(&downstream_stages_toml());
     let graph = scratch.write("graph.toml", &graph);
     let log = scratch.path("launcher.log");
     let file = std::fs::File::create(&log).expect("log");

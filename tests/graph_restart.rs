@@ -14,7 +14,10 @@ use std::time::{Duration, Instant};
 use cgfm_launch::control::StageStatus;
 use cgfm_sim_stage::EpisodeResult;
 use cgfm_stages::MappingCheckpoint;
-use cgfm_system_tests::{Launcher, Scratch, binary, kill_9, stage_toml, unique_domain, wait_until};
+use cgfm_system_tests::{
+    Launcher, Scratch, binary, downstream_stages_toml, kill_9, stage_toml, unique_domain,
+    wait_until,
+};
 
 const MAX_STEPS: u32 = 200;
 const SUBTASKS: usize = 5;
@@ -83,13 +86,7 @@ fn episode_completes_through_restart_replace_and_kill() {
         20,
         "on-failure",
     ));
-    for (name, bin) in [
-        ("field", "cgfm-field"),
-        ("reasoning", "cgfm-reasoning"),
-        ("planner", "cgfm-planner"),
-    ] {
-        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
-    }
+    graph.push_str(&downstream_stages_toml());
     let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
     let planner_out = |stages: &[StageStatus]| {

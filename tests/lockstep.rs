@@ -15,13 +15,11 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
-use cgfm_agent::Policy;
-use cgfm_eval::report::SubtaskOutcome;
-use cgfm_eval::runner::run_episode;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
 use cgfm_stages::MappingCheckpoint;
 use cgfm_system_tests::{
-    Launcher, Scratch, binary, kill_9, stage_toml, test_embedder, unique_domain, wait_until,
+    Launcher, Scratch, assert_same_outcomes, binary, downstream_stages_toml, in_process_outcomes,
+    kill_9, stage_toml, unique_domain, wait_until,
 };
 
 const SUBTASKS: usize = 2;
@@ -32,44 +30,6 @@ fn workspace_root() -> PathBuf {
         .parent()
         .expect("tests/ sits in the workspace")
         .to_path_buf()
-}
-
-/// Asserts that the graph's outcomes are bit for bit the in-process run's.
-fn assert_same_outcomes(graph: &[SubtaskOutcome], in_process: &[SubtaskOutcome], seed: u64) {
-    assert_eq!(graph.len(), in_process.len(), "seed {seed}: subtask count");
-    for (g, p) in graph.iter().zip(in_process) {
-        let what = format!("seed {seed}, subtask {}", p.subtask_index);
-        assert_eq!(g.subtask_index, p.subtask_index, "{what}");
-        assert_eq!(g.modality, p.modality, "{what}: modality");
-        assert_eq!(g.goal, p.goal, "{what}: goal");
-        assert_eq!(g.success, p.success, "{what}: success");
-        assert_eq!(g.actions, p.actions, "{what}: actions");
-        // Bit-identical: the same code saw the same frames in the same order.
-        assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
-        assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
-        assert_eq!(
-            g.shortest_m.to_bits(),
-            p.shortest_m.to_bits(),
-            "{what}: shortest path"
-        );
-        assert!(g.actions > 0, "{what}: the agent acted");
-    }
-}
-
-fn in_process(seed: u64, subtasks: usize, max_steps: u32) -> Vec<SubtaskOutcome> {
-    let demo = demo_episode(seed, (subtasks, subtasks), max_steps).expect("episode");
-    run_episode(
-        &demo.scene,
-        &demo.episode,
-        Policy::Cgfm,
-        &test_embedder(),
-        &demo.run,
-        false,
-    )
-    .expect("in-process episode")
-    .into_iter()
-    .map(|r| r.outcome)
-    .collect()
 }
 
 /// Runs seed 1's episode (`KILL_SUBTASKS` subtasks) on the demo graph's stages, killing the
@@ -111,13 +71,7 @@ fn perception_run(kill: bool) -> (EpisodeResult, MappingCheckpoint) {
         20,
         "on-failure",
     ));
-    for (name, bin) in [
-        ("field", "cgfm-field"),
-        ("reasoning", "cgfm-reasoning"),
-        ("planner", "cgfm-planner"),
-    ] {
-        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
-    }
+    graph.push_str(&downstream_stages_toml());
     let graph = scratch.write("graph.toml", &graph);
     let launcher = Launcher::start(&graph, &domain, &[]);
     if kill {
@@ -169,9 +123,9 @@ const KILL_MAX_STEPS: u32 = 200;
 fn perception_killed_mid_episode_changes_no_result() {
     let (whole, whole_map) = perception_run(false);
     let (killed, killed_map) = perception_run(true);
-    let in_process = in_process(1, KILL_SUBTASKS, KILL_MAX_STEPS);
-    assert_same_outcomes(&whole.outcomes, &in_process, 1);
-    assert_same_outcomes(&killed.outcomes, &in_process, 1);
+    let in_process = in_process_outcomes(1, KILL_SUBTASKS, KILL_MAX_STEPS);
+    assert_same_outcomes(&whole.outcomes, &in_process, "seed 1");
+    assert_same_outcomes(&killed.outcomes, &in_process, "seed 1, perception killed");
     // Outcomes can survive a few different detections; the scene graph cannot (every
     // detection's score and box is in it): the restarted detector continued the stream.
     assert!(whole_map.graph.node_count() > 0, "the graph has nodes");
@@ -227,8 +181,8 @@ fn lock_step_graph_matches_in_process_run_for_two_episodes() {
         assert_eq!(graph.outcomes.len(), SUBTASKS);
         assert_same_outcomes(
             &graph.outcomes,
-            &in_process(seed, SUBTASKS, MAX_STEPS),
-            seed,
+            &in_process_outcomes(seed, SUBTASKS, MAX_STEPS),
+            &format!("seed {seed}"),
         );
         assert!(
             out.join("pictures/subtask_00.png").is_file(),

@@ -21,11 +21,11 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use cgfm_agent::Policy;
-use cgfm_eval::runner::run_episode;
 use cgfm_launch::control::StageStatus;
-use cgfm_sim_stage::{EpisodeResult, demo_episode};
-use cgfm_system_tests::{Scratch, binary, ctl_status, kill_9, test_embedder, unique_domain};
+use cgfm_sim_stage::EpisodeResult;
+use cgfm_system_tests::{
+    Scratch, assert_same_outcomes, binary, ctl_status, in_process_outcomes, kill_9, unique_domain,
+};
 use cgfm_wire::Message;
 use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
@@ -598,40 +598,6 @@ fn relay_graph(scratch: &Scratch, extra: &str) -> PathBuf {
     scratch.write("relay.toml", &graph)
 }
 
-fn in_process(
-    seed: u64,
-    subtasks: usize,
-    max_steps: u32,
-) -> Vec<cgfm_eval::report::SubtaskOutcome> {
-    let embedder = test_embedder();
-    let demo = demo_episode(seed, (subtasks, subtasks), max_steps).expect("episode");
-    run_episode(
-        &demo.scene,
-        &demo.episode,
-        Policy::Cgfm,
-        &embedder,
-        &demo.run,
-        false,
-    )
-    .expect("in-process episode")
-    .into_iter()
-    .map(|r| r.outcome)
-    .collect()
-}
-
-fn assert_same_outcomes(graph: &EpisodeResult, in_process: &[cgfm_eval::report::SubtaskOutcome]) {
-    assert_eq!(graph.outcomes.len(), in_process.len(), "subtask count");
-    for (g, p) in graph.outcomes.iter().zip(in_process) {
-        let what = format!("subtask {}", p.subtask_index);
-        assert_eq!(g.goal, p.goal, "{what}: goal");
-        assert_eq!(g.success, p.success, "{what}: success");
-        assert_eq!(g.actions, p.actions, "{what}: actions");
-        assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
-        assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
-        assert!(g.actions > 0, "{what}: the agent acted");
-    }
-}
-
 fn poll_status(
     domain: &str,
     within: Duration,
@@ -728,7 +694,11 @@ fn lock_step_demo_with_the_python_relay_matches_the_in_process_run() {
         started.elapsed()
     );
     assert_eq!(result.outcomes.len(), SUBTASKS);
-    assert_same_outcomes(&result, &in_process(seed, SUBTASKS, MAX_STEPS));
+    assert_same_outcomes(
+        &result.outcomes,
+        &in_process_outcomes(seed, SUBTASKS, MAX_STEPS),
+        &format!("seed {seed}, Python relay"),
+    );
 }
 
 /// A short demo through the relay with a Python stage publishing malformed batches on

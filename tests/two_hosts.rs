@@ -13,12 +13,11 @@ use std::ffi::OsStr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use cgfm_agent::Policy;
-use cgfm_eval::runner::run_episode;
 use cgfm_launch::control::StageStatus;
 use cgfm_sim_stage::{EpisodeResult, demo_episode};
 use cgfm_system_tests::{
-    Launcher, Scratch, binary, kill_9, stage_toml, test_embedder, unique_domain,
+    Launcher, Scratch, assert_same_outcomes, binary, in_process_outcomes, kill_9, stage_toml,
+    unique_domain,
 };
 
 const SUBTASKS: usize = 2;
@@ -165,7 +164,6 @@ fn wait_for_result(hosts: &TwoHosts, result: &Path, timeout: Duration) -> Episod
 #[test]
 fn two_domains_joined_by_zenoh_bridges_match_the_in_process_run_bit_for_bit() {
     let scratch = Scratch::new(&unique_domain("two-hosts"));
-    let embedder = test_embedder();
     let seed = 1u64;
     let run_dir = scratch.path("run");
     std::fs::create_dir_all(&run_dir).unwrap();
@@ -206,35 +204,13 @@ fn two_domains_joined_by_zenoh_bridges_match_the_in_process_run_bit_for_bit() {
     drop(hosts);
 
     let demo = demo_episode(seed, (SUBTASKS, SUBTASKS), MAX_STEPS).expect("episode");
-    let in_process = run_episode(
-        &demo.scene,
-        &demo.episode,
-        Policy::Cgfm,
-        &embedder,
-        &demo.run,
-        false,
-    )
-    .expect("in-process episode");
     assert_eq!(graph.episode_id, demo.episode.episode_id);
-    assert_eq!(graph.outcomes.len(), in_process.len(), "subtask count");
     assert_eq!(graph.outcomes.len(), SUBTASKS);
-    for (g, p) in graph.outcomes.iter().zip(&in_process) {
-        let p = &p.outcome;
-        let what = format!("seed {seed}, subtask {}", p.subtask_index);
-        assert_eq!(g.subtask_index, p.subtask_index, "{what}");
-        assert_eq!(g.modality, p.modality, "{what}: modality");
-        assert_eq!(g.goal, p.goal, "{what}: goal");
-        assert_eq!(g.success, p.success, "{what}: success");
-        assert_eq!(g.actions, p.actions, "{what}: actions");
-        assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
-        assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
-        assert_eq!(
-            g.shortest_m.to_bits(),
-            p.shortest_m.to_bits(),
-            "{what}: shortest path"
-        );
-        assert!(g.actions > 0, "{what}: the agent acted");
-    }
+    assert_same_outcomes(
+        &graph.outcomes,
+        &in_process_outcomes(seed, SUBTASKS, MAX_STEPS),
+        &format!("seed {seed}, two hosts"),
+    );
 }
 
 #[test]

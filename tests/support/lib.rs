@@ -352,3 +352,67 @@ pub fn ctl_status(domain: &str) -> Option<Vec<StageStatus>> {
     let value: serde_json::Value = serde_json::from_slice(&output.stdout).ok()?;
     serde_json::from_value(value["stages"].clone()).ok()
 }
+
+/// The lock-step graph's field, reasoning and planner stages (default arguments,
+/// restarted on failure): what follows mapping in every system test's graph.
+pub fn downstream_stages_toml() -> String {
+    let mut graph = String::new();
+    for (name, bin) in [
+        ("field", "cgfm-field"),
+        ("reasoning", "cgfm-reasoning"),
+        ("planner", "cgfm-planner"),
+    ] {
+        graph.push_str(&stage_toml(name, &binary(bin), "", 20, "on-failure"));
+    }
+    graph
+}
+
+/// `cgfm eval`'s in-process run of the episode the demo graph runs for `seed` (CGFM-Nav,
+/// rule reasoner): the reference every process-graph result is compared with.
+pub fn in_process_outcomes(
+    seed: u64,
+    subtasks: usize,
+    max_steps: u32,
+) -> Vec<cgfm_eval::report::SubtaskOutcome> {
+    let demo = cgfm_sim_stage::demo_episode(seed, (subtasks, subtasks), max_steps)
+        .expect("the demo episode");
+    cgfm_eval::runner::run_episode(
+        &demo.scene,
+        &demo.episode,
+        cgfm_agent::Policy::Cgfm,
+        &test_embedder(),
+        &demo.run,
+        false,
+    )
+    .expect("in-process episode")
+    .into_iter()
+    .map(|r| r.outcome)
+    .collect()
+}
+
+/// Asserts that a graph's outcomes are bit for bit the in-process run's (`what` names the
+/// run in the messages).
+pub fn assert_same_outcomes(
+    graph: &[cgfm_eval::report::SubtaskOutcome],
+    in_process: &[cgfm_eval::report::SubtaskOutcome],
+    what: &str,
+) {
+    assert_eq!(graph.len(), in_process.len(), "{what}: subtask count");
+    for (g, p) in graph.iter().zip(in_process) {
+        let what = format!("{what}, subtask {}", p.subtask_index);
+        assert_eq!(g.subtask_index, p.subtask_index, "{what}");
+        assert_eq!(g.modality, p.modality, "{what}: modality");
+        assert_eq!(g.goal, p.goal, "{what}: goal");
+        assert_eq!(g.success, p.success, "{what}: success");
+        assert_eq!(g.actions, p.actions, "{what}: actions");
+        // Bit-identical: the same code saw the same frames in the same order.
+        assert_eq!(g.spl.to_bits(), p.spl.to_bits(), "{what}: SPL");
+        assert_eq!(g.path_m.to_bits(), p.path_m.to_bits(), "{what}: path");
+        assert_eq!(
+            g.shortest_m.to_bits(),
+            p.shortest_m.to_bits(),
+            "{what}: shortest path"
+        );
+        assert!(g.actions > 0, "{what}: the agent acted");
+    }
+}

@@ -223,10 +223,11 @@ impl SimStage {
             )? {
                 AfterSubtask::NextSubtask => {}
                 AfterSubtask::NextEpisode(sim) => {
-                    let last_frame = self.observe().frame_seq;
+                    // The new scene numbers its frames from 1: continue after the last
+                    // one published.
+                    self.frame_offset += self.sim.frame_seq();
                     self.sim = *sim;
                     self.sim.set_detecting(!self.config.truth);
-                    self.frame_offset = last_frame + 1;
                 }
                 AfterSubtask::Finished => {
                     self.finished = true;
@@ -486,5 +487,57 @@ mod tests {
             .expect("tick");
         assert_eq!(out.frames, 3, "stalled: the waiting frame is sent again");
         assert_eq!(out.odometry()[2], second);
+    }
+
+    #[test]
+    fn frame_numbers_continue_without_a_gap_into_the_next_episode() {
+        let demo = crate::demo_episode(1, (1, 1), 5).expect("episode");
+        let next = crate::demo_episode_at(1, 1, (1, 1), 5).expect("second episode");
+        let mut handed = Some((next.scene, next.episode, next.run.sim));
+        let config = SimStageConfig {
+            truth: true,
+            ..SimStageConfig::default()
+        };
+        let mut stage = SimStage::new(demo.scene, demo.episode, demo.run.sim, config)
+            .expect("stage")
+            .with_next_episodes(Box::new(move |_| Ok(handed.take())));
+        let mut out = Recorder::default();
+        stage.tick(Duration::ZERO, &mut out).expect("tick");
+        let truths = |out: &Recorder| -> Vec<SimTruth> {
+            out.messages
+                .iter()
+                .filter(|(c, _)| *c == TRUTH)
+                .map(|(_, b)| decode::<SimTruth>(b).expect("truth decodes"))
+                .collect()
+        };
+        // Two turns, then Stop: the one-subtask episode ends and the next begins.
+        for action in [Action::TurnLeft, Action::TurnLeft, Action::Stop] {
+            let seq = out.odometry().last().expect("a frame").frame_seq;
+            stage
+                .handle(
+                    Input::Message {
+                        channel: ACTION,
+                        bytes: &action_bytes(seq, action),
+                    },
+                    &mut out,
+                )
+                .expect("handled");
+        }
+        let seqs: Vec<u64> = out.odometry().iter().map(|o| o.frame_seq).collect();
+        assert_eq!(seqs, vec![1, 2, 3, 4], "one frame number after another");
+        let t = truths(&out);
+        assert!(
+            out.messages.iter().all(|(c, _)| *c != DETECTIONS),
+            "truth mode publishes no detections"
+        );
+        assert_eq!(t.len(), 4);
+        assert_eq!(t[2].episode_first_seq, 0);
+        assert_eq!(
+            t[3].episode_first_seq, 3,
+            "the second episode starts after frame 3"
+        );
+        assert_eq!(t[3].scene_frame_seq, 1, "its scene's first frame");
+        assert_ne!(t[2].episode_id, t[3].episode_id);
+        assert_eq!(t[2].source_id, t[3].source_id);
     }
 }
