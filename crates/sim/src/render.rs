@@ -198,23 +198,10 @@ impl PreparedBox {
     /// `None` if it misses, enters later or starts inside.
     #[inline(always)]
     fn intersect(&self, ray: &Ray, t_best: f64) -> Option<(f64, usize, f64)> {
-        let mut t_near = f64::NEG_INFINITY;
-        let mut t_far = f64::INFINITY;
-        let mut axis = 0;
+        let (t_near, t_far, axis);
         let sign;
         if self.axis_aligned {
-            for k in 0..3 {
-                let mut ta = (self.min[k] - ray.o[k]) * ray.inv[k];
-                let mut tb = (self.max[k] - ray.o[k]) * ray.inv[k];
-                if ta > tb {
-                    std::mem::swap(&mut ta, &mut tb);
-                }
-                if ta > t_near {
-                    t_near = ta;
-                    axis = k;
-                }
-                t_far = t_far.min(tb);
-            }
+            (t_near, t_far, axis) = slabs(self.min, self.max, ray.o, ray.inv);
             sign = -ray.d[axis].signum();
         } else {
             let (o, d) = (ray.o, ray.d);
@@ -230,19 +217,13 @@ impl PreparedBox {
                 -self.sin * d[0] + self.cos * d[1],
                 d[2],
             ];
-            for k in 0..3 {
-                let inv = 1.0 / ld[k];
-                let mut ta = (-self.half[k] - lo[k]) * inv;
-                let mut tb = (self.half[k] - lo[k]) * inv;
-                if ta > tb {
-                    std::mem::swap(&mut ta, &mut tb);
-                }
-                if ta > t_near {
-                    t_near = ta;
-                    axis = k;
-                }
-                t_far = t_far.min(tb);
-            }
+            let half = self.half;
+            (t_near, t_far, axis) = slabs(
+                [-half[0], -half[1], -half[2]],
+                half,
+                lo,
+                [1.0 / ld[0], 1.0 / ld[1], 1.0 / ld[2]],
+            );
             sign = -ld[axis].signum();
         }
         if t_near > t_far || t_near <= 1e-9 || t_near >= t_best {
@@ -552,23 +533,15 @@ impl Raycaster {
         out.clear();
         let inv = [1.0 / dxy[0], 1.0 / dxy[1]];
         for (index, b) in self.boxes.iter().enumerate() {
-            let mut t0 = f64::NEG_INFINITY;
-            let mut t1 = f64::INFINITY;
-            let mut axis = 0;
+            let (t0, t1, axis);
             let sign;
             if b.axis_aligned {
-                for k in 0..2 {
-                    let mut ta = (b.min[k] - o[k]) * inv[k];
-                    let mut tb = (b.max[k] - o[k]) * inv[k];
-                    if ta > tb {
-                        std::mem::swap(&mut ta, &mut tb);
-                    }
-                    if ta > t0 {
-                        t0 = ta;
-                        axis = k;
-                    }
-                    t1 = t1.min(tb);
-                }
+                (t0, t1, axis) = slabs(
+                    [b.min[0], b.min[1]],
+                    [b.max[0], b.max[1]],
+                    [o[0], o[1]],
+                    inv,
+                );
                 sign = -dxy[axis].signum();
             } else {
                 let px = o[0] - b.centre[0];
@@ -578,19 +551,12 @@ impl Raycaster {
                     b.cos * dxy[0] + b.sin * dxy[1],
                     -b.sin * dxy[0] + b.cos * dxy[1],
                 ];
-                for k in 0..2 {
-                    let inv = 1.0 / ld[k];
-                    let mut ta = (-b.half[k] - lo[k]) * inv;
-                    let mut tb = (b.half[k] - lo[k]) * inv;
-                    if ta > tb {
-                        std::mem::swap(&mut ta, &mut tb);
-                    }
-                    if ta > t0 {
-                        t0 = ta;
-                        axis = k;
-                    }
-                    t1 = t1.min(tb);
-                }
+                (t0, t1, axis) = slabs(
+                    [-b.half[0], -b.half[1]],
+                    [b.half[0], b.half[1]],
+                    lo,
+                    [1.0 / ld[0], 1.0 / ld[1]],
+                );
                 sign = -ld[axis].signum();
             }
             if t0 <= t1 && t1 > 1e-9 {
@@ -834,6 +800,32 @@ impl Renderer {
             }
         }
     }
+}
+
+/// A ray against N axis slabs `[min_k, max_k]` (the ray's origin and inverse direction in
+/// the slabs' frame): the parameter where it has entered every slab, the one where it
+/// leaves the first, and the axis entered last (0 when it never enters).
+#[inline(always)]
+fn slabs<const N: usize>(
+    min: [f64; N],
+    max: [f64; N],
+    origin: [f64; N],
+    inv_dir: [f64; N],
+) -> (f64, f64, usize) {
+    let (mut t_near, mut t_far, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
+    for k in 0..N {
+        let mut ta = (min[k] - origin[k]) * inv_dir[k];
+        let mut tb = (max[k] - origin[k]) * inv_dir[k];
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        if ta > t_near {
+            t_near = ta;
+            axis = k;
+        }
+        t_far = t_far.min(tb);
+    }
+    (t_near, t_far, axis)
 }
 
 #[cfg(test)]
