@@ -47,6 +47,10 @@ pub struct StopCellConfig {
     /// Known objects' boxes hide sample points behind them in 3-D (else only walls,
     /// unmapped obstacles and known objects taller than the ray on the floor plan).
     pub objects_occlude: bool,
+    /// Above 0: a candidate cell within this distance of a camera position the node was
+    /// detected from (one of its stored views) is taken before any the visibility model
+    /// accepts — the object was in view from there, measured rather than modelled.
+    pub seen_snap_m: f64,
 }
 
 impl Default for StopCellConfig {
@@ -68,6 +72,7 @@ impl Default for StopCellConfig {
             // Tried on (docs/agent.md, third round): it removes the near misses it
             // targets, but as many others take their place.
             objects_occlude: false,
+            seen_snap_m: 0.0,
         }
     }
 }
@@ -81,6 +86,8 @@ pub enum StopKind {
     Visible,
     /// No reachable cell sees it: the nearest reachable cell in the ring.
     Nearest,
+    /// A camera position the node was detected from (`StopCellConfig::seen_snap_m`).
+    Seen,
 }
 
 /// The node's box as the stop rule sees it.
@@ -318,6 +325,24 @@ pub fn stop_cell(
     // Cheapest first (row-major on ties, as the scan found them); the visibility test
     // is the expensive part, so it runs in that order and stops at the first success.
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if config.seen_snap_m > 0.0 {
+        let seen: Vec<(f64, f64)> = node
+            .views
+            .iter()
+            .map(|v| {
+                let t = v.t_world_camera.translation.vector;
+                (t.x, t.y)
+            })
+            .collect();
+        let near_seen = |cell: CellIndex| {
+            let (x, y) = grid.cell_center_m(cell);
+            seen.iter()
+                .any(|p| (p.0 - x).hypot(p.1 - y) <= config.seen_snap_m)
+        };
+        if let Some(&(_, cell)) = candidates.iter().find(|(_, cell)| near_seen(*cell)) {
+            return Some((cell, StopKind::Seen));
+        }
+    }
     let sees_from = |x: f64, y: f64| {
         visible_samples(grid, &footprint, &occluders, config, (x, y)) >= config.min_visible_samples
     };
@@ -565,6 +590,31 @@ mod tests {
         };
         let (_, kind) = choose_with(&grid, &graph, &node, &occluding).expect("a stop cell");
         assert_eq!(kind, StopKind::Nearest);
+    }
+
+    #[test]
+    fn with_seen_cells_on_the_stop_is_where_the_node_was_detected_from() {
+        // The toilet of the tests above, detected once from (4.0, 3.2), 0.5 m south of
+        // its footprint: with `seen_snap_m` the stop is there, not on the model's ring.
+        let mut grid = room();
+        grid.fill_world_rect(3.8, 3.7, 4.2, 4.3, CellState::Obstacle);
+        let mut graph = SceneGraph::new();
+        let mut toilet = detection("toilet", [4.0, 4.0, 0.375], [0.4, 0.6, 0.75]);
+        toilet.view.t_world_camera = Isometry3::translation(4.0, 3.2, 1.31);
+        let report = graph.integrate(&GraphConfig::default(), 1, &[toilet]);
+        let node = graph.node(report.assigned[0]).expect("node").clone();
+        let (model, kind) = choose(&grid, &graph, &node).expect("a stop cell");
+        assert_eq!(kind, StopKind::Visible);
+        let seen = StopCellConfig {
+            seen_snap_m: 0.05,
+            ..StopCellConfig::default()
+        };
+        let ((x, y), kind) = choose_with(&grid, &graph, &node, &seen).expect("a stop cell");
+        assert_eq!(kind, StopKind::Seen);
+        assert!(
+            (x - 4.0).abs() <= 0.05 && (y - 3.2).abs() <= 0.05 && (x, y) != model,
+            "seen stop ({x:.2}, {y:.2}), model stop {model:?}"
+        );
     }
 
     #[test]

@@ -314,6 +314,10 @@ impl AgentConfig {
             "stop cells: of 8 points a step around, how many must see the object (0: off)",
         ),
         (
+            "stop-seen-m",
+            "stop cells: take first a cell this close to where the node was detected from (0: off)",
+        ),
+        (
             "facts-touching",
             "on|off: facts: a node's neighbours are only objects next to, on or in it",
         ),
@@ -452,6 +456,7 @@ impl AgentConfig {
             | "stop-min-samples"
             | "stop-max-gap-m"
             | "stop-around"
+            | "stop-seen-m"
             | "stop-objects-occlude" => {
                 let stop = self.stop.get_or_insert_with(StopCellConfig::default);
                 match key {
@@ -459,6 +464,7 @@ impl AgentConfig {
                     "stop-min-samples" => stop.min_visible_samples = count(value)? as usize,
                     "stop-around" => stop.min_visible_around = count(value)? as usize,
                     "stop-objects-occlude" => stop.objects_occlude = on_off(value)?,
+                    "stop-seen-m" => stop.seen_snap_m = number(value)?,
                     _ => stop.max_gap_m = number(value)?,
                 }
             }
