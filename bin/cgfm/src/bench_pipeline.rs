@@ -123,7 +123,8 @@ pub struct PipelineReport {
 /// The recorder stage --record adds.
 const RECORDER: &str = "recorder";
 
-const OUTPUTS: [(&str, &str); 5] = [
+const OUTPUTS: [(&str, &str); 6] = [
+    ("perception", "frame → perception/detections"),
     ("mapping", "frame → graph/delta"),
     ("field", "frame → field/frontiers"),
     ("reasoning", "frame → nav/destination"),

@@ -16,6 +16,7 @@ use cgfm_wire::sensor::RGBD;
 use serde::{Deserialize, Serialize};
 
 use crate::frames::CapturedFrame;
+use crate::latency::LatencyWindow;
 
 /// What turns a frame into detections: the ONNX chain ([`OnnxDetector`]) on a robot, or
 /// the simulator's detector (`cgfm-sim-stage`) when the frames come from the simulator.
@@ -125,6 +126,8 @@ pub struct PerceptionStage {
     source_restarted: bool,
     /// `perception/detections`, or `perception/raw_detections` for a stage in between.
     output: Channel,
+    /// Frame → published batch, end to end (the heartbeat's latency gauges).
+    latency: LatencyWindow,
 }
 
 impl PerceptionStage {
@@ -145,6 +148,7 @@ impl PerceptionStage {
             last_log: None,
             source_restarted: false,
             output: DETECTIONS,
+            latency: LatencyWindow::default(),
         }
     }
 
@@ -155,15 +159,18 @@ impl PerceptionStage {
         self
     }
 
-    fn publish(&self, batch: &DetectionBatch, out: &mut dyn Outbox) -> Result<(), StageError> {
+    fn publish(&mut self, batch: &DetectionBatch, out: &mut dyn Outbox) -> Result<(), StageError> {
         if self.output == DETECTIONS {
-            return out.message(batch);
+            out.message(batch)?;
+        } else {
+            let bytes = cgfm_wire::encode(batch).map_err(|e| StageError::Failed {
+                stage: "perception".into(),
+                reason: format!("encoding for {}: {e}", self.output.name),
+            })?;
+            out.bytes(self.output, &bytes)?;
         }
-        let bytes = cgfm_wire::encode(batch).map_err(|e| StageError::Failed {
-            stage: "perception".into(),
-            reason: format!("encoding for {}: {e}", self.output.name),
-        })?;
-        out.bytes(self.output, &bytes)
+        self.latency.record(batch.stamp_ns);
+        Ok(())
     }
 
     pub fn status(&self) -> &PerceptionStatus {
@@ -295,6 +302,10 @@ impl Stage for PerceptionStage {
 
     fn outputs(&self) -> Vec<Channel> {
         vec![self.output]
+    }
+
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        self.latency.gauges()
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {
