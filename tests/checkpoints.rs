@@ -328,6 +328,12 @@ exec "$2" launch "$3" --domain "$4""#;
         (gauge(&mapping, "checkpoint_failing")? == 0.0).then_some(mapping)
     });
     assert_eq!(mapping.restarts, 0, "{mapping:?}");
+    // The size of what was written is reported (the graph's distance to the limit).
+    let bytes = gauge(&mapping, "checkpoint_bytes").unwrap_or(0.0);
+    assert!(
+        bytes > 0.0 && bytes <= cgfm_stages::MAX_CHECKPOINT_BYTES as f64,
+        "checkpoint_bytes {bytes}: {mapping:?}"
+    );
     let copy = launcher.in_namespace(&format!("cat {}", checkpoint.display()));
     assert!(copy.status.success(), "{copy:?}");
     let copied = scratch.path("copied.bin");

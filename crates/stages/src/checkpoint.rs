@@ -202,11 +202,14 @@ pub fn encode_checkpoint<T: Checkpointed>(
     Ok(bytes)
 }
 
-/// Writes a checkpoint durably: temporary file, fsync, rename, fsync of the folder. On
-/// failure (e.g. a full disk) the old checkpoint stays and the temporary file is removed.
-pub fn write_checkpoint<T: Checkpointed>(path: &Path, value: &T) -> Result<(), CheckpointError> {
+/// Writes a checkpoint durably: temporary file, fsync, rename, fsync of the folder; the
+/// file's size in bytes. On failure (e.g. a full disk) the old checkpoint stays and the
+/// temporary file is removed. A value whose body exceeds the envelope's limit is an
+/// [`CheckpointError::Encode`] before any byte is written.
+pub fn write_checkpoint<T: Checkpointed>(path: &Path, value: &T) -> Result<u64, CheckpointError> {
     let bytes = encode_checkpoint(path, value)?;
-    write_durable(path, &bytes)
+    write_durable(path, &bytes)?;
+    Ok(bytes.len() as u64)
 }
 
 fn write_durable(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {

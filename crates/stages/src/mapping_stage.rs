@@ -70,12 +70,20 @@ impl MappingCheckpoint {
 struct CheckpointHealth {
     failures: u64,
     failing: bool,
+    /// Size of the last checkpoint written, and whether the warning that it nears the
+    /// limit was logged.
+    bytes: u64,
+    warned_size: bool,
     /// The checkpoint found at start was unusable (and moved aside).
     rejected_at_start: bool,
 }
 
 /// Log the first failed write of a run of failures, then every this many.
 const CHECKPOINT_FAILURE_LOG_EVERY: u64 = 100;
+
+/// A checkpoint past this share of the limit is warned about once: the graph is
+/// outgrowing what can be checkpointed (and sent as a snapshot).
+const CHECKPOINT_WARN_SHARE: f64 = 0.75;
 
 /// The mapping stage.
 pub struct MappingStage {
@@ -194,7 +202,7 @@ impl MappingStage {
             return Ok(());
         };
         self.frames_since_checkpoint = 0;
-        write_checkpoint(
+        let bytes = write_checkpoint(
             path,
             &MappingCheckpoint {
                 episode_id: self.episode_id.clone(),
@@ -204,6 +212,19 @@ impl MappingStage {
                 grid: self.builder.grid().cloned(),
             },
         )?;
+        let health = &mut self.checkpoint_health;
+        health.bytes = bytes;
+        let limit = crate::MAX_CHECKPOINT_BYTES as f64;
+        if bytes as f64 > CHECKPOINT_WARN_SHARE * limit && !health.warned_size {
+            health.warned_size = true;
+            tracing::warn!(
+                bytes,
+                limit = crate::MAX_CHECKPOINT_BYTES,
+                nodes = self.builder.graph().node_count(),
+                "the mapping checkpoint nears its size limit: past it, checkpoints and \
+                 graph snapshots fail (fewer views per node or smaller crops: GraphConfig)"
+            );
+        }
         Ok(())
     }
 
@@ -435,6 +456,7 @@ impl Stage for MappingStage {
                 "checkpoint_failures",
                 self.checkpoint_health.failures as f64,
             ),
+            ("checkpoint_bytes", self.checkpoint_health.bytes as f64),
             (
                 "checkpoint_rejected",
                 f64::from(u8::from(self.checkpoint_health.rejected_at_start)),
