@@ -6,7 +6,7 @@
 //! |---|---|---|
 //! | `viewer/map` | `foxglove.Grid` (fields `state` u8: 0 unknown, 1 free, 2 obstacle; `explored` u8) | `map/occupancy` |
 //! | `viewer/field` | `foxglove.Grid` (field `S` f32) | `field/frontiers` |
-//! | `viewer/scene` | `foxglove.SceneUpdate`: a labelled cube per node, a line per edge, a sphere at the destination | `graph/delta`, `nav/destination` |
+//! | `viewer/scene` | `foxglove.SceneUpdate`: a labelled cube per node, a line per edge, a sphere at the destination, a sphere per frontier (entity `frontiers`: sized by the frontier's length, blue → red by its score U(f\|q)) | `graph/delta`, `nav/destination`, `field/frontiers` |
 //! | `viewer/tf` | `foxglove.FrameTransform`: `world → base_link`, `world → camera` | `sensor/odometry`, `sensor/rgbd` |
 //! | `viewer/log` | `foxglove.Log`: goals, decisions, verdicts, subtask results | `task/*`, `reason/*` |
 //! | `viewer/camera/color`, `viewer/camera/depth` | `foxglove.RawImage` (`rgb8`, `32FC1`) | `sensor/rgbd` |
@@ -450,7 +450,58 @@ fn field_grid(field: &FieldFrame, ns: u64) -> Vec<ViewerMessage> {
         }],
         data: foxglove::bytes::Bytes::from(data),
     };
-    encoded(ViewerTopic::Field, &message).into_iter().collect()
+    let mut out: Vec<ViewerMessage> = encoded(ViewerTopic::Field, &message).into_iter().collect();
+    out.extend(frontier_markers(field, ns));
+    out
+}
+
+/// The field's frontiers C_t as spheres on their waypoints (one entity, replaced with
+/// every field): larger for longer frontiers, from blue (U = 0) to red (the frame's best
+/// U). A field without frontiers empties the entity.
+fn frontier_markers(field: &FieldFrame, ns: u64) -> Option<ViewerMessage> {
+    let scored = field.frontiers.as_ref();
+    let best = scored
+        .map(|s| s.scores.iter().map(|u| u.score).fold(0.0f32, f32::max))
+        .unwrap_or(0.0);
+    let spheres = scored
+        .map(|s| {
+            s.frontiers
+                .iter()
+                .zip(&s.scores)
+                .map(|(f, u)| {
+                    let t = if best > 0.0 {
+                        f64::from((u.score / best).clamp(0.0, 1.0))
+                    } else {
+                        0.0
+                    };
+                    let size = 0.15 + 0.05 * f.size_m.clamp(0.0, 4.0);
+                    SpherePrimitive {
+                        pose: Some(Pose {
+                            position: vector3(f.waypoint_m.0, f.waypoint_m.1, 0.05),
+                            orientation: yaw_quaternion(0.0),
+                        }),
+                        size: vector3(size, size, size),
+                        color: color(t, 0.3, 1.0 - t, 0.8),
+                    }
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let update = SceneUpdate {
+        entities: vec![SceneEntity {
+            timestamp: timestamp(ns),
+            frame_id: WORLD_FRAME.to_owned(),
+            id: "frontiers".to_owned(),
+            metadata: vec![KeyValuePair {
+                key: "best_score".to_owned(),
+                value: format!("{best:.4}"),
+            }],
+            spheres,
+            ..SceneEntity::default()
+        }],
+        ..SceneUpdate::default()
+    };
+    encoded(ViewerTopic::Scene, &update)
 }
 
 fn base_transform(odometry: &Odometry, ns: u64) -> Vec<ViewerMessage> {
@@ -643,5 +694,62 @@ mod tests {
         }
         state.scene_of_graph(&graph, 0);
         assert_eq!(ids(&state), ["edge-1-2", "node-1", "node-2"]);
+    }
+
+    #[test]
+    fn a_field_shows_its_frontiers_coloured_by_score() {
+        use cgfm_core::frontier::Frontier;
+        use cgfm_core::grid::CellIndex;
+        use cgfm_core::scoring::{FrontierScore, ScoredFrontiers};
+        let frontier = |x: f64, size_m: f64| Frontier {
+            cells: vec![CellIndex::new(0, 0)],
+            size_m,
+            centroid_m: (x, 0.0),
+            waypoint: CellIndex::new(0, 0),
+            waypoint_m: (x, 1.0),
+            travel_distance_m: 2.0,
+        };
+        let score = |index: usize, score: f32| FrontierScore {
+            index,
+            semantic_mean: score,
+            travel_distance_m: 2.0,
+            score,
+        };
+        let mut field = FieldFrame {
+            frame_seq: 1,
+            stamp_ns: 0,
+            subtask_index: 0,
+            delta_seq: 0,
+            has_goal: true,
+            origin_x_m: 0.0,
+            origin_y_m: 0.0,
+            resolution_m: 0.5,
+            width: 1,
+            height: 1,
+            values: vec![0.5],
+            peak: None,
+            frontiers: Some(ScoredFrontiers {
+                frontiers: vec![frontier(1.0, 0.5), frontier(3.0, 2.0)],
+                scores: vec![score(0, 0.1), score(1, 0.4)],
+            }),
+        };
+        let messages = field_grid(&field, 0);
+        assert_eq!(messages.len(), 2, "the grid and the frontiers");
+        let update = SceneUpdate::decode(messages[1].data.as_slice()).unwrap();
+        let spheres = &update.entities[0].spheres;
+        assert_eq!(update.entities[0].id, "frontiers");
+        assert_eq!(spheres.len(), 2);
+        let red = |i: usize| spheres[i].color.as_ref().unwrap().r;
+        assert!(
+            red(1) > 0.99 && red(0) < 0.3,
+            "the best is red, the other bluish"
+        );
+        let size = |i: usize| spheres[i].size.as_ref().unwrap().x;
+        assert!(size(1) > size(0), "the longer frontier is larger");
+        // No frontiers (no pose yet): the entity is emptied.
+        field.frontiers = None;
+        let messages = field_grid(&field, 0);
+        let update = SceneUpdate::decode(messages[1].data.as_slice()).unwrap();
+        assert!(update.entities[0].spheres.is_empty());
     }
 }
