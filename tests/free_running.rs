@@ -43,13 +43,14 @@ fn free_running_graph_completes_an_episode_and_reports_latencies() {
             p50 > 0.0 && p50 <= p90 && p90 <= p99 && p99 <= max && max < 60_000.0,
             "{name}: e2e p50 {p50} p90 {p90} p99 {p99} max {max} ms"
         );
-        // Building the stage is reported; the stages with a text embedder load a model.
+        // Building the stage is reported; the stages with a text embedder (mapping,
+        // reasoning; the field gets its query from reasoning) load a model.
         let startup = q("startup_ms");
         assert!(
             startup.is_finite() && (0.0..60_000.0).contains(&startup),
             "{name}: startup {startup} ms"
         );
-        if name != "planner" {
+        if name == "mapping" || name == "reasoning" {
             assert!(
                 startup > 1.0,
                 "{name} loads the embedder: startup {startup} ms"

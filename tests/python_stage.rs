@@ -463,6 +463,7 @@ fn every_message_type_round_trips_rust_python_rust_byte_for_byte() {
         task::GoalStatus => "GoalStatus",
         task::SubtaskResult => "SubtaskResult",
         sim::SimTruth => "SimTruth",
+        task::GoalQueryMessage => "GoalQueryMessage",
     };
     // The Python package knows exactly these types, by the same names.
     let output = python()

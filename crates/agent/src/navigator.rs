@@ -336,6 +336,22 @@ impl Navigator {
         })
     }
 
+    /// The field's query for `goal` as subtask `goal_id`: what [`Navigator::goal_query`]
+    /// gives once that subtask has begun, computed without beginning it (the reasoning
+    /// stage publishes it for the field stage as soon as the goal arrives).
+    pub fn query_for(
+        &self,
+        goal_id: GoalId,
+        goal: &GoalSpec,
+    ) -> Result<Option<GoalQuery>, AgentError> {
+        Ok(goal_feature(&self.embedder, goal)?.map(|f| GoalQuery {
+            goal: goal_id,
+            feature: f.feature,
+            baseline: f.baseline,
+            rooms: f.rooms,
+        }))
+    }
+
     /// The episode is already under way (a restarted stage rejoining it): no initial spin.
     pub fn mark_episode_started(&mut self) {
         self.episode_started = true;

@@ -10,7 +10,7 @@ use cgfm_wire::nav::{NavAction, NavDestination, NavStatus, RoutePath};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Odometry, RGBD};
-use cgfm_wire::task::Goal;
+use cgfm_wire::task::{Goal, GoalQueryMessage};
 use cgfm_wire::{Channel, Delivery, Message};
 
 /// What a channel's bytes are on the link.
@@ -65,6 +65,7 @@ pub fn all() -> Vec<Carried> {
         envelope::<GraphDeltaBatch>(),
         envelope::<FieldFrame>(),
         envelope::<Goal>(),
+        envelope::<GoalQueryMessage>(),
         envelope::<NavDestination>(),
         envelope::<NavAction>(),
         envelope::<NavStatus>(),

@@ -94,6 +94,7 @@ message_types! {
     task::GoalStatus => "GoalStatus",
     task::SubtaskResult => "SubtaskResult",
     sim::SimTruth => "SimTruth",
+    task::GoalQueryMessage => "GoalQueryMessage",
 }
 
 /// Channels that carry a message type other than on its own channel: the type's name.

@@ -16,7 +16,7 @@ use cgfm_wire::nav::{NavAction, NavDestination, NavStatus};
 use cgfm_wire::perception::DetectionBatch;
 use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::{Intrinsics, MAX_HEIGHT, MAX_WIDTH, Odometry, RGBD, RgbdFrame, RgbdHeader};
-use cgfm_wire::task::{Goal, SubtaskResult};
+use cgfm_wire::task::{Goal, GoalQueryMessage, SubtaskResult};
 use cgfm_wire::{Channel, FixedPayload, Message};
 
 /// Message encoding of every raw channel: the cgfm wire format.
@@ -84,6 +84,7 @@ impl RawSchema {
 /// Every channel a recorder can record, in the order `--all` lists them.
 pub const RECORDABLE: &[RawSchema] = &[
     RawSchema::message::<Goal>("cgfm.task.Goal"),
+    RawSchema::message::<GoalQueryMessage>("cgfm.task.GoalQueryMessage"),
     RawSchema::message::<SubtaskResult>("cgfm.task.SubtaskResult"),
     RawSchema::packed::<RgbdFrame>(),
     RawSchema::message::<Odometry>("cgfm.sensor.Odometry"),

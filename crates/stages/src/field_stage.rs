@@ -1,7 +1,8 @@
 //! [`FieldStage`]: the semantic-frontier field of the current goal (docs/design.md,
 //! `field`).
 //!
-//! In: `map/occupancy`, `graph/delta`, `task/goal`, `sensor/odometry`. Out:
+//! In: `map/occupancy`, `graph/delta`, `task/goal`, `task/goal_query` (reasoning embeds
+//! the goal: this stage loads no text model), `sensor/odometry`. Out:
 //! `field/frontiers`. Keeps a graph replica (resynchronised from mapping's snapshot on a
 //! gap or a mapping restart) and a [`FieldTracker`] updated locally per delta batch, and
 //! publishes, for each frame it processed, the whole semantic-frontier field: S on the
@@ -11,27 +12,21 @@
 //! field on the first frame; the values are the same as if it had never stopped (local
 //! updates equal a rebuild).
 
-use std::sync::Arc;
-
 use cgfm_agent::AgentConfig;
 use cgfm_agent::field_tracker::FieldTracker;
-use cgfm_agent::goal::goal_feature;
 use cgfm_agent::mapping::traversable;
 use cgfm_agent::navigator::{robot_distance, scored_frontiers};
-use cgfm_core::field::{GoalQuery, SemanticField};
-use cgfm_core::graph::GoalId;
+use cgfm_core::field::SemanticField;
 use cgfm_core::grid::{CellRect, OccupancyGrid};
-use cgfm_embed::TextEmbedder;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
 use cgfm_wire::Channel;
 use cgfm_wire::field::{FIELD, FieldFrame};
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, SNAPSHOT_SERVICE};
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::sensor::{ODOMETRY, Odometry};
-use cgfm_wire::task::{GOAL, Goal};
+use cgfm_wire::task::{GOAL, GOAL_QUERY, Goal, GoalQueryMessage};
 
-use crate::StagesError;
-use crate::frames::{FrameQueue, agent_goal, decode_grid, decode_input, pose_of};
+use crate::frames::{FrameQueue, decode_grid, decode_input, pose_of};
 use crate::latency::LatencyWindow;
 use crate::replica::{GraphReplica, Received};
 
@@ -41,9 +36,10 @@ pub struct FieldStage {
     /// navigator's settings, so the frontiers are the ones it would compute.
     config: AgentConfig,
     tracker: FieldTracker,
-    embedder: Arc<TextEmbedder>,
     replica: GraphReplica,
     goal: Option<Goal>,
+    /// Reasoning's query for the current goal (`task/goal_query`).
+    query: Option<GoalQueryMessage>,
     /// Episode and subtask the tracker holds the goal of.
     active: Option<(String, u32)>,
     grids: FrameQueue<OccupancyGrid>,
@@ -60,13 +56,13 @@ pub struct FieldStage {
 }
 
 impl FieldStage {
-    pub fn new(config: AgentConfig, embedder: Arc<TextEmbedder>) -> Self {
+    pub fn new(config: AgentConfig) -> Self {
         Self {
             tracker: FieldTracker::new(config.field.clone()),
             config,
-            embedder,
             replica: GraphReplica::new(),
             goal: None,
+            query: None,
             active: None,
             grids: FrameQueue::new(4),
             batches: FrameQueue::new(64),
@@ -133,7 +129,12 @@ impl FieldStage {
         self.odometry.get(seq)?;
         let goal = self.goal.as_ref()?;
         let batch = self.batches.get(seq)?;
-        (goal.subtask_index == batch.subtask_index).then_some(seq)
+        let query = self.query.as_ref()?;
+        // The goal's query must be the goal's (it comes from reasoning, a hop later).
+        (goal.subtask_index == batch.subtask_index
+            && query.episode_id == goal.episode_id
+            && query.subtask_index == goal.subtask_index)
+            .then_some(seq)
     }
 
     fn process(
@@ -159,15 +160,14 @@ impl FieldStage {
         };
         let key = (goal.episode_id.clone(), goal.subtask_index);
         if self.active.as_ref() != Some(&key) {
-            let spec = agent_goal(&goal.spec);
-            let feature = goal_feature(&self.embedder, &spec)
-                .map_err(|e| StageError::from(StagesError::Agent(e.into())))?;
-            self.tracker.set_goal(feature.map(|f| GoalQuery {
-                goal: GoalId(u64::from(goal.subtask_index)),
-                feature: f.feature,
-                baseline: f.baseline,
-                rooms: f.rooms,
-            }));
+            let Some(query) = self
+                .query
+                .as_ref()
+                .filter(|q| q.episode_id == key.0 && q.subtask_index == key.1)
+            else {
+                return Ok(());
+            };
+            self.tracker.set_goal(query.query.clone());
             self.active = Some(key);
         }
         self.tracker.observe(
@@ -221,7 +221,7 @@ impl FieldStage {
 
 impl Stage for FieldStage {
     fn inputs(&self) -> Vec<Channel> {
-        vec![GOAL, DELTA, OCCUPANCY, ODOMETRY]
+        vec![GOAL, GOAL_QUERY, DELTA, OCCUPANCY, ODOMETRY]
     }
 
     fn outputs(&self) -> Vec<Channel> {
@@ -252,6 +252,10 @@ impl Stage for FieldStage {
             Input::Message { channel, bytes } if channel == DELTA => {
                 let batch = decode_input::<GraphDeltaBatch>(DELTA, bytes)?;
                 self.on_batch(batch, out)?;
+            }
+            Input::Message { channel, bytes } if channel == GOAL_QUERY => {
+                let query = decode_input::<GoalQueryMessage>(GOAL_QUERY, bytes)?;
+                self.query = Some(query);
             }
             Input::Message { channel, bytes } if channel == ODOMETRY => {
                 let odometry = decode_input::<Odometry>(ODOMETRY, bytes)?;

@@ -2,7 +2,9 @@
 //! §II-C).
 //!
 //! In: `graph/delta`, `map/occupancy`, `field/frontiers`, `task/goal`, `sensor/odometry`,
-//! `nav/status`. Out: `nav/destination`, `reason/verdict`. Per frame it runs the
+//! `nav/status`. Out: `nav/destination`, `reason/verdict`, `task/goal_query` (the field's
+//! query for each goal that arrives, so the field stage needs no text model). Per frame
+//! it runs the
 //! [`Navigator`] on its graph replica, the frame's grid and the field stage's field, and
 //! orders the planner: an action, or the next step on a route. When the planner answers
 //! that the route ended, the navigator continues within the same frame (`attempt` + 1).
@@ -28,7 +30,7 @@ use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::nav::{DESTINATION, NavDestination, NavOrder, NavProgress, NavStatus, STATUS};
 use cgfm_wire::reason::{VERDICT, Verdict};
 use cgfm_wire::sensor::{ODOMETRY, Odometry};
-use cgfm_wire::task::{GOAL, Goal};
+use cgfm_wire::task::{GOAL, GOAL_QUERY, Goal, GoalQueryMessage};
 
 use crate::StagesError;
 use crate::frames::{
@@ -164,6 +166,8 @@ pub struct ReasoningStage {
     /// without the field, a field stage not there).
     frontiers_received: u64,
     frontiers_local: u64,
+    /// The field's query of the current subtask, as last published.
+    goal_query: Option<GoalQueryMessage>,
     /// Builds a fresh navigator for a new episode.
     make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
     /// With a motion gate: the pose, subtask and time of the last frame decided.
@@ -196,6 +200,7 @@ impl ReasoningStage {
             skipped_frames: 0,
             frontiers_received: 0,
             frontiers_local: 0,
+            goal_query: None,
             make_navigator,
             last_decided: None,
         })
@@ -441,6 +446,32 @@ impl ReasoningStage {
 }
 
 impl ReasoningStage {
+    /// The field's query for `goal` (computed once per subtask, sent with every goal that
+    /// arrives: a restarted field stage gets it with the next frame's goal).
+    fn publish_goal_query(&mut self, goal: &Goal, out: &mut dyn Outbox) -> Result<(), StageError> {
+        let known = self.goal_query.as_ref().is_some_and(|q| {
+            q.episode_id == goal.episode_id && q.subtask_index == goal.subtask_index
+        });
+        if !known {
+            let query = self
+                .navigator
+                .query_for(
+                    GoalId(u64::from(goal.subtask_index)),
+                    &agent_goal(&goal.spec),
+                )
+                .map_err(|e| StageError::from(StagesError::Agent(e)))?;
+            self.goal_query = Some(GoalQueryMessage {
+                episode_id: goal.episode_id.clone(),
+                subtask_index: goal.subtask_index,
+                query,
+            });
+        }
+        match &self.goal_query {
+            Some(message) => out.message(message),
+            None => Ok(()),
+        }
+    }
+
     fn write_picture(&mut self) -> Result<(), StagesError> {
         let (Some(dir), Some(k)) = (&self.config.pictures_dir, self.picture.subtask_index) else {
             return Ok(());
@@ -485,7 +516,7 @@ impl Stage for ReasoningStage {
     }
 
     fn outputs(&self) -> Vec<Channel> {
-        vec![DESTINATION, VERDICT]
+        vec![DESTINATION, VERDICT, GOAL_QUERY]
     }
 
     fn clients(&self) -> Vec<&'static str> {
@@ -510,7 +541,9 @@ impl Stage for ReasoningStage {
             Input::Frame(_) => {}
             Input::Message { channel, bytes } => {
                 if channel == GOAL {
-                    self.goal = Some(decode_input::<Goal>(GOAL, bytes)?);
+                    let goal = decode_input::<Goal>(GOAL, bytes)?;
+                    self.publish_goal_query(&goal, out)?;
+                    self.goal = Some(goal);
                 } else if channel == DELTA {
                     let batch = decode_input::<GraphDeltaBatch>(DELTA, bytes)?;
                     match self.replica.receive(&batch, out, "reasoning")? {

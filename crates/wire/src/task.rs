@@ -8,8 +8,13 @@
 //! - `task/status` — the lifecycle of operator goals ([`GoalStatus`]).
 //! - `task/result` — the simulator's score of a subtask, published once when it ends;
 //!   read by recorders and viewers (a replay reports the recorded scores). Lossless.
+//! - `task/goal_query` — the goal as the field needs it: its embedding q, the baseline
+//!   b(q) and the room words' embeddings ([`GoalQueryMessage`]). Reasoning computes it
+//!   from each `task/goal` it receives and publishes it every time (the field stage,
+//!   which reads it, then holds no text model of its own). Lossless.
 
 use cgfm_core::detection::{Detection, ImageCrop};
+use cgfm_core::field::GoalQuery;
 use serde::{Deserialize, Serialize};
 
 use crate::{Channel, Delivery, Message};
@@ -29,6 +34,30 @@ pub const RESULT: Channel = Channel {
         max_block_ms: 200,
     },
 };
+
+pub const GOAL_QUERY: Channel = Channel {
+    name: "task/goal_query",
+    delivery: Delivery::Lossless {
+        queue_len: 16,
+        max_block_ms: 200,
+    },
+};
+
+/// The field's query for one subtask.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalQueryMessage {
+    pub episode_id: String,
+    pub subtask_index: u32,
+    /// `None` when the goal has no feature (nothing recognised in an image goal): the
+    /// field is all zero for this subtask.
+    pub query: Option<GoalQuery>,
+}
+
+impl Message for GoalQueryMessage {
+    const CHANNEL: Channel = GOAL_QUERY;
+    const SCHEMA_ID: u16 = 23;
+    const VERSION: u16 = 1;
+}
 
 /// How a goal is specified (GOAT-Bench's three modalities).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -15,7 +15,7 @@ use cgfm_wire::reason::{Decision, Verdict};
 use cgfm_wire::sensor::Odometry;
 use cgfm_wire::sim::SimTruth;
 use cgfm_wire::status::Heartbeat;
-use cgfm_wire::task::{Goal, GoalCommand, GoalReply, GoalStatus, SubtaskResult};
+use cgfm_wire::task::{Goal, GoalCommand, GoalQueryMessage, GoalReply, GoalStatus, SubtaskResult};
 use cgfm_wire::{Message, decode, encode};
 use proptest::prelude::*;
 
@@ -45,6 +45,7 @@ macro_rules! every_message {
             $f::<EStop>(),
             $f::<SubtaskResult>(),
             $f::<SimTruth>(),
+            $f::<GoalQueryMessage>(),
         ]
     };
 }

@@ -39,7 +39,8 @@ use cgfm_wire::sensor::{Intrinsics, Odometry, RgbdFrame, RgbdHeader};
 use cgfm_wire::sim::{DetectorSettings, SimTruth, TruthInstance};
 use cgfm_wire::status::{ChannelActivity, Direction, Heartbeat, StageCounters};
 use cgfm_wire::task::{
-    Goal, GoalCommand, GoalReply, GoalSpec, GoalState, GoalStatus, StopMissRecord, SubtaskResult,
+    Goal, GoalCommand, GoalQueryMessage, GoalReply, GoalSpec, GoalState, GoalStatus,
+    StopMissRecord, SubtaskResult,
 };
 use cgfm_wire::{FixedPayload, Message, decode, encode};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -557,6 +558,26 @@ fn check_every_message() -> Vec<u16> {
                 height: 2,
                 label_runs: vec![(0, 3), (1, 4), (u32::MAX, 1)],
             }],
+        ),
+        check_all(
+            "GoalQueryMessage",
+            &[
+                GoalQueryMessage {
+                    episode_id: "ep-1".to_owned(),
+                    subtask_index: 2,
+                    query: Some(cgfm_core::field::GoalQuery {
+                        goal: GoalId(2),
+                        feature: vec![0.5, -0.25, 0.125],
+                        baseline: 0.375,
+                        rooms: vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]],
+                    }),
+                },
+                GoalQueryMessage {
+                    episode_id: "ep-1".to_owned(),
+                    subtask_index: 3,
+                    query: None,
+                },
+            ],
         ),
     ]
 }
