@@ -455,12 +455,51 @@ pub fn semantic_peak_target(
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use crate::field::{FieldConfig, FieldSource};
     use crate::frontier::{FrontierConfig, extract_frontiers};
     use crate::geodesic::geodesic_from;
     use crate::graph::NodeId;
     use crate::grid::{CellRect, CellState, UnknownCells};
 
+    #[test]
+    fn retained_frontiers_keep_their_scores_renumbered_and_lists_that_disagree_are_inconsistent() {
+        let frontier = |x: f64| Frontier {
+            cells: vec![CellIndex::new(0, 0)],
+            size_m: 1.0,
+            centroid_m: (x, 0.0),
+            waypoint: CellIndex::new(0, 0),
+            waypoint_m: (x, 0.0),
+            travel_distance_m: x,
+        };
+        let score = |index: usize, u: f32| FrontierScore {
+            index,
+            semantic_mean: u,
+            travel_distance_m: 0.0,
+            score: u,
+        };
+        let scored = ScoredFrontiers {
+            frontiers: vec![frontier(1.0), frontier(2.0), frontier(3.0)],
+            scores: vec![score(0, 0.1), score(1, 0.2), score(2, 0.3)],
+        };
+        assert!(scored.is_consistent());
+        let kept = scored.clone().retain(|f| f.waypoint_m.0 != 2.0);
+        assert!(kept.is_consistent());
+        assert_eq!(kept.frontiers.len(), 2);
+        assert_eq!(
+            kept.scores
+                .iter()
+                .map(|s| (s.index, s.score))
+                .collect::<Vec<_>>(),
+            [(0, 0.1), (1, 0.3)]
+        );
+        let mut short = scored.clone();
+        short.scores.pop();
+        assert!(!short.is_consistent(), "a score missing");
+        let mut misnamed = scored;
+        misnamed.scores[1].index = 7;
+        assert!(!misnamed.is_consistent(), "a score naming another frontier");
+    }
     /// A 10 m × 4 m known strip with unknown on both ends; the robot in the middle.
     fn strip() -> OccupancyGrid {
         let mut g = OccupancyGrid::new(0.0, 0.0, 0.05, 240, 80).unwrap();

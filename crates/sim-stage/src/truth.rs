@@ -201,9 +201,11 @@ pub struct TruthDetector {
     checkpoint_path: Option<PathBuf>,
     image: RgbdImage,
     labels: LabelImage,
-    /// Checkpoint writes that failed (the stage goes on; a restart would then lose the
-    /// stream's position).
-    pub checkpoint_failures: u64,
+    /// Checkpoint writes that failed, and whether the last one did (the stage goes on; a
+    /// restart would then lose the stream's position). Reported as mapping reports its
+    /// own, so `ctl status` names a perception stage that cannot checkpoint.
+    checkpoint_failures: u64,
+    checkpoint_failing: bool,
 }
 
 impl TruthDetector {
@@ -235,6 +237,7 @@ impl TruthDetector {
             image: RgbdImage::new(1, 1),
             labels: LabelImage::new(1, 1),
             checkpoint_failures: 0,
+            checkpoint_failing: false,
         }
     }
 
@@ -242,9 +245,15 @@ impl TruthDetector {
         let Some(path) = &self.checkpoint_path else {
             return;
         };
-        if let Err(error) = write_checkpoint(path, checkpoint) {
-            self.checkpoint_failures += 1;
-            tracing::warn!("{error}");
+        match write_checkpoint(path, checkpoint) {
+            Ok(_) => self.checkpoint_failing = false,
+            Err(error) => {
+                if !self.checkpoint_failing {
+                    tracing::warn!("{error}; the detector goes on without a checkpoint");
+                }
+                self.checkpoint_failures += 1;
+                self.checkpoint_failing = true;
+            }
         }
     }
 }
@@ -260,6 +269,16 @@ impl Detector for TruthDetector {
 
     fn inputs(&self) -> Vec<Channel> {
         vec![TRUTH]
+    }
+
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            (
+                "checkpoint_failing",
+                f64::from(u8::from(self.checkpoint_failing)),
+            ),
+            ("checkpoint_failures", self.checkpoint_failures as f64),
+        ]
     }
 
     fn message(&mut self, channel: Channel, bytes: &[u8]) -> Result<(), String> {
@@ -457,6 +476,22 @@ mod tests {
         let differs = (6..12).any(|i| detect(&mut fresh, &frames[i]) != frames[i].2);
         assert!(differs, "the checkpoint is what kept the stream");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_checkpoint_that_cannot_be_written_is_reported_and_detection_goes_on() {
+        // The checkpoint's folder would be a file: every write fails.
+        let blocker = std::env::temp_dir().join(format!("cgfm-truth-file-{}", std::process::id()));
+        std::fs::write(&blocker, b"not a folder").expect("write");
+        let frames = recorded();
+        let mut detector = TruthDetector::new(Some(blocker.join("perception-checkpoint.bin")));
+        for (i, frame) in frames.iter().enumerate().take(3) {
+            assert_eq!(detect(&mut detector, frame), frame.2, "frame {i}");
+        }
+        let gauges = detector.gauges();
+        assert!(gauges.contains(&("checkpoint_failing", 1.0)), "{gauges:?}");
+        assert!(gauges.contains(&("checkpoint_failures", 3.0)), "{gauges:?}");
+        let _ = std::fs::remove_file(&blocker);
     }
 
     #[test]

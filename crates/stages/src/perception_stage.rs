@@ -48,6 +48,11 @@ pub trait Detector {
     fn ready(&self, _seq: u64) -> bool {
         true
     }
+
+    /// Its own heartbeat gauges (a detector that checkpoints reports its writes).
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }
 
 /// The ONNX chain (CLIP / YOLO / SAM, lifted with the frame's depth) as a [`Detector`].
@@ -305,7 +310,9 @@ impl Stage for PerceptionStage {
     }
 
     fn gauges(&self) -> Vec<(&'static str, f64)> {
-        self.latency.gauges()
+        let mut gauges = self.latency.gauges();
+        gauges.extend(self.chain.gauges());
+        gauges
     }
 
     fn handle(&mut self, input: Input<'_>, out: &mut dyn Outbox) -> Result<(), StageError> {

@@ -166,6 +166,9 @@ pub struct ReasoningStage {
     /// without the field, a field stage not there).
     frontiers_received: u64,
     frontiers_local: u64,
+    /// Received frontier lists whose scores did not match (counted in `frontiers_local`
+    /// too).
+    frontiers_refused: u64,
     /// The field's query of the current subtask, as last published.
     goal_query: Option<GoalQueryMessage>,
     /// Builds a fresh navigator for a new episode.
@@ -200,6 +203,7 @@ impl ReasoningStage {
             skipped_frames: 0,
             frontiers_received: 0,
             frontiers_local: 0,
+            frontiers_refused: 0,
             goal_query: None,
             make_navigator,
             last_decided: None,
@@ -311,7 +315,22 @@ impl ReasoningStage {
         let frontiers = field_frame
             .as_mut()
             .filter(|f| f.frame_seq == seq)
-            .and_then(|f| f.frontiers.take());
+            .and_then(|f| f.frontiers.take())
+            .filter(|scored| {
+                // One score per frontier, each its own: anything else is not the field
+                // stage's list (the navigator would explore on the wrong frontiers).
+                let consistent = scored.is_consistent();
+                if !consistent {
+                    self.frontiers_refused += 1;
+                    tracing::warn!(
+                        frame = seq,
+                        frontiers = scored.frontiers.len(),
+                        scores = scored.scores.len(),
+                        "field/frontiers: scores do not match the frontiers; scoring them here"
+                    );
+                }
+                consistent
+            });
         let values = field_frame
             .filter(|f| f.has_goal)
             .and_then(|f| {
@@ -528,6 +547,7 @@ impl Stage for ReasoningStage {
         gauges.push(("skipped_frames", self.skipped_frames as f64));
         gauges.push(("frontiers_received", self.frontiers_received as f64));
         gauges.push(("frontiers_local", self.frontiers_local as f64));
+        gauges.push(("frontiers_refused", self.frontiers_refused as f64));
         gauges.extend(self.latency.gauges());
         gauges
     }
