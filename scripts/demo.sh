@@ -12,5 +12,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 scripts/setup.sh
-cargo build --quiet -p cgfm -p cgfm-sim-stage -p cgfm-graph-stages
+cargo build --quiet -p cgfm -p cgfm-sim-stage -p cgfm-perception-stage -p cgfm-graph-stages
 exec target/debug/cgfm demo "$@"
