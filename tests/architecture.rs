@@ -243,3 +243,65 @@ fn only_the_bridge_uses_zenoh() {
     }
     assert_eq!(users, ["cgfm-bridge"]);
 }
+
+/// The package of every binary a member declares (`[[bin]] name`).
+fn binary_packages() -> BTreeMap<String, String> {
+    let root = workspace_root();
+    let mut out = BTreeMap::new();
+    for folder in ["crates", "bin"] {
+        for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
+            let path = entry.expect("entry").path().join("Cargo.toml");
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue;
+            };
+            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
+            let package = value["package"]["name"].as_str().expect("package name");
+            for bin in value
+                .get("bin")
+                .and_then(toml::Value::as_array)
+                .into_iter()
+                .flatten()
+            {
+                if let Some(name) = bin.get("name").and_then(toml::Value::as_str) {
+                    out.insert(name.to_owned(), package.to_owned());
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `scripts/demo.sh` builds only some packages (the tests build all): every stage of the
+/// demo's graph must come from one of them, or a fresh clone's demo cannot start it.
+#[test]
+fn the_demo_script_builds_every_stage_of_the_demo_graph() {
+    let root = workspace_root();
+    let script = std::fs::read_to_string(root.join("scripts/demo.sh")).expect("demo.sh");
+    let build = script
+        .lines()
+        .find(|l| l.trim_start().starts_with("cargo build"))
+        .expect("demo.sh builds with cargo");
+    let words: Vec<&str> = build.split_whitespace().collect();
+    let built: BTreeSet<&str> = words
+        .windows(2)
+        .filter(|w| w[0] == "-p")
+        .map(|w| w[1])
+        .collect();
+    let graph: toml::Value = toml::from_str(
+        &std::fs::read_to_string(root.join("config/sim.toml")).expect("config/sim.toml"),
+    )
+    .expect("valid graph");
+    let packages = binary_packages();
+    let stages = graph["stage"].as_array().expect("stages");
+    assert!(stages.len() >= 6, "the demo graph's stages");
+    for stage in stages {
+        let command = stage["command"].as_str().expect("command");
+        let package = packages
+            .get(command)
+            .unwrap_or_else(|| panic!("no member declares the binary {command}"));
+        assert!(
+            built.contains(package.as_str()),
+            "config/sim.toml runs {command} (package {package}), which demo.sh does not build: {build}"
+        );
+    }
+}
