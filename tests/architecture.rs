@@ -15,7 +15,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("cgfm-embed", &[]),
     ("cgfm-wire", &["cgfm-core"]),
     ("cgfm-bus", &["cgfm-wire"]),
-    ("cgfm-stage", &["cgfm-bus", "cgfm-wire"]),
+    ("cgfm-stage", &["cgfm-bus", "cgfm-wire", "cgfm-embed"]),
     ("cgfm-launch", &["cgfm-bus", "cgfm-wire"]),
     ("cgfm-perception", &["cgfm-core", "cgfm-embed"]),
     ("cgfm-picture", &["cgfm-core"]),

@@ -108,6 +108,29 @@ fn perception_run(kill: bool) -> (EpisodeResult, MappingCheckpoint) {
         "reasoning's frontiers: {received} frames from the field stage, {:?} its own",
         reasoning.metrics.gauge("frontiers_local")
     );
+    // One text model in the graph: reasoning embedded through mapping's `embed/text`
+    // service and never loaded ONNX Runtime; mapping did.
+    let mapping = launcher.stage("mapping");
+    assert!(
+        mapping.metrics.gauge("embed_texts").unwrap_or(0.0) > 0.0,
+        "mapping served no embedding: {:?}",
+        mapping.metrics.gauge("embed_requests")
+    );
+    let maps = |pid: Option<u32>| {
+        std::fs::read_to_string(format!("/proc/{}/maps", pid.expect("a running stage")))
+            .expect("the stage's memory maps")
+    };
+    for stage in [&reasoning, &launcher.stage("field")] {
+        assert!(
+            !maps(stage.pid).contains("libonnxruntime"),
+            "{} loaded ONNX Runtime",
+            stage.name
+        );
+    }
+    assert!(
+        maps(mapping.pid).contains("libonnxruntime"),
+        "mapping holds the model (the check above can see the library)"
+    );
     drop(launcher);
     let result: EpisodeResult = serde_json::from_str(&text).expect("result.json parses");
     let checkpoint = MappingCheckpoint::read(&mapping_checkpoint)

@@ -464,6 +464,8 @@ fn every_message_type_round_trips_rust_python_rust_byte_for_byte() {
         task::SubtaskResult => "SubtaskResult",
         sim::SimTruth => "SimTruth",
         task::GoalQueryMessage => "GoalQueryMessage",
+        embed::EmbedRequest => "EmbedRequest",
+        embed::EmbedReply => "EmbedReply",
     };
     // The Python package knows exactly these types, by the same names.
     let output = python()

@@ -52,9 +52,13 @@ fn bridge_stage(robot: &str, endpoint: &str, out: &[&str], in_: &[&str], service
     for channel in in_ {
         text.push_str(&format!("[[stage.bridge.in]]\nchannel = \"{channel}\"\n"));
     }
-    text.push_str(&format!(
-        "[[stage.bridge.{service}]]\nservice = \"graph/snapshot\"\n"
-    ));
+    // The graph snapshot, and the text embeddings: host B's reasoning embeds through
+    // mapping's model on host A.
+    for carried in ["graph/snapshot", "embed/text"] {
+        text.push_str(&format!(
+            "[[stage.bridge.{service}]]\nservice = \"{carried}\"\n"
+        ));
+    }
     text
 }
 

@@ -15,7 +15,7 @@ use cgfm_core::field::{GoalQuery, SemanticField};
 use cgfm_core::graph::{GoalId, SceneGraph};
 use cgfm_core::grid::OccupancyGrid;
 use cgfm_core::mapping::MapUpdateError;
-use cgfm_embed::{EmbedError, TextEmbedder};
+use cgfm_embed::{Embed, EmbedError};
 use nalgebra::Isometry3;
 
 pub use crate::config::AgentConfig;
@@ -93,7 +93,7 @@ impl Agent {
     pub fn new(
         config: AgentConfig,
         policy: Policy,
-        embedder: Arc<TextEmbedder>,
+        embedder: Arc<dyn Embed>,
         reasoner: Box<dyn Reasoner + Send>,
     ) -> Self {
         Self {

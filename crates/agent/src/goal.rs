@@ -4,7 +4,7 @@
 //! goal feature is built from the central object of the goal image plus its context.
 
 use cgfm_core::detection::Detection;
-use cgfm_embed::{EmbedError, TextEmbedder, cosine_similarity, l2_normalize};
+use cgfm_embed::{Embed, EmbedError, cosine_similarity, l2_normalize};
 use serde::{Deserialize, Serialize};
 
 /// The three goal modalities of GOAT-Bench.
@@ -270,7 +270,7 @@ pub fn image_goal_centre(
 
 /// b(q): the [`BASELINE_QUANTILE`] quantile of the cosine similarity of `feature` to
 /// [`INDOOR_OBJECT_WORDS`] (linear interpolation between order statistics).
-pub fn background_baseline(embedder: &TextEmbedder, feature: &[f32]) -> Result<f32, EmbedError> {
+pub fn background_baseline(embedder: &dyn Embed, feature: &[f32]) -> Result<f32, EmbedError> {
     let vocabulary = embedder.embed_batch(&INDOOR_OBJECT_WORDS)?;
     let similarities: Vec<f32> = vocabulary
         .iter()
@@ -280,7 +280,7 @@ pub fn background_baseline(embedder: &TextEmbedder, feature: &[f32]) -> Result<f
 }
 
 /// The old b(q): mean cosine similarity of `feature` to [`GENERIC_INDOOR_WORDS`].
-pub fn generic_words_baseline(embedder: &TextEmbedder, feature: &[f32]) -> Result<f32, EmbedError> {
+pub fn generic_words_baseline(embedder: &dyn Embed, feature: &[f32]) -> Result<f32, EmbedError> {
     let generic = embedder.embed_batch(&GENERIC_INDOOR_WORDS)?;
     let total: f32 = generic.iter().map(|g| cosine_similarity(feature, g)).sum();
     Ok(total / generic.len() as f32)
@@ -304,7 +304,7 @@ pub fn quantile(mut values: Vec<f32>, q: f32) -> f32 {
 /// (`IMAGE_CENTRE_WEIGHT` for the centre, the rest shared by the context), unit length.
 /// Image goals and the graph nodes compared with them are both described this way.
 pub fn centre_context_feature(
-    embedder: &TextEmbedder,
+    embedder: &dyn Embed,
     centre: &str,
     context: &[String],
 ) -> Result<Vec<f32>, EmbedError> {
@@ -331,7 +331,7 @@ pub fn centre_context_feature(
 /// object's text blended with its context (`IMAGE_CENTRE_WEIGHT`). `None` for an image
 /// in which the detector saw nothing.
 pub fn goal_feature(
-    embedder: &TextEmbedder,
+    embedder: &dyn Embed,
     goal: &GoalSpec,
 ) -> Result<Option<GoalFeature>, EmbedError> {
     let (feature, text) = match goal {

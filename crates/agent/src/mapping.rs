@@ -14,7 +14,7 @@ pub use cgfm_core::graph::VerdictRecord;
 use cgfm_core::graph::{GraphDelta, NodeId, SceneGraph};
 use cgfm_core::grid::{CellRect, OccupancyGrid, TraversableMask, UnknownCells};
 use cgfm_core::mapping::{DepthFrame, integrate_depth};
-use cgfm_embed::TextEmbedder;
+use cgfm_embed::Embed;
 
 use crate::agent::{AgentError, AgentObservation};
 use crate::config::AgentConfig;
@@ -43,7 +43,7 @@ pub struct MapUpdate {
 /// Occupancy grid and scene graph of one robot.
 pub struct MapBuilder {
     config: AgentConfig,
-    embedder: Arc<TextEmbedder>,
+    embedder: Arc<dyn Embed>,
     grid: Option<OccupancyGrid>,
     mask: Option<TraversableMask>,
     graph: SceneGraph,
@@ -51,7 +51,7 @@ pub struct MapBuilder {
 }
 
 impl MapBuilder {
-    pub fn new(config: AgentConfig, embedder: Arc<TextEmbedder>) -> Self {
+    pub fn new(config: AgentConfig, embedder: Arc<dyn Embed>) -> Self {
         Self {
             config,
             embedder,
@@ -60,6 +60,12 @@ impl MapBuilder {
             graph: SceneGraph::new(),
             misses: MissCounter::default(),
         }
+    }
+
+    /// The text model this builder embeds detections with (mapping also serves it to the
+    /// graph's other stages).
+    pub fn embedder(&self) -> &Arc<dyn Embed> {
+        &self.embedder
     }
 
     pub fn graph(&self) -> &SceneGraph {

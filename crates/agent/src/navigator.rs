@@ -25,7 +25,7 @@ use cgfm_core::graph::{
 use cgfm_core::grid::{CellIndex, OccupancyGrid, TraversableMask};
 use cgfm_core::planner::wrap_angle;
 use cgfm_core::scoring::{ExploreTarget, ScoredFrontiers};
-use cgfm_embed::{EmbedError, TextEmbedder, cosine_similarity};
+use cgfm_embed::{Embed, EmbedError, cosine_similarity};
 
 use crate::agent::{AgentError, SubtaskLog};
 use crate::approach::{image_view_cell, relative_box, stop_cell};
@@ -255,7 +255,7 @@ struct FrameState {
 pub struct Navigator {
     config: AgentConfig,
     policy: Policy,
-    embedder: Arc<TextEmbedder>,
+    embedder: Arc<dyn Embed>,
     reasoner: Box<dyn Reasoner + Send>,
     memory: DecisionMemory,
     subtask: Option<Subtask>,
@@ -277,7 +277,7 @@ impl Navigator {
     pub fn new(
         config: AgentConfig,
         policy: Policy,
-        embedder: Arc<TextEmbedder>,
+        embedder: Arc<dyn Embed>,
         reasoner: Box<dyn Reasoner + Send>,
     ) -> Self {
         Self {
@@ -344,12 +344,14 @@ impl Navigator {
         goal_id: GoalId,
         goal: &GoalSpec,
     ) -> Result<Option<GoalQuery>, AgentError> {
-        Ok(goal_feature(&self.embedder, goal)?.map(|f| GoalQuery {
-            goal: goal_id,
-            feature: f.feature,
-            baseline: f.baseline,
-            rooms: f.rooms,
-        }))
+        Ok(
+            goal_feature(self.embedder.as_ref(), goal)?.map(|f| GoalQuery {
+                goal: goal_id,
+                feature: f.feature,
+                baseline: f.baseline,
+                rooms: f.rooms,
+            }),
+        )
     }
 
     /// The episode is already under way (a restarted stage rejoining it): no initial spin.
@@ -360,7 +362,7 @@ impl Navigator {
     /// Starts a new goal (§II-A): the decision memory is reset; graph and grid live in
     /// mapping and carry over.
     pub fn begin_subtask(&mut self, goal_id: GoalId, goal: GoalSpec) -> Result<(), AgentError> {
-        let feature = goal_feature(&self.embedder, &goal)?;
+        let feature = goal_feature(self.embedder.as_ref(), &goal)?;
         self.memory.reset();
         let first = !self.episode_started;
         self.episode_started = true;
@@ -957,7 +959,7 @@ impl Navigator {
             Modality::Image => {
                 let centre = detection_text(category, attributes);
                 let context = context_categories(graph, node, category);
-                centre_context_feature(&self.embedder, &centre, &context)?
+                centre_context_feature(self.embedder.as_ref(), &centre, &context)?
             }
         };
         Ok(cosine_similarity(&feature, query))
@@ -1480,7 +1482,7 @@ mod tests {
     use cgfm_core::graph::GraphConfig;
     use cgfm_core::grid::{CellState, UnknownCells};
     use cgfm_core::synthetic::box_detection;
-    use cgfm_embed::{EmbedderOptions, ModelPaths};
+    use cgfm_embed::{EmbedderOptions, ModelPaths, TextEmbedder};
 
     use super::*;
 

@@ -9,9 +9,8 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::time::Duration;
 
 use cgfm_stage::{Input, Outbox, Stage, StageError};
-use cgfm_wire::graph::{GraphSnapshot, SnapshotRequest};
+use cgfm_wire::Channel;
 use cgfm_wire::task::{GOAL, Goal};
-use cgfm_wire::{Channel, Message};
 use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -499,11 +498,8 @@ impl BridgeStage {
             .payload()
             .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
-        if let Err(refusal) = check_envelope(
-            &request,
-            SnapshotRequest::SCHEMA_ID,
-            SnapshotRequest::VERSION,
-        ) {
+        let (request_schema, request_version) = route.shape.request;
+        if let Err(refusal) = check_envelope(&request, request_schema, request_version) {
             self.refuse(&route.key, &refusal);
             return Ok(()); // dropping the query ends it without an answer
         }
@@ -516,9 +512,8 @@ impl BridgeStage {
             );
             return Ok(());
         };
-        if let Err(refusal) =
-            check_envelope(&answer, GraphSnapshot::SCHEMA_ID, GraphSnapshot::VERSION)
-        {
+        let (reply_schema, reply_version) = route.shape.reply;
+        if let Err(refusal) = check_envelope(&answer, reply_schema, reply_version) {
             self.refuse(route.service, &refusal);
             return Ok(());
         }
@@ -584,12 +579,9 @@ impl BridgeStage {
                 "not a service this bridge carries",
             ));
         };
-        check_envelope(
-            request,
-            SnapshotRequest::SCHEMA_ID,
-            SnapshotRequest::VERSION,
-        )
-        .map_err(|e| StageError::bad_input(service, e))?;
+        let (request_schema, request_version) = route.shape.request;
+        check_envelope(request, request_schema, request_version)
+            .map_err(|e| StageError::bad_input(service, e))?;
         let replies = self
             .session
             .get(route.key.as_str())
@@ -602,7 +594,8 @@ impl BridgeStage {
                 continue;
             };
             let answer = sample.payload().to_bytes().into_owned();
-            match check_envelope(&answer, GraphSnapshot::SCHEMA_ID, GraphSnapshot::VERSION) {
+            let (reply_schema, reply_version) = route.shape.reply;
+            match check_envelope(&answer, reply_schema, reply_version) {
                 Ok(()) => {
                     self.counters.requests_forwarded += 1;
                     return Ok(answer);

@@ -3,8 +3,9 @@
 //! is a schema bump here.
 
 use cgfm_wire::control::{EStop, VelocityCommand};
+use cgfm_wire::embed::{EmbedReply, EmbedRequest};
 use cgfm_wire::field::FieldFrame;
-use cgfm_wire::graph::{GraphDeltaBatch, SNAPSHOT_SERVICE};
+use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::nav::{NavAction, NavDestination, NavStatus, RoutePath};
 use cgfm_wire::perception::DetectionBatch;
@@ -87,9 +88,35 @@ pub fn names() -> Vec<&'static str> {
     all().into_iter().map(|c| c.channel.name).collect()
 }
 
+/// A request-response service the bridge carries: its name and the envelope (schema id,
+/// version) of its requests and of its replies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CarriedService {
+    pub name: &'static str,
+    pub request: (u16, u16),
+    pub reply: (u16, u16),
+}
+
+fn service_of<Request: Message, Reply: Message>() -> CarriedService {
+    CarriedService {
+        name: Request::CHANNEL.name,
+        request: (Request::SCHEMA_ID, Request::VERSION),
+        reply: (Reply::SCHEMA_ID, Reply::VERSION),
+    }
+}
+
+/// Every carriable service: the graph snapshot, and the text embeddings (for a stage
+/// that embeds through a host that holds the model).
+pub fn services() -> Vec<CarriedService> {
+    vec![
+        service_of::<SnapshotRequest, GraphSnapshot>(),
+        service_of::<EmbedRequest, EmbedReply>(),
+    ]
+}
+
 /// The carriable service named `name`.
-pub fn service(name: &str) -> Option<&'static str> {
-    (name == SNAPSHOT_SERVICE).then_some(SNAPSHOT_SERVICE)
+pub fn service(name: &str) -> Option<CarriedService> {
+    services().into_iter().find(|s| s.name == name)
 }
 
 #[cfg(test)]

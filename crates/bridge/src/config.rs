@@ -174,6 +174,8 @@ pub struct Route {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ServiceRoute {
     pub service: &'static str,
+    /// The envelopes its requests and replies must have.
+    pub shape: channels::CarriedService,
     pub key: String,
 }
 
@@ -513,16 +515,21 @@ fn services(
 ) -> Result<Vec<ServiceRoute>, ConfigError> {
     let mut list: Vec<ServiceRoute> = Vec::new();
     for entry in raw {
-        let service = channels::service(&entry.service).ok_or_else(|| {
+        let shape = channels::service(&entry.service).ok_or_else(|| {
             bad(
                 format!("{section}.service"),
                 format!(
                     "`{}` is not a service the bridge can carry (only {})",
                     entry.service,
-                    cgfm_wire::graph::SNAPSHOT_SERVICE
+                    channels::services()
+                        .iter()
+                        .map(|s| s.name)
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             )
         })?;
+        let service = shape.name;
         let key = key_for(robot, entry.key.as_deref(), &entry.service);
         check_key(section, &key)?;
         if list.iter().any(|s| s.service == service) {
@@ -531,7 +538,11 @@ fn services(
                 format!("`{service}` is listed twice"),
             ));
         }
-        list.push(ServiceRoute { service, key });
+        list.push(ServiceRoute {
+            service,
+            shape,
+            key,
+        });
     }
     Ok(list)
 }
@@ -768,6 +779,8 @@ channel = "map/occupancy"
 channel = "nav/action"
 [[service_in]]
 service = "graph/snapshot"
+[[service_in]]
+service = "embed/text"
 "#;
 
     #[test]
@@ -778,6 +791,16 @@ service = "graph/snapshot"
         assert_eq!(config.out[1].key, "cgfm/robot1/map/occupancy");
         assert_eq!(config.in_[0].key, "cgfm/robot1/nav/action");
         assert_eq!(config.service_in[0].key, "cgfm/robot1/graph/snapshot");
+        // Each service checks its own envelopes on the link.
+        let embed = &config.service_in[1];
+        assert_eq!(embed.key, "cgfm/robot1/embed/text");
+        assert_eq!(
+            (embed.shape.request.0, embed.shape.reply.0),
+            (
+                <cgfm_wire::embed::EmbedRequest as cgfm_wire::Message>::SCHEMA_ID,
+                <cgfm_wire::embed::EmbedReply as cgfm_wire::Message>::SCHEMA_ID
+            )
+        );
         let json = config.zenoh_json5();
         assert!(json.contains("multicast: { enabled: false }"), "{json}");
         assert!(json.contains("\"tcp/127.0.0.1:7447\""), "{json}");

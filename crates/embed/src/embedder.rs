@@ -63,8 +63,16 @@ pub struct TextEmbedder {
     sessions: Vec<Mutex<Session>>,
     tokenizer: Tokenizer,
     options: EmbedderOptions,
-    cache: Mutex<Cache>,
+    cache: TextCache,
     paths: ModelPaths,
+}
+
+/// Embeddings by exact text, the oldest evicted first: the cache of [`TextEmbedder`] and
+/// of any other [`crate::Embed`] that is costly per call (e.g. one across processes).
+/// Thread-safe; the texts of a batch that are not cached go to `raw` together.
+pub struct TextCache {
+    capacity: usize,
+    inner: Mutex<Cache>,
 }
 
 #[derive(Default)]
@@ -87,6 +95,93 @@ impl Cache {
             };
             self.by_text.remove(&oldest);
         }
+    }
+}
+
+impl TextCache {
+    /// A cache of at most `capacity` embeddings; 0 caches nothing.
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            capacity,
+            inner: Mutex::new(Cache::default()),
+        }
+    }
+
+    pub fn stats(&self) -> CacheStats {
+        let cache = self.lock();
+        CacheStats {
+            entries: cache.by_text.len(),
+            ..cache.stats
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Cache> {
+        self.inner.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Embeddings of `texts`, in order: cached ones from the cache, the others (each once)
+    /// from one call of `raw`, which must return one row per text it is given.
+    pub fn embed_through(
+        &self,
+        texts: &[&str],
+        mut raw: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>, EmbedError>,
+    ) -> Result<Vec<Vec<f32>>, EmbedError> {
+        if self.capacity == 0 {
+            return checked_rows(texts.len(), raw(texts)?);
+        }
+        let mut missing: Vec<&str> = Vec::new();
+        {
+            let mut cache = self.lock();
+            for &text in texts {
+                if cache.by_text.contains_key(text) {
+                    cache.stats.hits += 1;
+                } else if !missing.contains(&text) {
+                    cache.stats.misses += 1;
+                    missing.push(text);
+                }
+            }
+        }
+        let fresh = if missing.is_empty() {
+            Vec::new()
+        } else {
+            checked_rows(missing.len(), raw(&missing)?)?
+        };
+        let mut cache = self.lock();
+        let mut fresh_by_text: HashMap<&str, Arc<[f32]>> = HashMap::with_capacity(fresh.len());
+        for (&text, embedding) in missing.iter().zip(fresh) {
+            fresh_by_text.insert(text, Arc::from(embedding));
+        }
+        let mut out = Vec::with_capacity(texts.len());
+        for &text in texts {
+            let embedding = match fresh_by_text.get(text) {
+                Some(e) => Arc::clone(e),
+                None => match cache.by_text.get(text) {
+                    Some(e) => Arc::clone(e),
+                    // Evicted between the two locks by another thread: embed it again.
+                    None => Arc::from(checked_rows(1, raw(&[text])?)?.remove(0)),
+                },
+            };
+            out.push(embedding.to_vec());
+        }
+        // In the order the texts came, so that eviction does not depend on hashing.
+        for text in missing {
+            if let Some(embedding) = fresh_by_text.remove(text) {
+                cache.insert(text, embedding, self.capacity);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `rows` when it has `expected` rows, else the error that says so.
+fn checked_rows(expected: usize, rows: Vec<Vec<f32>>) -> Result<Vec<Vec<f32>>, EmbedError> {
+    if rows.len() == expected {
+        Ok(rows)
+    } else {
+        Err(EmbedError::UnexpectedOutput {
+            got: format!("{} rows for {expected} texts", rows.len()),
+            expected_dim: EMBEDDING_DIM,
+        })
     }
 }
 
@@ -177,8 +272,8 @@ impl TextEmbedder {
         Ok(Self {
             sessions,
             tokenizer,
+            cache: TextCache::new(options.cache_capacity),
             options,
-            cache: Mutex::new(Cache::default()),
             paths: paths.clone(),
         })
     }
@@ -226,11 +321,7 @@ impl TextEmbedder {
     }
 
     pub fn cache_stats(&self) -> CacheStats {
-        let cache = self.cache.lock().unwrap_or_else(PoisonError::into_inner);
-        CacheStats {
-            entries: cache.by_text.len(),
-            ..cache.stats
-        }
+        self.cache.stats()
     }
 
     /// The embedding of one text, from the cache when it was embedded before.
@@ -245,46 +336,8 @@ impl TextEmbedder {
     /// Embeddings of many texts, in order. Texts not in the cache are embedded together
     /// (padded to the longest of each chunk of `max_batch`).
     pub fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
-        if self.options.cache_capacity == 0 {
-            return self.embed_batch_uncached(texts);
-        }
-        let mut missing: Vec<&str> = Vec::new();
-        {
-            let mut cache = self.cache.lock().unwrap_or_else(PoisonError::into_inner);
-            for &text in texts {
-                if cache.by_text.contains_key(text) {
-                    cache.stats.hits += 1;
-                } else if !missing.contains(&text) {
-                    cache.stats.misses += 1;
-                    missing.push(text);
-                }
-            }
-        }
-        let fresh = self.embed_batch_uncached(&missing)?;
-        let mut cache = self.cache.lock().unwrap_or_else(PoisonError::into_inner);
-        let mut fresh_by_text: HashMap<&str, Arc<[f32]>> = HashMap::with_capacity(fresh.len());
-        for (&text, embedding) in missing.iter().zip(fresh) {
-            fresh_by_text.insert(text, Arc::from(embedding));
-        }
-        let mut out = Vec::with_capacity(texts.len());
-        for &text in texts {
-            let embedding = match fresh_by_text.get(text) {
-                Some(e) => Arc::clone(e),
-                None => match cache.by_text.get(text) {
-                    Some(e) => Arc::clone(e),
-                    // Evicted between the two locks by another thread: embed it again.
-                    None => Arc::from(self.embed_batch_uncached(&[text])?.remove(0)),
-                },
-            };
-            out.push(embedding.to_vec());
-        }
-        // In the order the texts came, so that eviction does not depend on hashing.
-        for text in missing {
-            if let Some(embedding) = fresh_by_text.remove(text) {
-                cache.insert(text, embedding, self.options.cache_capacity);
-            }
-        }
-        Ok(out)
+        self.cache
+            .embed_through(texts, |missing| self.embed_batch_uncached(missing))
     }
 
     /// Embeddings of many texts without consulting or filling the cache.
@@ -409,6 +462,41 @@ mod tests {
         cache.insert("d", e(3.0), 2);
         assert_eq!(cache.order, ["c", "d"]);
         assert_eq!(cache.by_text["c"].as_ref(), [9.0]);
+    }
+
+    #[test]
+    fn the_cache_asks_for_each_missing_text_once_and_keeps_the_order() {
+        let cache = TextCache::new(8);
+        let mut asked: Vec<Vec<String>> = Vec::new();
+        let mut raw = |texts: &[&str]| -> Result<Vec<Vec<f32>>, EmbedError> {
+            asked.push(texts.iter().map(|t| (*t).to_owned()).collect());
+            Ok(texts.iter().map(|t| vec![t.len() as f32]).collect())
+        };
+        let rows = cache
+            .embed_through(&["mug", "sofa", "mug"], &mut raw)
+            .unwrap();
+        assert_eq!(rows, [vec![3.0], vec![4.0], vec![3.0]]);
+        let rows = cache.embed_through(&["sofa", "lamp"], &mut raw).unwrap();
+        assert_eq!(rows, [vec![4.0], vec![4.0]]);
+        assert_eq!(asked, [vec!["mug", "sofa"], vec!["lamp"]]);
+        let stats = cache.stats();
+        assert_eq!((stats.hits, stats.misses, stats.entries), (1, 3, 3));
+    }
+
+    #[test]
+    fn a_source_that_returns_too_few_rows_is_an_error_not_a_short_answer() {
+        let cache = TextCache::new(8);
+        let error = cache
+            .embed_through(&["mug", "sofa"], |_| Ok(vec![vec![1.0]]))
+            .unwrap_err();
+        assert!(error.to_string().contains("1 rows for 2 texts"), "{error}");
+        let uncached = TextCache::new(0);
+        assert!(
+            uncached
+                .embed_through(&["mug"], |_| Ok(Vec::new()))
+                .is_err()
+        );
+        assert_eq!(cache.stats().entries, 0, "nothing half-cached");
     }
 
     #[test]

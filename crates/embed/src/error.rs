@@ -46,6 +46,9 @@ pub enum EmbedError {
         "the model returned {got}, expected [batch, sequence, {expected_dim}]; was model.onnx made by scripts/export_minilm_onnx.py?"
     )]
     UnexpectedOutput { got: String, expected_dim: usize },
+
+    #[error("the embedding service `{service}` {reason}")]
+    Service { service: String, reason: String },
 }
 
 fn display_paths(paths: &[PathBuf]) -> String {

@@ -14,7 +14,7 @@ mod embedder;
 mod error;
 mod paths;
 
-pub use embedder::{CacheStats, EmbedderOptions, TextEmbedder, runtime_environment};
+pub use embedder::{CacheStats, EmbedderOptions, TextCache, TextEmbedder, runtime_environment};
 pub use error::EmbedError;
 pub use paths::{
     MODELS_DIR_ENV, ModelPaths, RUNTIME_LIBRARY_ENV, SETUP_COMMAND, default_models_dir,
@@ -22,6 +22,47 @@ pub use paths::{
 
 /// Width of an all-MiniLM-L6-v2 sentence embedding.
 pub const EMBEDDING_DIM: usize = 384;
+
+/// Something that turns texts into features: the model itself ([`TextEmbedder`]), or a
+/// client of a process that runs it (the process graph's `embed/text` service), so that
+/// one process per graph holds the model. Every implementation returns, for a text, the
+/// same vector [`TextEmbedder`] returns with `max_batch` 1.
+pub trait Embed {
+    /// Embeddings of many texts, in order, one row each.
+    fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError>;
+
+    /// The embedding of one text.
+    fn embed(&self, text: &str) -> Result<Vec<f32>, EmbedError> {
+        let mut rows = self.embed_batch(&[text])?;
+        match (rows.pop(), rows.is_empty()) {
+            (Some(row), true) => Ok(row),
+            _ => Err(EmbedError::UnexpectedOutput {
+                got: "not one row for one text".to_owned(),
+                expected_dim: EMBEDDING_DIM,
+            }),
+        }
+    }
+}
+
+impl<E: Embed + ?Sized> Embed for std::sync::Arc<E> {
+    fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
+        E::embed_batch(self, texts)
+    }
+
+    fn embed(&self, text: &str) -> Result<Vec<f32>, EmbedError> {
+        E::embed(self, text)
+    }
+}
+
+impl Embed for TextEmbedder {
+    fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
+        TextEmbedder::embed_batch(self, texts)
+    }
+
+    fn embed(&self, text: &str) -> Result<Vec<f32>, EmbedError> {
+        TextEmbedder::embed(self, text)
+    }
+}
 
 /// Cosine similarity of two feature vectors, in [-1, 1]; 0 when either is all zeros or
 /// when their lengths differ (features of different extractors are not comparable).

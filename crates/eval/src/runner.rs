@@ -362,7 +362,7 @@ pub fn run_episode_full(
 ) -> Result<EpisodeRun, RunError> {
     let mut sim = Simulator::new(scene.clone(), config.sim.clone())?;
     sim.start_episode(episode.clone())?;
-    let mut agent = Agent::new(config.agent.clone(), policy, Arc::clone(embedder), reasoner);
+    let mut agent = Agent::new(config.agent.clone(), policy, embedder.clone(), reasoner);
     let mut results = Vec::new();
     let mut subtask = 0usize;
     let first_goal = sim.goal().ok_or_else(|| RunError::NoGoal {

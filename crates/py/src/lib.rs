@@ -12,7 +12,7 @@
 
 use cgfm_wire::envelope::{HEADER_BYTES, MAX_BODY_BYTES, peek_header};
 use cgfm_wire::{Delivery, Message, control, field, graph, launcher, nav, perception, reason};
-use cgfm_wire::{map, sensor, sim, status, task};
+use cgfm_wire::{embed, map, sensor, sim, status, task};
 use pyo3::buffer::PyBuffer;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -95,6 +95,8 @@ message_types! {
     task::SubtaskResult => "SubtaskResult",
     sim::SimTruth => "SimTruth",
     task::GoalQueryMessage => "GoalQueryMessage",
+    embed::EmbedRequest => "EmbedRequest",
+    embed::EmbedReply => "EmbedReply",
 }
 
 /// Channels that carry a message type other than on its own channel: the type's name.

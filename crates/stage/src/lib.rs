@@ -6,6 +6,7 @@
 //! A stage binary's `main` is: options from the environment the launcher sets
 //! ([`StageOptions::from_env`]), build the stage struct, [`run`] it.
 
+mod embed;
 pub mod examples;
 mod metrics;
 mod options;
@@ -13,6 +14,9 @@ mod runtime;
 mod snapshot;
 
 pub use cgfm_bus::monotonic_now_ns;
+pub use embed::{
+    Answered, CLIENT_CACHE_ENTRIES, DEFAULT_PATIENCE, RemoteEmbedder, answer_embed_request,
+};
 pub use metrics::RATE_WINDOW;
 pub use options::StageOptions;
 pub use runtime::{Input, Outbox, Stage, run, run_main};

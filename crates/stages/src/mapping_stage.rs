@@ -18,6 +18,7 @@ use cgfm_core::detection::Detection;
 use cgfm_core::graph::{GraphDelta, SceneGraph};
 use cgfm_core::grid::OccupancyGrid;
 use cgfm_stage::{Input, Outbox, Stage, StageError};
+use cgfm_wire::embed::EMBED_SERVICE;
 use cgfm_wire::graph::{DELTA, GraphDeltaBatch, GraphSnapshot, SNAPSHOT_SERVICE, SnapshotRequest};
 use cgfm_wire::map::OCCUPANCY;
 use cgfm_wire::perception::{DETECTIONS, DetectionBatch};
@@ -110,6 +111,15 @@ pub struct MappingStage {
     nodes_removed: u64,
     latency: LatencyWindow,
     checkpoint_health: CheckpointHealth,
+    /// What the `embed/text` service answered for other stages.
+    embed_served: EmbedServed,
+}
+
+/// Requests and texts the `embed/text` service answered.
+#[derive(Default)]
+struct EmbedServed {
+    requests: u64,
+    texts: u64,
 }
 
 /// The checkpoint at `path` to restore from, if there is a usable one; an unusable one is
@@ -175,6 +185,7 @@ impl MappingStage {
             nodes_removed: 0,
             latency: LatencyWindow::default(),
             checkpoint_health,
+            embed_served: EmbedServed::default(),
         })
     }
 
@@ -414,10 +425,17 @@ impl Stage for MappingStage {
     }
 
     fn services(&self) -> Vec<&'static str> {
-        vec![SNAPSHOT_SERVICE]
+        vec![SNAPSHOT_SERVICE, EMBED_SERVICE]
     }
 
     fn serve(&mut self, service: &str, request: &[u8]) -> Result<Vec<u8>, StageError> {
+        if service == EMBED_SERVICE {
+            let texts =
+                cgfm_stage::answer_embed_request(self.builder.embedder().as_ref(), request)?;
+            self.embed_served.requests += 1;
+            self.embed_served.texts += texts.texts as u64;
+            return Ok(texts.reply);
+        }
         if service != SNAPSHOT_SERVICE {
             return Err(StageError::Failed {
                 stage: "mapping".to_owned(),
@@ -448,6 +466,8 @@ impl Stage for MappingStage {
             ("rejected_detections", self.rejected_detections as f64),
             ("skipped_frames", self.skipped_frames as f64),
             ("nodes_removed", self.nodes_removed as f64),
+            ("embed_requests", self.embed_served.requests as f64),
+            ("embed_texts", self.embed_served.texts as f64),
             (
                 "checkpoint_failing",
                 f64::from(u8::from(self.checkpoint_health.failing)),

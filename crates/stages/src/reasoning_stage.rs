@@ -172,7 +172,7 @@ pub struct ReasoningStage {
     /// The field's query of the current subtask, as last published.
     goal_query: Option<GoalQueryMessage>,
     /// Builds a fresh navigator for a new episode.
-    make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
+    make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError>>,
     /// With a motion gate: the pose, subtask and time of the last frame decided.
     last_decided: Option<(Odometry, u32, Duration)>,
 }
@@ -181,7 +181,7 @@ impl ReasoningStage {
     pub fn new(
         agent_config: AgentConfig,
         config: ReasoningStageConfig,
-        mut make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError> + Send>,
+        mut make_navigator: Box<dyn FnMut() -> Result<Navigator, StagesError>>,
     ) -> Result<Self, StagesError> {
         Ok(Self {
             navigator: make_navigator()?,

@@ -10,6 +10,7 @@
 
 pub mod channel;
 pub mod control;
+pub mod embed;
 pub mod envelope;
 pub mod field;
 pub mod graph;

@@ -4,6 +4,7 @@
 //! types round-trip, and flipped bytes in them never panic.
 
 use cgfm_wire::control::{EStop, VelocityCommand};
+use cgfm_wire::embed::{EmbedReply, EmbedRequest};
 use cgfm_wire::envelope::HEADER_BYTES;
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
@@ -46,6 +47,8 @@ macro_rules! every_message {
             $f::<SubtaskResult>(),
             $f::<SimTruth>(),
             $f::<GoalQueryMessage>(),
+            $f::<EmbedRequest>(),
+            $f::<EmbedReply>(),
         ]
     };
 }

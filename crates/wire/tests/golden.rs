@@ -26,6 +26,7 @@ use cgfm_core::graph::{
 use cgfm_core::grid::{CellIndex, CellRect};
 use cgfm_core::scoring::{FrontierScore, ScoredFrontiers};
 use cgfm_wire::control::{ControlMode, EStop, VelocityCommand};
+use cgfm_wire::embed::{EmbedReply, EmbedRequest};
 use cgfm_wire::field::FieldFrame;
 use cgfm_wire::graph::{GraphDeltaBatch, GraphSnapshot, SnapshotRequest};
 use cgfm_wire::launcher::LauncherEvent;
@@ -577,6 +578,20 @@ fn check_every_message() -> Vec<u16> {
                     subtask_index: 3,
                     query: None,
                 },
+            ],
+        ),
+        check_all(
+            "EmbedRequest",
+            &[EmbedRequest {
+                requester_pid: 77,
+                texts: vec!["red mug".to_owned(), "table".to_owned()],
+            }],
+        ),
+        check_all(
+            "EmbedReply",
+            &[
+                EmbedReply::Embeddings(vec![vec![0.5, -0.25], vec![0.0, 1.0]]),
+                EmbedReply::Failed("tokenizing failed".to_owned()),
             ],
         ),
     ]

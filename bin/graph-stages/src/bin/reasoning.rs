@@ -2,11 +2,14 @@
 //! `nav/destination` and `reason/verdict` out.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use cgfm_agent::navigator::Navigator;
 use cgfm_agent::{AgentConfig, Policy, RuleConfig};
+use cgfm_embed::Embed;
 use cgfm_graph_stages::{RunMode, failed, run_file, text_embedder};
 use cgfm_reason::{ReasonerKind, VlmOptions, build_reasoner};
+use cgfm_stage::{DEFAULT_PATIENCE, RemoteEmbedder};
 use cgfm_stages::{MotionGate, ReasoningStage, ReasoningStageConfig, StagesError};
 use clap::Parser;
 
@@ -37,11 +40,26 @@ struct Args {
     /// (docs/robot.md, robot-like simulator mode).
     #[arg(long)]
     continuous: bool,
+    /// Where text embeddings come from: `service` asks the graph's `embed/text` service
+    /// (mapping holds the model; this process loads none), `local` loads MiniLM here.
+    #[arg(
+        long,
+        env = "CGFM_REASONING_EMBEDDER",
+        value_enum,
+        default_value = "service"
+    )]
+    embedder: EmbedderSource,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EmbedderSource {
+    Service,
+    Local,
 }
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    cgfm_stage::run_main("reasoning", 20.0, |_| {
+    cgfm_stage::run_main("reasoning", 20.0, |stage| {
         let policy = Policy::from_name(&args.policy)
             .ok_or_else(|| failed("reasoning", format!("--policy {}: unknown", args.policy)))?;
         let kind = ReasonerKind::from_name(&args.reasoner).ok_or_else(|| {
@@ -50,7 +68,17 @@ fn main() -> std::process::ExitCode {
                 format!("--reasoner {}: expected rule or vlm", args.reasoner),
             )
         })?;
-        let embedder = text_embedder("reasoning")?;
+        // The bus client is single-threaded, like this stage: the navigator it is shared
+        // with (through the `Arc` every navigator takes) never leaves this thread.
+        #[allow(clippy::arc_with_non_send_sync)]
+        let embedder: Arc<dyn Embed> = match args.embedder {
+            EmbedderSource::Local => text_embedder("reasoning")?,
+            EmbedderSource::Service => Arc::new(RemoteEmbedder::connect(
+                &stage.domain,
+                &stage.name,
+                DEFAULT_PATIENCE,
+            )?),
+        };
         let agent_config = AgentConfig::default();
         let options = VlmOptions {
             config_path: args.vlm_config.clone(),
