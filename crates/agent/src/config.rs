@@ -384,6 +384,10 @@ impl AgentConfig {
         ("cutoff-m", "the field's cutoff radius R"),
         ("top-k", "K_s"),
         (
+            "max-crop-bytes",
+            "bytes of image crops the graph keeps; 0 unbounded",
+        ),
+        (
             "context-weight",
             "w_c: the field's room-context relevance; 0 off",
         ),
@@ -543,6 +547,11 @@ impl AgentConfig {
             "lambda-m" => self.field.decay_length_m = number(value)?,
             "cutoff-m" => self.field.cutoff_radius_m = number(value)?,
             "top-k" => self.field.top_k = count(value)? as usize,
+            "max-crop-bytes" => {
+                self.graph.max_crop_bytes = value
+                    .parse::<usize>()
+                    .map_err(|_| format!("{key}: expected a whole number, got '{value}'"))?
+            }
             "context-weight" => self.field.context_weight = number(value)? as f32,
             "context-temperature" => self.field.context_temperature = number(value)? as f32,
             "context-floor" => self.field.context_floor = number(value)? as f32,
@@ -586,6 +595,7 @@ mod tests {
                 | "redecide-every"
                 | "max-viewpoints"
                 | "top-k"
+                | "max-crop-bytes"
                 | "prune-min-misses"
                 | "prune-single-frames"
                 | "stop-min-samples"

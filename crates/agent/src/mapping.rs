@@ -229,6 +229,10 @@ impl MapBuilder {
                 }
             }
         }
+        // Pictures are the graph's bulk: keep them within their budget.
+        update
+            .deltas
+            .extend(self.graph.bound_crops(&self.config.graph));
         update.assignments = assigned.into_iter().zip(detections).collect();
         Ok(())
     }

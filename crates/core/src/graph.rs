@@ -223,6 +223,9 @@ pub enum GraphError {
     SelfEdge(NodeId),
 }
 
+/// [`GraphConfig::max_crop_bytes`] by default: 8 MiB, half the checkpoint's envelope.
+pub const DEFAULT_MAX_CROP_BYTES: usize = 8 << 20;
+
 /// Thresholds of association, edges and bounded memories.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -238,6 +241,11 @@ pub struct GraphConfig {
     /// house's graph outgrow the 16 MiB mapping checkpoint within one episode; 160 px is
     /// the simulator's whole 160×120 frame, so its crops are kept as they are.
     pub max_crop_side_px: u32,
+    /// The image crops of the whole graph hold at most this many bytes of pixels
+    /// ([`SceneGraph::bound_crops`]; 0: unbounded). Crops are what makes a graph large
+    /// (up to 77 kB each, a few hundred bytes for everything else of a view): the bound
+    /// keeps mapping's checkpoint and its snapshot below the 16 MiB envelope in any house.
+    pub max_crop_bytes: usize,
     /// Objects seen in the same frame within this distance get an edge (MSGNav: 3.5 m).
     pub edge_max_distance_m: f64,
     /// A node's running means weigh at most this many past observations.
@@ -317,6 +325,7 @@ impl Default for GraphConfig {
             min_feature_similarity: 0.75,
             max_views: 5,
             max_crop_side_px: 160,
+            max_crop_bytes: DEFAULT_MAX_CROP_BYTES,
             edge_max_distance_m: 3.5,
             merge_weight_cap: 20,
             max_feedback: 8,
@@ -646,6 +655,74 @@ impl SceneGraph {
             }
         }
         report
+    }
+
+    /// Bytes of pixels in every view's crop.
+    pub fn crop_bytes(&self) -> usize {
+        self.nodes
+            .values()
+            .flat_map(|n| &n.views)
+            .filter_map(|v| v.crop.as_ref())
+            .map(|c| c.rgb.len())
+            .sum()
+    }
+
+    /// Drops crops until the graph's crops fit [`GraphConfig::max_crop_bytes`]; returns
+    /// the upserts of the nodes that lost one (applied). The views themselves stay (pose,
+    /// box, quality). The first to go are the views of lowest rank in their node (a
+    /// node's fifth view before any node's fourth, …, its best view last), the oldest
+    /// first among equals, then the lower node id: every node keeps its best view's
+    /// picture for as long as the budget allows, and the order depends on nothing but
+    /// the graph.
+    pub fn bound_crops(&mut self, config: &GraphConfig) -> Vec<GraphDelta> {
+        let budget = config.max_crop_bytes;
+        let mut total = self.crop_bytes();
+        if budget == 0 || total <= budget {
+            return Vec::new();
+        }
+        let mut candidates: Vec<(std::cmp::Reverse<usize>, u64, NodeId, usize, usize)> = self
+            .nodes
+            .values()
+            .flat_map(|node| {
+                node.views
+                    .iter()
+                    .enumerate()
+                    .filter_map(move |(rank, view)| {
+                        let bytes = view.crop.as_ref()?.rgb.len();
+                        Some((
+                            std::cmp::Reverse(rank),
+                            view.frame_seq,
+                            node.id,
+                            rank,
+                            bytes,
+                        ))
+                    })
+            })
+            .collect();
+        candidates.sort();
+        let mut stripped: BTreeMap<NodeId, SceneNode> = BTreeMap::new();
+        for (_, _, id, rank, bytes) in candidates {
+            if total <= budget {
+                break;
+            }
+            let node = match stripped.entry(id) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(e) => match self.nodes.get(&id) {
+                    Some(node) => e.insert(node.clone()),
+                    None => continue,
+                },
+            };
+            if let Some(view) = node.views.get_mut(rank) {
+                view.crop = None;
+                total -= bytes;
+            }
+        }
+        let deltas: Vec<GraphDelta> = stripped.into_values().map(GraphDelta::UpsertNode).collect();
+        for delta in &deltas {
+            let applied = self.apply(delta);
+            debug_assert!(applied.is_ok(), "{applied:?}");
+        }
+        deltas
     }
 
     /// Remove a node (e.g. a spurious detection) and its edges. Refused for a node that
@@ -1016,6 +1093,69 @@ mod tests {
             .clone()
             .expect("crop");
         assert_eq!((kept.width, kept.height), (400, 300));
+    }
+
+    #[test]
+    fn the_graphs_crops_stay_within_their_budget_lowest_ranked_views_first() {
+        // 10×10 crops: 300 bytes each. Two nodes with three views each: 1 800 bytes.
+        let cfg = GraphConfig {
+            max_crop_bytes: 1000,
+            ..GraphConfig::default()
+        };
+        let crop = || ImageCrop {
+            width: 10,
+            height: 10,
+            rgb: vec![7; 300],
+        };
+        let mut g = SceneGraph::new();
+        let unbounded = GraphConfig {
+            max_crop_bytes: 0,
+            ..cfg.clone()
+        };
+        for seq in 1..=3u64 {
+            let mut sofa = det("sofa", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], seq);
+            let mut lamp = det("lamp", 3.0, 1.0, 0.4, 0.3, vec![0.0, 1.0], seq);
+            sofa.view.quality = seq as f32;
+            lamp.view.quality = seq as f32;
+            sofa.view.crop = Some(crop());
+            lamp.view.crop = Some(crop());
+            g.integrate(&unbounded, seq, &[sofa, lamp]);
+        }
+        assert_eq!(g.crop_bytes(), 1800);
+        assert!(g.bound_crops(&unbounded).is_empty(), "0 is no bound");
+        let mut replica = g.clone();
+        let deltas = g.bound_crops(&cfg);
+        // 1 800 → 1 200 (both third views) → 900 (the older second view: the sofa's, id 0).
+        assert_eq!(g.crop_bytes(), 900);
+        let with_crops = |g: &SceneGraph, id: u64| -> Vec<bool> {
+            g.node(NodeId(id))
+                .expect("node")
+                .views
+                .iter()
+                .map(|v| v.crop.is_some())
+                .collect()
+        };
+        assert_eq!(with_crops(&g, 0), [true, false, false]);
+        assert_eq!(with_crops(&g, 1), [true, true, false]);
+        assert_eq!(
+            g.node(NodeId(0)).expect("sofa").views.len(),
+            3,
+            "views stay"
+        );
+        // The upserts carry the change to a replica.
+        assert_eq!(deltas.len(), 2);
+        for delta in &deltas {
+            replica.apply(delta).expect("applies");
+        }
+        assert!(replica.nodes().eq(g.nodes()));
+        // Within budget nothing more happens; a tiny budget strips even the best views.
+        assert!(g.bound_crops(&cfg).is_empty());
+        let tiny = GraphConfig {
+            max_crop_bytes: 1,
+            ..cfg
+        };
+        g.bound_crops(&tiny);
+        assert_eq!(g.crop_bytes(), 0);
     }
 
     #[test]

@@ -78,7 +78,10 @@ fn without_a_server_a_remote_embedder_fails_after_its_patience_and_names_the_ser
     let started = Instant::now();
     let error = client.embed("mug").unwrap_err().to_string();
     let waited = started.elapsed();
-    assert!(error.contains(EMBED_SERVICE) && error.contains("did not answer"), "{error}");
+    assert!(
+        error.contains(EMBED_SERVICE) && error.contains("did not answer"),
+        "{error}"
+    );
     assert!(
         waited >= Duration::from_millis(300) && waited < Duration::from_secs(3),
         "waited {waited:?}"
