@@ -172,48 +172,6 @@ impl Embed for RemoteEmbedder {
 mod tests {
     use super::*;
 
-    /// One value per text: its length, then zeros.
-    struct Lengths;
-
-    impl Embed for Lengths {
-        fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
-            Ok(texts
-                .iter()
-                .map(|t| {
-                    let mut row = vec![0.0; EMBEDDING_DIM];
-                    row[0] = t.len() as f32;
-                    row
-                })
-                .collect())
-        }
-    }
-
-    fn request(texts: &[&str]) -> Vec<u8> {
-        encode(&EmbedRequest {
-            requester_pid: 1,
-            texts: texts.iter().map(|t| (*t).to_owned()).collect(),
-        })
-        .unwrap()
-    }
-
-    #[test]
-    fn a_request_is_answered_in_order_and_a_refused_one_says_why() {
-        let answered = answer_embed_request(&Lengths, &request(&["mug", "sofa"])).unwrap();
-        assert_eq!(answered.texts, 2);
-        let EmbedReply::Embeddings(rows) = decode::<EmbedReply>(&answered.reply).unwrap() else {
-            panic!("embeddings expected");
-        };
-        assert_eq!((rows[0][0], rows[1][0]), (3.0, 4.0));
-        let refused = answer_embed_request(&Lengths, &request(&[])).unwrap();
-        assert_eq!(refused.texts, 0);
-        assert_eq!(
-            decode::<EmbedReply>(&refused.reply).unwrap(),
-            EmbedReply::Failed("request refused: no texts".to_owned())
-        );
-        let garbage = answer_embed_request(&Lengths, b"not an envelope").unwrap_err();
-        assert!(matches!(garbage, StageError::BadInput { .. }), "{garbage}");
-    }
-
     #[test]
     fn a_reply_of_the_wrong_shape_is_refused() {
         let row = vec![0.5; EMBEDDING_DIM];

@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 
 use cgfm_bus::Bus;
 use cgfm_embed::{EMBEDDING_DIM, Embed, EmbedError};
-use cgfm_stage::{RemoteEmbedder, answer_embed_request};
-use cgfm_wire::embed::EMBED_SERVICE;
+use cgfm_stage::{RemoteEmbedder, StageError, answer_embed_request};
+use cgfm_wire::embed::{EMBED_SERVICE, EmbedReply, EmbedRequest};
+use cgfm_wire::{decode, encode};
 
 /// The text's length in the first component.
 struct Lengths;
@@ -27,6 +28,32 @@ impl Embed for Lengths {
             })
             .collect())
     }
+}
+
+fn request(texts: &[&str]) -> Vec<u8> {
+    encode(&EmbedRequest {
+        requester_pid: 1,
+        texts: texts.iter().map(|t| (*t).to_owned()).collect(),
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_request_is_answered_in_order_and_a_refused_one_says_why() {
+    let answered = answer_embed_request(&Lengths, &request(&["mug", "sofa"])).unwrap();
+    assert_eq!(answered.texts, 2);
+    let EmbedReply::Embeddings(rows) = decode::<EmbedReply>(&answered.reply).unwrap() else {
+        panic!("embeddings expected");
+    };
+    assert_eq!((rows[0][0], rows[1][0]), (3.0, 4.0));
+    let refused = answer_embed_request(&Lengths, &request(&[])).unwrap();
+    assert_eq!(refused.texts, 0);
+    assert_eq!(
+        decode::<EmbedReply>(&refused.reply).unwrap(),
+        EmbedReply::Failed("request refused: no texts".to_owned())
+    );
+    let garbage = answer_embed_request(&Lengths, b"not an envelope").unwrap_err();
+    assert!(matches!(garbage, StageError::BadInput { .. }), "{garbage}");
 }
 
 #[test]
