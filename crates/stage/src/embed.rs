@@ -19,6 +19,8 @@ const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
 const TEXTS_PER_REQUEST: usize = 32;
 /// Pause between tries while no server answers (none running, or it is restarting).
 const RETRY_PAUSE: Duration = Duration::from_millis(50);
+/// Waiting this long for a server is normal (its stage starting); longer is logged.
+const QUIET_WAIT: Duration = Duration::from_secs(1);
 /// Embeddings a client keeps (≈ 1.7 kB each): a house's goal, context and attribute texts.
 pub const CLIENT_CACHE_ENTRIES: usize = 2048;
 /// How long a client keeps asking before the embedding fails: enough for the server's
@@ -114,6 +116,7 @@ impl RemoteEmbedder {
         .map_err(|e| failed(format!("request could not be encoded: {e}")))?;
         let started = Instant::now();
         let mut tries = 0u32;
+        let mut warned = false;
         loop {
             tries += 1;
             let answer = self
@@ -134,8 +137,10 @@ impl RemoteEmbedder {
                     self.patience.as_secs_f64()
                 )));
             }
-            if tries == 1 {
-                tracing::warn!("no answer from `{EMBED_SERVICE}` yet; retrying");
+            // A graph's stages start together: the model's stage may need a moment.
+            if !warned && started.elapsed() >= QUIET_WAIT {
+                warned = true;
+                tracing::warn!("no answer from `{EMBED_SERVICE}` for {QUIET_WAIT:?}; retrying");
             }
             std::thread::sleep(RETRY_PAUSE);
         }
