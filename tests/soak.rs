@@ -105,6 +105,12 @@ fn short_soak_samples_every_stage() {
         let slope = s["slope_kib_per_min"].as_f64().expect("slope");
         assert!(slope <= 32768.0, "{s}");
     }
+    // The graph's memory is a sum of stages at one moment: at least any stage's peak.
+    let graph_kib = report["graph_max_rss_kib"].as_u64().expect("graph RSS");
+    for s in summary.iter().filter(|s| s["process"] != "launcher") {
+        assert!(graph_kib >= s["max_rss_kib"].as_u64().expect("max"), "{s}");
+    }
+    assert!(report["graph_rss_target_met"].is_boolean());
     let samples = report["samples"].as_array().expect("samples");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     for sample in samples {

@@ -5,6 +5,7 @@
 //! over the second half of the run, the number that says whether memory is bounded.
 //! See docs/drills.md.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -107,8 +108,27 @@ pub struct SoakReport {
     pub targets: SoakTargets,
     /// Every process met both targets and at least one episode ended.
     pub pass: bool,
+    /// The whole graph's memory: the largest sum of every stage's RSS (the launcher not
+    /// counted) over one round of samples.
+    pub graph_max_rss_kib: Option<u64>,
+    /// `graph_max_rss_kib` within [`GRAPH_RSS_TARGET_MB`] (not part of `pass`: it depends
+    /// on which models a graph loads, not on whether memory is bounded).
+    pub graph_rss_target_met: Option<bool>,
     pub summary: Vec<ProcessSummary>,
     pub samples: Vec<Sample>,
+}
+
+/// The demo graph's memory target: every stage together at most this many MB (10^6 bytes).
+pub const GRAPH_RSS_TARGET_MB: f64 = 350.0;
+
+/// The largest sum of the stages' RSS over one round of samples (samples of a round share
+/// their `t_s`); the launcher is not a stage.
+pub fn graph_max_rss_kib(samples: &[Sample]) -> Option<u64> {
+    let mut rounds: BTreeMap<u64, u64> = BTreeMap::new();
+    for sample in samples.iter().filter(|s| s.process != "launcher") {
+        *rounds.entry(sample.t_s.to_bits()).or_default() += sample.rss_kib;
+    }
+    rounds.into_values().max()
 }
 
 /// VmRSS in KiB and utime+stime in ticks of a live process.
@@ -362,6 +382,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let summary = summarize(&samples, elapsed_s, first_episode_end_s, targets);
     let pass = first_episode_end_s.is_some() && summary.iter().all(|s| s.pass);
+    let graph_max_rss_kib = graph_max_rss_kib(&samples);
     let report = SoakReport {
         config: args.config.display().to_string(),
         duration_s: elapsed_s,
@@ -377,6 +398,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         first_episode_end_s,
         targets,
         pass,
+        graph_max_rss_kib,
+        graph_rss_target_met: graph_max_rss_kib
+            .map(|kib| kib as f64 * 1024.0 / 1e6 <= GRAPH_RSS_TARGET_MB),
         summary,
         samples,
     };
@@ -478,6 +502,14 @@ fn print_summary(report: &SoakReport) {
             }
         );
     }
+    if let (Some(kib), Some(met)) = (report.graph_max_rss_kib, report.graph_rss_target_met) {
+        println!(
+            "graph RSS (every stage together, largest round): {:.1} MiB = {:.1} MB; target ≤ {GRAPH_RSS_TARGET_MB:.0} MB: {}",
+            mib(kib),
+            kib as f64 * 1024.0 / 1e6,
+            if met { "met" } else { "MISSED" }
+        );
+    }
     println!(
         "soak: {}",
         if report.pass {
@@ -491,6 +523,29 @@ fn print_summary(report: &SoakReport) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_graphs_memory_is_the_largest_round_without_the_launcher() {
+        let sample = |t_s: f64, process: &str, rss_kib: u64| Sample {
+            t_s,
+            process: process.to_owned(),
+            pid: 1,
+            rss_kib,
+            cpu_percent: None,
+        };
+        let samples = [
+            sample(0.0, "launcher", 9000),
+            sample(0.0, "mapping", 100),
+            sample(0.0, "field", 50),
+            sample(5.0, "launcher", 9000),
+            sample(5.0, "mapping", 120),
+            sample(5.0, "field", 20),
+            sample(10.0, "mapping", 130),
+        ];
+        // Rounds: 150, 140, 130 — not the per-process maxima summed (180).
+        assert_eq!(graph_max_rss_kib(&samples), Some(150));
+        assert_eq!(graph_max_rss_kib(&samples[..1]), None);
+    }
 
     #[test]
     fn slope_of_a_line_and_of_flat_memory() {
