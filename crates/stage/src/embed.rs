@@ -21,8 +21,10 @@ const TEXTS_PER_REQUEST: usize = 32;
 const RETRY_PAUSE: Duration = Duration::from_millis(50);
 /// Waiting this long for a server is normal (its stage starting); longer is logged.
 const QUIET_WAIT: Duration = Duration::from_secs(1);
-/// Embeddings a client keeps (≈ 1.7 kB each): a house's goal, context and attribute texts.
-pub const CLIENT_CACHE_ENTRIES: usize = 2048;
+/// Embeddings a client keeps (≈ 1.7 kB each): a few episodes' goal, context and attribute
+/// texts (a 3-subtask episode asked for about 90). Small, because the stage asking is small:
+/// a full cache of 2 048 (3.5 MB) would be an eighth of reasoning's memory.
+pub const CLIENT_CACHE_ENTRIES: usize = 256;
 /// How long a client keeps asking before the embedding fails: enough for the server's
 /// stage to be respawned and load its model, shorter than a stage's health timeout.
 pub const DEFAULT_PATIENCE: Duration = Duration::from_secs(10);
