@@ -141,23 +141,30 @@ fn cgfm_keys(table: Option<&toml::Value>) -> BTreeSet<String> {
         .unwrap_or_default()
 }
 
-/// Every member's workspace dependencies, by package name.
-fn manifests() -> BTreeMap<String, Manifest> {
+/// The parsed `Cargo.toml` of every member under `crates/` and `bin/`.
+fn member_manifests() -> Vec<toml::Value> {
     let root = workspace_root();
-    let mut paths = vec![root.join("tests/Cargo.toml")];
+    let mut out = Vec::new();
     for folder in ["crates", "bin"] {
         for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
             let path = entry.expect("entry").path().join("Cargo.toml");
-            if path.is_file() {
-                paths.push(path);
-            }
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue;
+            };
+            out.push(toml::from_str(&text).expect("valid manifest"));
         }
     }
-    paths
-        .into_iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(&path).expect("manifest");
-            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
+    out
+}
+
+/// Every member's workspace dependencies, by package name (the system tests' own too).
+fn manifests() -> BTreeMap<String, Manifest> {
+    let tests =
+        std::fs::read_to_string(workspace_root().join("tests/Cargo.toml")).expect("manifest");
+    let tests: toml::Value = toml::from_str(&tests).expect("valid manifest");
+    std::iter::once(tests)
+        .chain(member_manifests())
+        .map(|value| {
             let name = value["package"]["name"]
                 .as_str()
                 .expect("package name")
@@ -224,47 +231,31 @@ fn nothing_on_the_robots_side_reaches_the_simulator() {
 
 #[test]
 fn only_the_bridge_uses_zenoh() {
-    let root = workspace_root();
-    let mut users = Vec::new();
-    for folder in ["crates", "bin"] {
-        for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
-            let path = entry.expect("entry").path().join("Cargo.toml");
-            let Ok(text) = std::fs::read_to_string(&path) else {
-                continue;
-            };
-            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
-            let uses = ["dependencies", "dev-dependencies"]
+    let users: Vec<String> = member_manifests()
+        .iter()
+        .filter(|value| {
+            ["dependencies", "dev-dependencies"]
                 .iter()
-                .any(|section| value.get(section).and_then(|t| t.get("zenoh")).is_some());
-            if uses {
-                users.push(value["package"]["name"].as_str().unwrap_or("?").to_owned());
-            }
-        }
-    }
+                .any(|section| value.get(section).and_then(|t| t.get("zenoh")).is_some())
+        })
+        .map(|value| value["package"]["name"].as_str().unwrap_or("?").to_owned())
+        .collect();
     assert_eq!(users, ["cgfm-bridge"]);
 }
 
 /// The package of every binary a member declares (`[[bin]] name`).
 fn binary_packages() -> BTreeMap<String, String> {
-    let root = workspace_root();
     let mut out = BTreeMap::new();
-    for folder in ["crates", "bin"] {
-        for entry in std::fs::read_dir(root.join(folder)).expect("member folder") {
-            let path = entry.expect("entry").path().join("Cargo.toml");
-            let Ok(text) = std::fs::read_to_string(&path) else {
-                continue;
-            };
-            let value: toml::Value = toml::from_str(&text).expect("valid manifest");
-            let package = value["package"]["name"].as_str().expect("package name");
-            for bin in value
-                .get("bin")
-                .and_then(toml::Value::as_array)
-                .into_iter()
-                .flatten()
-            {
-                if let Some(name) = bin.get("name").and_then(toml::Value::as_str) {
-                    out.insert(name.to_owned(), package.to_owned());
-                }
+    for value in member_manifests() {
+        let package = value["package"]["name"].as_str().expect("package name");
+        for bin in value
+            .get("bin")
+            .and_then(toml::Value::as_array)
+            .into_iter()
+            .flatten()
+        {
+            if let Some(name) = bin.get("name").and_then(toml::Value::as_str) {
+                out.insert(name.to_owned(), package.to_owned());
             }
         }
     }
