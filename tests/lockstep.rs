@@ -5,7 +5,9 @@
 //! the demo's report.json equals `cgfm eval --episodes 1`'s JSON for the same seed. The
 //! demo graph's perception process (the simulator's detector on `sim/truth`) may be
 //! killed mid-episode without changing a bit: it continues its detector stream from its
-//! checkpoint.
+//! checkpoint. One graph running episodes back to back (`CGFM_DEMO_EPISODES`, what
+//! `cgfm soak` does) gives each episode the in-process run's results too: no stage
+//! carries one episode's state into the next.
 
 // Helpers outside `#[test]` functions are test code too; clippy.toml's allow-*-in-tests
 // covers only the test functions themselves.
@@ -19,7 +21,7 @@ use cgfm_sim_stage::{EpisodeResult, demo_episode};
 use cgfm_stages::MappingCheckpoint;
 use cgfm_system_tests::{
     Launcher, Scratch, assert_same_outcomes, binary, downstream_stages_toml, in_process_outcomes,
-    kill_9, stage_toml, unique_domain, wait_until,
+    in_process_outcomes_at, kill_9, stage_toml, unique_domain, wait_until,
 };
 
 const SUBTASKS: usize = 2;
@@ -241,5 +243,53 @@ fn lock_step_graph_matches_in_process_run_for_two_episodes() {
                 "seed {seed}: report.json and cgfm eval disagree on `{key}`"
             );
         }
+    }
+}
+
+#[test]
+fn episodes_back_to_back_in_one_graph_match_in_process_runs() {
+    const EPISODES: usize = 2;
+    let domain = unique_domain("lockstep-episodes");
+    let scratch = Scratch::new(&domain);
+    let graph = scratch.write(
+        "sim.toml",
+        &std::fs::read_to_string(workspace_root().join("config/sim.toml")).expect("sim.toml"),
+    );
+    let run = scratch.path("run");
+    std::fs::create_dir_all(&run).expect("run folder");
+    let (subtasks, max_steps, episodes) = (
+        SUBTASKS.to_string(),
+        MAX_STEPS.to_string(),
+        EPISODES.to_string(),
+    );
+    let env: [(&str, &std::ffi::OsStr); 6] = [
+        ("CGFM_DEMO_SEED", "1".as_ref()),
+        ("CGFM_DEMO_EPISODES", episodes.as_ref()),
+        ("CGFM_DEMO_MIN_SUBTASKS", subtasks.as_ref()),
+        ("CGFM_DEMO_MAX_SUBTASKS", subtasks.as_ref()),
+        ("CGFM_DEMO_MAX_STEPS", max_steps.as_ref()),
+        ("CGFM_RUN_DIR", run.as_os_str()),
+    ];
+    let launcher = Launcher::start_with_env(&graph, &domain, &[], &env, Duration::from_secs(60));
+    let lines = wait_until(
+        Duration::from_secs(300),
+        "both episodes in episodes.jsonl",
+        || {
+            let text = std::fs::read_to_string(run.join("episodes.jsonl")).ok()?;
+            let lines: Vec<String> = text.lines().map(str::to_owned).collect();
+            (lines.len() >= EPISODES).then_some(lines)
+        },
+    );
+    drop(launcher);
+    for (index, line) in lines.iter().enumerate() {
+        let episode: EpisodeResult = serde_json::from_str(line).expect("an episode line");
+        let demo = cgfm_sim_stage::demo_episode_at(1, index, (SUBTASKS, SUBTASKS), MAX_STEPS)
+            .expect("episode");
+        assert_eq!(episode.episode_id, demo.episode.episode_id);
+        assert_same_outcomes(
+            &episode.outcomes,
+            &in_process_outcomes_at(1, index, SUBTASKS, MAX_STEPS),
+            &format!("seed 1, episode {index} of one graph"),
+        );
     }
 }

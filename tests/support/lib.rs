@@ -374,7 +374,18 @@ pub fn in_process_outcomes(
     subtasks: usize,
     max_steps: u32,
 ) -> Vec<cgfm_eval::report::SubtaskOutcome> {
-    let demo = cgfm_sim_stage::demo_episode(seed, (subtasks, subtasks), max_steps)
+    in_process_outcomes_at(seed, 0, subtasks, max_steps)
+}
+
+/// [`in_process_outcomes`] of the seed's episode `index` (the simulator stage's episode
+/// after `index` others in one graph, `CGFM_DEMO_EPISODES`).
+pub fn in_process_outcomes_at(
+    seed: u64,
+    index: usize,
+    subtasks: usize,
+    max_steps: u32,
+) -> Vec<cgfm_eval::report::SubtaskOutcome> {
+    let demo = cgfm_sim_stage::demo_episode_at(seed, index, (subtasks, subtasks), max_steps)
         .expect("the demo episode");
     cgfm_eval::runner::run_episode(
         &demo.scene,

@@ -356,6 +356,15 @@ impl MappingStage {
             Some(episode) => {
                 let known = self.episode_id.is_some();
                 tracing::info!(episode = %episode, "new episode: a new map and graph");
+                if !verdicts.is_empty() {
+                    // Reasoning's verdicts of the last episode's last frame (the one
+                    // that ended it): they name nodes of the graph being dropped.
+                    tracing::debug!(
+                        verdicts = verdicts.len(),
+                        "verdicts of the previous episode dropped"
+                    );
+                    verdicts.clear();
+                }
                 self.builder.reset();
                 self.episode_id = Some(episode);
                 known

@@ -144,7 +144,14 @@ pub struct ReasoningStage {
     config: ReasoningStageConfig,
     replica: GraphReplica,
     goal: Option<Goal>,
+    /// The episode and subtask the navigator works on.
     active: Option<(String, u32)>,
+    /// The episode the navigator has worked on in this process (`None` before its first
+    /// subtask): a navigator holds one episode's memory and must not see the next one.
+    navigator_episode: Option<String>,
+    /// Mapping started a new graph since the navigator's last subtask began (the same
+    /// episode started over, e.g. after the simulator restarted).
+    graph_reset: bool,
     /// Per frame: subtask, detections with their nodes, camera image size.
     assignments: FrameQueue<FrameAssignments>,
     grids: FrameQueue<OccupancyGrid>,
@@ -190,6 +197,8 @@ impl ReasoningStage {
             replica: GraphReplica::new(),
             goal: None,
             active: None,
+            navigator_episode: None,
+            graph_reset: false,
             assignments: FrameQueue::new(64),
             grids: FrameQueue::new(4),
             fields: FrameQueue::new(4),
@@ -290,18 +299,23 @@ impl ReasoningStage {
                 pending: self.config.pictures_dir.is_some(),
                 ..PictureState::default()
             };
-            if self
-                .active
-                .as_ref()
-                .is_some_and(|(episode, _)| *episode != goal.episode_id)
-            {
-                self.navigator = (self.make_navigator)().map_err(StageError::from)?;
+            match &self.navigator_episode {
+                Some(episode) if *episode != goal.episode_id || self.graph_reset => {
+                    // A new episode (or the same one started over): a fresh navigator,
+                    // as the in-process runner makes one per episode. The last one's
+                    // memory names nodes of a graph that no longer exists.
+                    self.navigator = (self.make_navigator)().map_err(StageError::from)?;
+                }
+                Some(_) => {}
+                None if self.replica.resyncs > 0 => {
+                    // Joining an episode under way (a restart: the replica came from a
+                    // snapshot): no initial look-around.
+                    self.navigator.mark_episode_started();
+                }
+                None => {}
             }
-            if self.replica.resyncs > 0 && self.active.is_none() {
-                // Joining an episode under way (a restart: the replica came from a
-                // snapshot): no initial look-around.
-                self.navigator.mark_episode_started();
-            }
+            self.navigator_episode = Some(goal.episode_id.clone());
+            self.graph_reset = false;
             self.navigator
                 .begin_subtask(
                     GoalId(u64::from(goal.subtask_index)),
@@ -574,6 +588,7 @@ impl Stage for ReasoningStage {
                     }
                     if batch.reset {
                         self.active = None;
+                        self.graph_reset = true;
                     }
                     self.assignments.insert(
                         batch.frame_seq,
