@@ -48,7 +48,7 @@ pub use message::{
     BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber, STALL_HOLD,
 };
 pub use permissions::{Restricted, restrict_own_files};
-pub use process::{die_with_parent, die_with_parent_by};
+pub use process::{die_with_parent, die_with_parent_by, release_free_heap};
 pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};
 
 /// The default domain: the first element of every service and node name.

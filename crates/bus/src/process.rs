@@ -5,6 +5,10 @@
 //! supervises. [`die_with_parent`] makes the kernel send SIGKILL to the child the moment
 //! its parent dies (`prctl(PR_SET_PDEATHSIG)`); [`die_with_parent_by`] sends another
 //! signal, e.g. SIGTERM to a launcher, which then stops its stages cleanly.
+//!
+//! [`release_free_heap`] hands the allocator's free pages back to the kernel: a stage's
+//! heap is flat over an hour of episodes, but glibc keeps what a larger house freed, and
+//! resident memory creeps up in steps (docs/drills.md, "Soak").
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;
@@ -51,6 +55,26 @@ pub fn die_with_parent_by(command: &mut Command, signal: Signal) {
     };
 }
 
+/// Returns the C allocator's free memory to the kernel (glibc's `malloc_trim(0)`: the
+/// free top of every arena, and every whole free page inside them). True when memory
+/// was released. A no-op returning false where the C library is not glibc.
+pub fn release_free_heap() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: malloc_trim(3) has no preconditions. It takes each arena's own lock,
+        // may be called from any thread at any time outside a signal handler (this is
+        // a stage's event loop), and only unmaps or advises away pages of chunks the
+        // allocator already holds as free: no live allocation is touched.
+        #[allow(unsafe_code)]
+        let released = unsafe { libc::malloc_trim(0) };
+        released != 0
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,5 +116,38 @@ mod tests {
         die_with_parent(&mut command);
         let status = command.status().expect("run true");
         assert!(status.success(), "{status:?}");
+    }
+
+    /// This process's private resident memory (RssAnon), KiB.
+    fn anon_kib() -> u64 {
+        let status = std::fs::read_to_string("/proc/self/status").expect("/proc/self/status");
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("RssAnon:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+            .expect("RssAnon in /proc/self/status")
+    }
+
+    /// Free chunks below a live one stay resident until trimmed: 64 MiB in 16 KiB blocks
+    /// (below glibc's mmap threshold), every 16th kept, is about 60 MiB free in the heap
+    /// that `free` alone does not return.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn free_heap_pages_are_returned() {
+        let mut blocks: Vec<Vec<u8>> = (0..4096).map(|i| vec![(i % 251) as u8; 16 << 10]).collect();
+        let kept: Vec<Vec<u8>> = blocks
+            .drain(..)
+            .enumerate()
+            .filter_map(|(i, b)| (i % 16 == 15).then_some(b))
+            .collect();
+        let before = anon_kib();
+        assert!(release_free_heap(), "nothing was released");
+        let after = anon_kib();
+        assert!(
+            before >= after + 32 * 1024,
+            "RssAnon {before} KiB before the trim, {after} KiB after: expected ≥ 32 MiB less"
+        );
+        // The kept blocks hold the freed ones below the top of the heap.
+        drop(std::hint::black_box(kept));
     }
 }

@@ -307,12 +307,14 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
     )?;
 
     let mut beats = HeartbeatBuilder::new(&options.name, started);
-    let gauges = |stage: &S| {
+    let mut trim = HeapTrim::new(started);
+    let gauges = |stage: &S, trim: &HeapTrim| {
         let mut gauges = stage.gauges();
         gauges.extend(options.startup_ms.map(|ms| ("startup_ms", ms)));
+        gauges.extend(trim.gauges());
         gauges
     };
-    heartbeat.publish(&beats.beat(&outbox.counters, gauges(stage), Instant::now()))?;
+    heartbeat.publish(&beats.beat(&outbox.counters, gauges(stage, &trim), Instant::now()))?;
     tracing::info!(stage = %options.name, domain = %options.domain, rate_hz = options.rate_hz, "stage running");
 
     let mut wakeables: Vec<&dyn Wakeable> = vec![&events];
@@ -340,10 +342,13 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
                     .absorb_bad_input(&options.name, ticked)
                     .map(|()| ControlFlow::Continue(()))
             }
-            Wake::Timer(_) => heartbeat
-                .publish(&beats.beat(&outbox.counters, gauges(stage), Instant::now()))
-                .map(|()| ControlFlow::Continue(()))
-                .map_err(StageError::from),
+            Wake::Timer(_) => {
+                trim.when_due(Instant::now());
+                heartbeat
+                    .publish(&beats.beat(&outbox.counters, gauges(stage, &trim), Instant::now()))
+                    .map(|()| ControlFlow::Continue(()))
+                    .map_err(StageError::from)
+            }
         };
         match step {
             Ok(_) if stage.done() => ControlFlow::Break(()),
@@ -369,6 +374,52 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
         }
     }
     stage.finish()
+}
+
+/// Every [`HeapTrim::PERIOD`] the stage hands its allocator's free pages back to the
+/// kernel ([`cgfm_bus::release_free_heap`]). A stage's heap is flat from episode to
+/// episode, but glibc keeps the pages a larger house or a burst of frames freed, so
+/// resident memory rose in steps over an hour without any leak (docs/drills.md, "Soak").
+struct HeapTrim {
+    last: Instant,
+    trims: u64,
+    last_ms: f64,
+    max_ms: f64,
+}
+
+impl HeapTrim {
+    const PERIOD: Duration = Duration::from_secs(10);
+
+    fn new(now: Instant) -> Self {
+        Self {
+            last: now,
+            trims: 0,
+            last_ms: 0.0,
+            max_ms: 0.0,
+        }
+    }
+
+    fn when_due(&mut self, now: Instant) {
+        if now.saturating_duration_since(self.last) < Self::PERIOD {
+            return;
+        }
+        let began = Instant::now();
+        cgfm_bus::release_free_heap();
+        let ms = began.elapsed().as_secs_f64() * 1e3;
+        self.last = now;
+        self.trims += 1;
+        self.last_ms = ms;
+        self.max_ms = self.max_ms.max(ms);
+    }
+
+    /// `heap_trims`, `heap_trim_ms` (the last), `heap_trim_ms_max`.
+    fn gauges(&self) -> [(&'static str, f64); 3] {
+        [
+            ("heap_trims", self.trims as f64),
+            ("heap_trim_ms", self.last_ms),
+            ("heap_trim_ms_max", self.max_ms),
+        ]
+    }
 }
 
 fn on_launcher_events<S: Stage>(
@@ -494,5 +545,26 @@ pub fn run_main<S: Stage>(
             tracing::error!("{error}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heap_is_trimmed_once_a_period_and_the_gauges_say_so() {
+        let start = Instant::now();
+        let mut trim = HeapTrim::new(start);
+        trim.when_due(start + Duration::from_secs(9));
+        assert_eq!(trim.gauges()[0], ("heap_trims", 0.0));
+        trim.when_due(start + HeapTrim::PERIOD);
+        assert_eq!(trim.gauges()[0], ("heap_trims", 1.0));
+        // The period runs from the last trim.
+        trim.when_due(start + HeapTrim::PERIOD + Duration::from_secs(1));
+        assert_eq!(trim.gauges()[0], ("heap_trims", 1.0));
+        let [_, (last, last_ms), (max, max_ms)] = trim.gauges();
+        assert_eq!((last, max), ("heap_trim_ms", "heap_trim_ms_max"));
+        assert!(last_ms >= 0.0 && max_ms >= last_ms);
     }
 }
