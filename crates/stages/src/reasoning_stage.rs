@@ -144,13 +144,11 @@ pub struct ReasoningStage {
     config: ReasoningStageConfig,
     replica: GraphReplica,
     goal: Option<Goal>,
-    /// The episode and subtask the navigator works on.
+    /// The episode and subtask the navigator works on (`None` before its first subtask
+    /// in this process): a navigator holds one episode's memory and must not see the next.
     active: Option<(String, u32)>,
-    /// The episode the navigator has worked on in this process (`None` before its first
-    /// subtask): a navigator holds one episode's memory and must not see the next one.
-    navigator_episode: Option<String>,
-    /// Mapping started a new graph since the navigator's last subtask began (the same
-    /// episode started over, e.g. after the simulator restarted).
+    /// Mapping started a new graph since the navigator's subtask began (a new episode,
+    /// or the same one started over, e.g. after the simulator restarted).
     graph_reset: bool,
     /// Per frame: subtask, detections with their nodes, camera image size.
     assignments: FrameQueue<FrameAssignments>,
@@ -197,7 +195,6 @@ impl ReasoningStage {
             replica: GraphReplica::new(),
             goal: None,
             active: None,
-            navigator_episode: None,
             graph_reset: false,
             assignments: FrameQueue::new(64),
             grids: FrameQueue::new(4),
@@ -292,15 +289,15 @@ impl ReasoningStage {
         self.assignments.drop_through(seq);
 
         let key = (goal.episode_id.clone(), goal.subtask_index);
-        if self.active.as_ref() != Some(&key) {
+        if self.active.as_ref() != Some(&key) || self.graph_reset {
             self.write_picture()?;
             self.picture = PictureState {
                 subtask_index: Some(goal.subtask_index),
                 pending: self.config.pictures_dir.is_some(),
                 ..PictureState::default()
             };
-            match &self.navigator_episode {
-                Some(episode) if *episode != goal.episode_id || self.graph_reset => {
+            match &self.active {
+                Some((episode, _)) if *episode != goal.episode_id || self.graph_reset => {
                     // A new episode (or the same one started over): a fresh navigator,
                     // as the in-process runner makes one per episode. The last one's
                     // memory names nodes of a graph that no longer exists.
@@ -314,7 +311,6 @@ impl ReasoningStage {
                 }
                 None => {}
             }
-            self.navigator_episode = Some(goal.episode_id.clone());
             self.graph_reset = false;
             self.navigator
                 .begin_subtask(
@@ -587,7 +583,6 @@ impl Stage for ReasoningStage {
                         }
                     }
                     if batch.reset {
-                        self.active = None;
                         self.graph_reset = true;
                     }
                     self.assignments.insert(
