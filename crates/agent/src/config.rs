@@ -136,7 +136,8 @@ impl Default for AgentConfig {
             },
             // Confused labels become votes, and boxes are padded in association: with
             // neither, a house's graph held about 7 nodes per object seen (tuning notes
-            // in docs/agent.md).
+            // in docs/agent.md). Parts of one object merge, also across a gap of up to
+            // 0.15 m with no free floor in it (tenth round).
             graph: GraphConfig {
                 geometric_merge: Some(GeometricMerge::default()),
                 association_margin_m: 0.1,
@@ -229,6 +230,18 @@ impl AgentConfig {
         (
             "part-merge",
             "on|off: nodes of one label whose boxes overlap merge into one",
+        ),
+        (
+            "part-gap-m",
+            "part merge: same-label boxes at most this far apart with no free floor between merge (0: off)",
+        ),
+        (
+            "part-gap-union",
+            "on|off: a part merged across a gap grows the box to the union",
+        ),
+        (
+            "part-gap-ratio",
+            "part merge: …and the gap at most this share of the boxes' longest side",
         ),
         ("prune-ratio", "…and more misses than this per observation"),
         (
@@ -432,6 +445,17 @@ impl AgentConfig {
             "part-merge" => {
                 self.graph.part_merge = on_off(value)?.then(cgfm_core::graph::PartMerge::default)
             }
+            "part-gap-m" | "part-gap-ratio" | "part-gap-union" => {
+                let merge = self
+                    .graph
+                    .part_merge
+                    .get_or_insert_with(cgfm_core::graph::PartMerge::default);
+                match key {
+                    "part-gap-m" => merge.max_gap_m = number(value)?,
+                    "part-gap-union" => merge.gap_union = on_off(value)?,
+                    _ => merge.gap_ratio = number(value)?,
+                }
+            }
             "prune-single-frames" => {
                 let prune = self.prune.get_or_insert_with(PruneConfig::default);
                 prune.single_sighting_frames = match value {
@@ -589,6 +613,7 @@ mod tests {
                 | "settle"
                 | "skip-visible-waypoints"
                 | "prune"
+                | "part-gap-union"
                 | "part-merge" => "on",
                 "weak-field" => "gain",
                 "idle-turns"

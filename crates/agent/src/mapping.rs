@@ -202,7 +202,9 @@ impl MapBuilder {
             .graph
             .integrate(&self.config.graph, obs.frame_seq, &detections);
         update.deltas.extend(report.deltas);
-        let merged = self.graph.merge_parts(&self.config.graph, &report.assigned);
+        let merged =
+            self.graph
+                .merge_parts(&self.config.graph, &report.assigned, self.grid.as_ref());
         update.deltas.extend(merged.deltas.iter().cloned());
         let assigned: Vec<NodeId> = report
             .assigned

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::detection::{Detection, ObservationView};
+use crate::grid::{CellIndex, CellState, OccupancyGrid};
 use crate::similarity::{cosine_similarity, normalize};
 
 /// Stable identity of a node for the lifetime of the graph.
@@ -280,7 +281,8 @@ pub struct GraphConfig {
 }
 
 /// When two nodes are parts of one object: the same label, and boxes (padded by
-/// `GraphConfig::association_margin_m`) that overlap.
+/// `GraphConfig::association_margin_m`) that overlap — or, with a grid, boxes a short gap
+/// apart with no observed floor in the gap.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PartMerge {
     /// Overlap (intersection / smaller padded box) at least this.
@@ -288,6 +290,21 @@ pub struct PartMerge {
     /// The merged box (the union) may be at most this long on its longest side: two
     /// chairs side by side are not one chair.
     pub max_side_m: f64,
+    /// Parts seen apart: boxes whose padded height ranges overlap and whose gap on the
+    /// floor plane is at most this (metres) and at most `gap_ratio` × the two boxes'
+    /// longest horizontal side are parts of one object when the grid holds no free cell
+    /// in the gap — a bed's head and foot, seen from two sides, have the bed between
+    /// them; two armchairs have floor. 0: off.
+    #[serde(default)]
+    pub max_gap_m: f64,
+    /// See `max_gap_m`: two mugs on one counter are a short gap apart too, but the gap is
+    /// large against their size.
+    #[serde(default)]
+    pub gap_ratio: f64,
+    /// A part merged across a gap grows the survivor's box to the union (else the
+    /// survivor keeps its own box and takes the part's evidence).
+    #[serde(default)]
+    pub gap_union: bool,
 }
 
 impl Default for PartMerge {
@@ -295,6 +312,9 @@ impl Default for PartMerge {
         Self {
             min_overlap: 0.2,
             max_side_m: 2.5,
+            max_gap_m: 0.15,
+            gap_ratio: 0.5,
+            gap_union: false,
         }
     }
 }
@@ -609,7 +629,12 @@ impl SceneGraph {
     /// observation-weighted feature. A node with a verification record is never absorbed
     /// (its evidence stays where reasoning recorded it). Returns the deltas applied: the
     /// survivor's upsert after each removal, and which node went into which.
-    pub fn merge_parts(&mut self, config: &GraphConfig, touched: &[NodeId]) -> PartMergeReport {
+    pub fn merge_parts(
+        &mut self,
+        config: &GraphConfig,
+        touched: &[NodeId],
+        grid: Option<&OccupancyGrid>,
+    ) -> PartMergeReport {
         let mut report = PartMergeReport::default();
         let Some(rule) = config.part_merge else {
             return report;
@@ -625,9 +650,10 @@ impl SceneGraph {
                 .nodes
                 .values()
                 .filter(|other| other.id != id && other.category == node.category)
-                .find(|other| parts_of_one(config, &rule, node, other))
-                .map(|other| other.id);
-            let Some(other) = partner else {
+                .find_map(|other| {
+                    parts_of_one(config, &rule, node, other, grid).map(|kind| (other.id, kind))
+                });
+            let Some((other, kind)) = partner else {
                 continue;
             };
             let (a, b) = (&self.nodes[&id], &self.nodes[&other]);
@@ -643,7 +669,8 @@ impl SceneGraph {
                 std::cmp::Reverse(b.id),
             );
             let (keep, absorb) = if a_wins { (id, other) } else { (other, id) };
-            let merged = absorb_node(config, &self.nodes[&keep], &self.nodes[&absorb]);
+            let union = kind == PartsSeen::Overlapping || rule.gap_union;
+            let merged = absorb_node(config, &self.nodes[&keep], &self.nodes[&absorb], union);
             let removal = GraphDelta::RemoveNode(absorb);
             let upsert = GraphDelta::UpsertNode(merged);
             if self.apply(&removal).is_ok() && self.apply(&upsert).is_ok() {
@@ -735,12 +762,24 @@ impl SceneGraph {
 }
 
 /// Same object seen in parts: padded boxes overlap enough and the union is not too long.
-fn parts_of_one(config: &GraphConfig, rule: &PartMerge, a: &SceneNode, b: &SceneNode) -> bool {
+fn parts_of_one(
+    config: &GraphConfig,
+    rule: &PartMerge,
+    a: &SceneNode,
+    b: &SceneNode,
+    grid: Option<&OccupancyGrid>,
+) -> Option<PartsSeen> {
     if !a.verification.is_empty() && !b.verification.is_empty() {
         // Neither may be absorbed.
-        return false;
+        return None;
     }
-    let pad = Vector3::repeat(2.0 * config.association_margin_m.max(0.0));
+    let lo = a.min_corner().coords.inf(&b.min_corner().coords);
+    let hi = a.max_corner().coords.sup(&b.max_corner().coords);
+    if (hi - lo).max() > rule.max_side_m {
+        return None;
+    }
+    let margin = config.association_margin_m.max(0.0);
+    let pad = Vector3::repeat(2.0 * margin);
     let overlap = box_overlap(
         config,
         a.position_m,
@@ -748,21 +787,82 @@ fn parts_of_one(config: &GraphConfig, rule: &PartMerge, a: &SceneNode, b: &Scene
         b.position_m,
         b.extent_m + pad,
     );
-    if overlap < rule.min_overlap {
+    if overlap >= rule.min_overlap {
+        Some(PartsSeen::Overlapping)
+    } else if grid.is_some_and(|grid| parts_across_a_gap(rule, margin, a, b, grid)) {
+        Some(PartsSeen::AcrossAGap)
+    } else {
+        None
+    }
+}
+
+/// How [`parts_of_one`] found two nodes to be one object.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PartsSeen {
+    Overlapping,
+    AcrossAGap,
+}
+
+/// [`PartMerge::max_gap_m`]: the boxes a short gap apart on the floor plane, at heights
+/// that meet, and no cell of the gap observed free.
+fn parts_across_a_gap(
+    rule: &PartMerge,
+    margin: f64,
+    a: &SceneNode,
+    b: &SceneNode,
+    grid: &OccupancyGrid,
+) -> bool {
+    if rule.max_gap_m <= 0.0 {
         return false;
     }
-    let lo = a.min_corner().coords.inf(&b.min_corner().coords);
-    let hi = a.max_corner().coords.sup(&b.max_corner().coords);
-    (hi - lo).max() <= rule.max_side_m
+    let (a_lo, a_hi, b_lo, b_hi) = (
+        a.min_corner(),
+        a.max_corner(),
+        b.min_corner(),
+        b.max_corner(),
+    );
+    if a_lo.z.max(b_lo.z) > a_hi.z.min(b_hi.z) + 2.0 * margin {
+        return false;
+    }
+    // Per floor axis: the interval between the boxes, or their common part if they meet.
+    let between = |k: usize| {
+        let (inner, outer) = (a_hi[k].min(b_hi[k]), a_lo[k].max(b_lo[k]));
+        (inner.min(outer), inner.max(outer), (outer - inner).max(0.0))
+    };
+    let ((x0, x1, gap_x), (y0, y1, gap_y)) = (between(0), between(1));
+    let side = a
+        .extent_m
+        .x
+        .max(a.extent_m.y)
+        .max(b.extent_m.x)
+        .max(b.extent_m.y);
+    if gap_x.hypot(gap_y) > rule.max_gap_m.min(rule.gap_ratio * side) {
+        return false;
+    }
+    // Half a cell more on each side: a gap narrower than a cell still has cells.
+    let half = grid.resolution_m() / 2.0;
+    let rect = grid.world_rect_to_cells(x0 - half, y0 - half, x1 + half, y1 + half);
+    !rect.is_empty()
+        && (rect.row0..rect.row1).all(|row| {
+            (rect.col0..rect.col1)
+                .all(|col| grid.get(CellIndex::new(col, row)) != Some(CellState::Free))
+        })
 }
 
 /// `keep` with `absorb` folded in (see [`SceneGraph::merge_parts`]).
-fn absorb_node(config: &GraphConfig, keep: &SceneNode, absorb: &SceneNode) -> SceneNode {
+fn absorb_node(
+    config: &GraphConfig,
+    keep: &SceneNode,
+    absorb: &SceneNode,
+    union: bool,
+) -> SceneNode {
     let mut node = keep.clone();
-    let lo = keep.min_corner().coords.inf(&absorb.min_corner().coords);
-    let hi = keep.max_corner().coords.sup(&absorb.max_corner().coords);
-    node.position_m = Point3::from((lo + hi) * 0.5);
-    node.extent_m = hi - lo;
+    if union {
+        let lo = keep.min_corner().coords.inf(&absorb.min_corner().coords);
+        let hi = keep.max_corner().coords.sup(&absorb.max_corner().coords);
+        node.position_m = Point3::from((lo + hi) * 0.5);
+        node.extent_m = hi - lo;
+    }
     for (label, votes) in &absorb.category_votes {
         *node.category_votes.entry(label.clone()).or_insert(0.0) += votes;
     }
@@ -1159,6 +1259,111 @@ mod tests {
     }
 
     #[test]
+    fn parts_seen_apart_merge_when_no_floor_lies_between() {
+        let cfg = GraphConfig {
+            part_merge: Some(PartMerge::default()),
+            ..GraphConfig::default()
+        };
+        // Two faces of one bed, 0.6 m boxes whose padded boxes do not meet: centres 0.72 m
+        // apart leave a 0.12 m gap.
+        let parts = |g: &mut SceneGraph, label: &str, size: f64, gap: f64| {
+            g.integrate(
+                &cfg,
+                1,
+                &[det(label, 1.0, 1.0, 0.3, size, vec![1.0, 0.0], 1)],
+            );
+            g.integrate(
+                &cfg,
+                2,
+                &[det(label, 1.0, 1.0, 0.3, size, vec![1.0, 0.0], 2)],
+            );
+            g.integrate(
+                &cfg,
+                3,
+                &[det(
+                    label,
+                    1.0 + size + gap,
+                    1.0,
+                    0.3,
+                    size,
+                    vec![0.0, 1.0],
+                    3,
+                )],
+            )
+            .assigned
+        };
+        let grid_with_gap = |state: CellState| {
+            let mut grid = OccupancyGrid::new(0.0, 0.0, 0.05, 60, 60).unwrap();
+            grid.fill_world_rect(0.0, 0.0, 3.0, 3.0, CellState::Obstacle);
+            grid.fill_world_rect(1.25, 0.0, 1.4, 3.0, state);
+            grid
+        };
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "bed", 0.6, 0.12);
+        assert_eq!(g.node_count(), 2);
+        assert!(
+            g.merge_parts(&cfg, &touched, None).absorbed.is_empty(),
+            "without a grid only overlapping boxes merge"
+        );
+        let report = g.merge_parts(&cfg, &touched, Some(&grid_with_gap(CellState::Obstacle)));
+        assert_eq!(report.absorbed.len(), 1, "the bed lies in the gap");
+        let n = g.nodes().next().unwrap();
+        assert_eq!(n.observation_count, 3);
+        // The survivor keeps its own box (`gap_union` off).
+        assert!((n.position_m.x - 1.0).abs() < 1e-9 && (n.extent_m.x - 0.6).abs() < 1e-9);
+        // Unknown cells in the gap (nothing seen there) do not separate either.
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "bed", 0.6, 0.12);
+        let unknown = OccupancyGrid::new(0.0, 0.0, 0.05, 60, 60).unwrap();
+        assert_eq!(
+            g.merge_parts(&cfg, &touched, Some(&unknown)).absorbed.len(),
+            1
+        );
+        // Two armchairs with floor seen between them stay two.
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "armchair", 0.6, 0.12);
+        let free = grid_with_gap(CellState::Free);
+        assert!(
+            g.merge_parts(&cfg, &touched, Some(&free))
+                .absorbed
+                .is_empty()
+        );
+        // A gap wider than `max_gap_m`, or wide against the boxes (two mugs on one
+        // counter): no merge.
+        let solid = grid_with_gap(CellState::Obstacle);
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "bed", 0.6, 0.25);
+        assert!(
+            g.merge_parts(&cfg, &touched, Some(&solid))
+                .absorbed
+                .is_empty()
+        );
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "mug", 0.08, 0.1);
+        assert!(
+            g.merge_parts(&cfg, &touched, Some(&solid))
+                .absorbed
+                .is_empty()
+        );
+        // With `gap_union` the survivor grows to the union.
+        let union = GraphConfig {
+            part_merge: Some(PartMerge {
+                gap_union: true,
+                ..PartMerge::default()
+            }),
+            ..cfg.clone()
+        };
+        let mut g = SceneGraph::new();
+        let touched = parts(&mut g, "bed", 0.6, 0.12);
+        assert_eq!(
+            g.merge_parts(&union, &touched, Some(&solid)).absorbed.len(),
+            1
+        );
+        let n = g.nodes().next().unwrap();
+        assert!((n.extent_m.x - 1.32).abs() < 1e-9, "{}", n.extent_m.x);
+    }
+
+    #[test]
     fn parts_of_one_object_merge_and_separate_objects_do_not() {
         let cfg = GraphConfig {
             part_merge: Some(PartMerge::default()),
@@ -1185,7 +1390,7 @@ mod tests {
             &[det("desk", 1.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 3)],
         );
         let (first, second) = (a.created[0], b.created[0]);
-        let report = g.merge_parts(&cfg, &[second]);
+        let report = g.merge_parts(&cfg, &[second], None);
         assert_eq!(
             report.absorbed,
             vec![(second, first)],
@@ -1212,7 +1417,7 @@ mod tests {
             2,
             &[det("desk", 1.3, 1.0, 0.4, 0.5, vec![0.0, 1.0], 2)],
         );
-        assert!(h.merge_parts(&cfg, &t.assigned).absorbed.is_empty());
+        assert!(h.merge_parts(&cfg, &t.assigned, None).absorbed.is_empty());
         let long = GraphConfig {
             part_merge: Some(PartMerge {
                 max_side_m: 1.0,
@@ -1231,13 +1436,13 @@ mod tests {
             2,
             &[det("sofa", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
         );
-        assert!(k.merge_parts(&long, &t.assigned).absorbed.is_empty());
+        assert!(k.merge_parts(&long, &t.assigned, None).absorbed.is_empty());
         let t = k.integrate(
             &long,
             3,
             &[det("sofa", 5.0, 1.0, 0.4, 0.8, vec![1.0, 0.0], 3)],
         );
-        assert!(k.merge_parts(&long, &t.assigned).absorbed.is_empty());
+        assert!(k.merge_parts(&long, &t.assigned, None).absorbed.is_empty());
         // Off by default.
         let mut off = SceneGraph::new();
         off.integrate(
@@ -1251,7 +1456,7 @@ mod tests {
             &[det("desk", 1.6, 1.0, 0.4, 0.8, vec![0.0, 1.0], 2)],
         );
         assert_eq!(
-            off.merge_parts(&GraphConfig::default(), &t.assigned),
+            off.merge_parts(&GraphConfig::default(), &t.assigned, None),
             PartMergeReport::default()
         );
     }
@@ -1291,7 +1496,7 @@ mod tests {
             feedback(VerificationOutcome::NoUncertain),
         )
         .unwrap();
-        let report = g.merge_parts(&cfg, &[seen_twice]);
+        let report = g.merge_parts(&cfg, &[seen_twice], None);
         assert_eq!(
             report.absorbed,
             vec![(seen_twice, verified)],
@@ -1324,7 +1529,7 @@ mod tests {
             )
             .unwrap();
         }
-        assert!(h.merge_parts(&cfg, &b.assigned).absorbed.is_empty());
+        assert!(h.merge_parts(&cfg, &b.assigned, None).absorbed.is_empty());
         assert_eq!(h.node_count(), 2);
     }
 

@@ -122,6 +122,11 @@ pub struct EpisodeQuality {
     pub objects_seen: usize,
     /// Assigned nodes whose category equals their object's.
     pub label_matches: usize,
+    /// Of those, the ones beyond the first on their object: the object's parts seen
+    /// apart (the other extras carry another label: a confused label, or a small object's
+    /// node that drifted onto its support).
+    #[serde(default)]
+    pub same_label_extras: usize,
 }
 
 impl EpisodeQuality {
@@ -139,6 +144,13 @@ impl EpisodeQuality {
     pub fn unassigned_share(&self) -> Option<f64> {
         (self.nodes > 0).then(|| (self.nodes - self.assigned) as f64 / self.nodes as f64)
     }
+
+    /// Share of the extra nodes (beyond one per object seen) that carry their object's
+    /// label.
+    pub fn extras_same_label(&self) -> Option<f64> {
+        let extras = self.assigned.saturating_sub(self.objects_seen);
+        (extras > 0).then(|| self.same_label_extras as f64 / extras as f64)
+    }
 }
 
 /// Per-episode graph quality averaged over a policy's episodes (each rate over the
@@ -148,6 +160,9 @@ pub struct GraphQuality {
     pub nodes_per_object: Option<f64>,
     pub label_agreement: Option<f64>,
     pub unassigned_share: Option<f64>,
+    /// [`EpisodeQuality::extras_same_label`], over all episodes' extra nodes.
+    #[serde(default)]
+    pub extras_same_label: Option<f64>,
     pub episodes: usize,
 }
 
@@ -161,20 +176,30 @@ impl GraphQuality {
             nodes_per_object: mean(EpisodeQuality::nodes_per_object),
             label_agreement: mean(EpisodeQuality::label_agreement),
             unassigned_share: mean(EpisodeQuality::unassigned_share),
+            extras_same_label: EpisodeQuality {
+                assigned: episodes.iter().map(|e| e.assigned).sum(),
+                objects_seen: episodes.iter().map(|e| e.objects_seen).sum(),
+                same_label_extras: episodes.iter().map(|e| e.same_label_extras).sum(),
+                ..EpisodeQuality::default()
+            }
+            .extras_same_label(),
             episodes: episodes.len(),
         }
     }
 
-    /// "1.32 nodes per object seen, label agreement 84.0 %, unassigned 11.5 % (36 episodes)".
+    /// "1.32 nodes per object seen, label agreement 84.0 %, unassigned 11.5 % (36
+    /// episodes); extra nodes with their object's label 69.0 %".
     pub fn line(&self) -> String {
         let percent = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.1} %", 100.0 * v));
         format!(
-            "{} nodes per object seen, label agreement {}, unassigned {} ({} episodes)",
+            "{} nodes per object seen, label agreement {}, unassigned {} ({} episodes); \
+             extra nodes with their object's label {}",
             self.nodes_per_object
                 .map_or("-".to_owned(), |v| format!("{v:.2}")),
             percent(self.label_agreement),
             percent(self.unassigned_share),
-            self.episodes
+            self.episodes,
+            percent(self.extras_same_label),
         )
     }
 }
@@ -697,6 +722,7 @@ mod tests {
             assigned: 8,
             objects_seen: 4,
             label_matches: 6,
+            same_label_extras: 3,
         };
         assert_eq!(q.nodes_per_object(), Some(2.0));
         assert_eq!(q.label_agreement(), Some(0.75));
@@ -710,7 +736,7 @@ mod tests {
         let summary = PolicySummary::new("cgfm", 2, &[]).with_quality(&[q, empty]);
         let lines = graph_quality_lines(&[summary]);
         assert!(
-            lines.contains("cgfm: 2.00 nodes per object seen, label agreement 75.0 %, unassigned 20.0 % (2 episodes)"),
+            lines.contains("cgfm: 2.00 nodes per object seen, label agreement 75.0 %, unassigned 20.0 % (2 episodes); extra nodes with their object's label 75.0 %"),
             "{lines}"
         );
     }

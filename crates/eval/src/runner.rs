@@ -242,16 +242,21 @@ pub fn episode_quality<'a>(
 ) -> EpisodeQuality {
     let mut quality = EpisodeQuality::default();
     let mut seen = vec![false; scene.objects.len()];
+    // Per object: nodes with its label.
+    let mut labelled = vec![0usize; scene.objects.len()];
     for (p, category) in nodes {
         quality.nodes += 1;
         let Some(i) = object_under(p, scene) else {
             continue;
         };
         quality.assigned += 1;
-        quality.label_matches += usize::from(scene.objects[i].category == category);
+        let matches = scene.objects[i].category == category;
+        quality.label_matches += usize::from(matches);
+        labelled[i] += usize::from(matches);
         seen[i] = true;
     }
     quality.objects_seen = seen.iter().filter(|s| **s).count();
+    quality.same_label_extras = labelled.iter().map(|n| n.saturating_sub(1)).sum();
     quality
 }
 
@@ -786,6 +791,7 @@ mod tests {
         let nodes = [
             ([2.5, 1.0, 0.96], "mug"),
             ([2.52, 1.02, 0.97], "cup"),
+            ([2.48, 0.99, 0.95], "mug"),
             ([2.0, 1.0, 0.45], "counter"),
             ([4.5, 4.5, 0.5], "sofa"),
         ];
@@ -793,13 +799,16 @@ mod tests {
         assert_eq!(
             q,
             EpisodeQuality {
-                nodes: 4,
-                assigned: 3,
+                nodes: 5,
+                assigned: 4,
                 objects_seen: 2,
-                label_matches: 2,
+                label_matches: 3,
+                same_label_extras: 1,
             }
         );
-        assert_eq!(q.nodes_per_object(), Some(1.5));
-        assert_eq!(q.unassigned_share(), Some(0.25));
+        assert_eq!(q.nodes_per_object(), Some(2.0));
+        assert_eq!(q.unassigned_share(), Some(0.2));
+        // Two extra nodes on the mug: one labelled "mug" (a part), one "cup".
+        assert_eq!(q.extras_same_label(), Some(0.5));
     }
 }
