@@ -122,6 +122,15 @@ pub struct RuleConfig {
     /// has grown since, and a route that stalled may exist now); `None`: never again in
     /// the subtask. `max_visits` still bounds the tries.
     pub unreachable_retry_decisions: Option<u32>,
+    /// How a candidate is chosen among those that pass the gates. `None`: the highest
+    /// relevance (nearer on ties). `Some(ε)`: the nearest of those whose similarity (the
+    /// modality's match: the label for a category, the facts for a description or a
+    /// picture) is within ε of the best one's — any instance of a category will do, so
+    /// the nearest is the one to take.
+    pub nearest_within: Option<f32>,
+    /// With `nearest_within`: of the best matches, only those with this many detections
+    /// (when any has them): a single sighting nearby is more often a confused label.
+    pub nearest_min_observations: u32,
 }
 
 impl Default for RuleConfig {
@@ -154,6 +163,8 @@ impl Default for RuleConfig {
             min_observations: 1,
             unseen_rejects: true,
             unreachable_retry_decisions: None,
+            nearest_within: None,
+            nearest_min_observations: 1,
         }
     }
 }
@@ -186,6 +197,14 @@ impl RuleConfig {
             "rule-unreachable-retry",
             "N|off: a node found unreachable may be chosen again N decisions later",
         ),
+        (
+            "rule-nearest-min-observations",
+            "with rule-nearest-within: of the best matches, those with this many detections if any",
+        ),
+        (
+            "rule-nearest-within",
+            "ε|off: choose the nearest candidate whose similarity is within ε of the best (off: the most relevant)",
+        ),
     ];
 
     /// Sets one tunable by name (see [`RuleConfig::TUNABLES`]).
@@ -196,14 +215,14 @@ impl RuleConfig {
             .filter(|x| x.is_finite())
             .ok_or_else(|| format!("{key}: expected a number, got '{value}'"));
         match key {
-            "rule-min-observations" | "rule-max-visits" => {
+            "rule-min-observations" | "rule-max-visits" | "rule-nearest-min-observations" => {
                 let n = value
                     .parse::<u32>()
                     .map_err(|_| format!("{key}: expected a whole number, got '{value}'"))?;
-                if key == "rule-max-visits" {
-                    self.max_visits = n;
-                } else {
-                    self.min_observations = n;
+                match key {
+                    "rule-max-visits" => self.max_visits = n,
+                    "rule-min-observations" => self.min_observations = n,
+                    _ => self.nearest_min_observations = n,
                 }
             }
             "rule-min-relevance" => self.min_relevance = number?,
@@ -228,6 +247,12 @@ impl RuleConfig {
                     _ => Some(value.parse::<u32>().map_err(|_| {
                         format!("{key}: expected a whole number or off, got '{value}'")
                     })?),
+                }
+            }
+            "rule-nearest-within" => {
+                self.nearest_within = match value {
+                    "off" => None,
+                    _ => Some(number?),
                 }
             }
             _ => return Err(format!("unknown tunable '{key}'")),
@@ -264,7 +289,7 @@ impl Reasoner for RuleReasoner {
 
     fn decide(&mut self, context: &DecisionContext<'_>) -> Decision {
         let thresholds = self.config.thresholds(context.modality);
-        let best = context
+        let eligible: Vec<&Candidate> = context
             .candidates
             .iter()
             .filter(|c| {
@@ -280,17 +305,45 @@ impl Reasoner for RuleReasoner {
                     )
                     && context.memory.visits_of(c.node_id.0) < self.config.max_visits
             })
+            .collect();
+        let nearer = |a: &&Candidate, b: &&Candidate| {
+            a.distance_m
+                .unwrap_or(f64::INFINITY)
+                .total_cmp(&b.distance_m.unwrap_or(f64::INFINITY))
+        };
+        let best = match self.config.nearest_within {
             // Highest relevance; nearer first on ties; then the smaller id.
-            .min_by(|a, b| {
+            None => eligible.into_iter().min_by(|a, b| {
                 b.relevance
                     .total_cmp(&a.relevance)
-                    .then(
-                        a.distance_m
-                            .unwrap_or(f64::INFINITY)
-                            .total_cmp(&b.distance_m.unwrap_or(f64::INFINITY)),
-                    )
+                    .then(nearer(a, b))
                     .then(a.node_id.cmp(&b.node_id))
-            });
+            }),
+            // The nearest of the best matches; then the more relevant, the smaller id.
+            Some(within) => {
+                let top = eligible
+                    .iter()
+                    .map(|c| c.similarity)
+                    .fold(f32::NEG_INFINITY, f32::max);
+                let matches: Vec<&Candidate> = eligible
+                    .into_iter()
+                    .filter(|c| c.similarity >= top - within)
+                    .collect();
+                let seen_enough = matches
+                    .iter()
+                    .any(|c| c.observations >= self.config.nearest_min_observations);
+                matches
+                    .into_iter()
+                    .filter(|c| {
+                        !seen_enough || c.observations >= self.config.nearest_min_observations
+                    })
+                    .min_by(|a, b| {
+                        nearer(a, b)
+                            .then(b.relevance.total_cmp(&a.relevance))
+                            .then(a.node_id.cmp(&b.node_id))
+                    })
+            }
+        };
         match best {
             Some(c) => Decision::Object {
                 node_id: c.node_id,
@@ -396,6 +449,47 @@ mod tests {
             decide(&candidates[2..], &memory),
             Decision::Explore { .. }
         ));
+    }
+
+    #[test]
+    fn nearest_within_takes_the_nearest_of_the_best_matches() {
+        let memory = DecisionMemory::new();
+        let at = |id, similarity, relevance, distance_m| Candidate {
+            distance_m: Some(distance_m),
+            ..candidate(id, similarity, relevance, false)
+        };
+        // 1: the most relevant, far; 2: as good a match, near; 3: nearer still, but a
+        // weaker match.
+        let candidates = [
+            at(1, 0.97, 0.7, 11.0),
+            at(2, 0.96, 0.6, 2.0),
+            at(3, 0.85, 0.6, 1.0),
+        ];
+        let chosen = |reasoner: &mut RuleReasoner| match reasoner.decide(&DecisionContext {
+            cycle: 1,
+            modality: Modality::Language,
+            goal_text: "the cream candle on the side table",
+            candidates: &candidates,
+            memory: &memory,
+            graph: None,
+            goal: None,
+        }) {
+            Decision::Object { node_id, .. } => node_id.0,
+            other => panic!("expected an object, got {other:?}"),
+        };
+        assert_eq!(
+            chosen(&mut RuleReasoner::default()),
+            1,
+            "today: by relevance"
+        );
+        let mut config = RuleConfig::default();
+        config.set("rule-nearest-within", "0.03").unwrap();
+        assert_eq!(chosen(&mut RuleReasoner::new(config)), 2);
+        config.set("rule-nearest-within", "0.2").unwrap();
+        assert_eq!(chosen(&mut RuleReasoner::new(config)), 3);
+        config.set("rule-nearest-within", "off").unwrap();
+        assert_eq!(config, RuleConfig::default());
+        assert!(config.set("rule-nearest-within", "near").is_err());
     }
 
     #[test]
