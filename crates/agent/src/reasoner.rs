@@ -465,28 +465,33 @@ mod tests {
             at(2, 0.96, 0.6, 2.0),
             at(3, 0.85, 0.6, 1.0),
         ];
-        let chosen = |reasoner: &mut RuleReasoner| match reasoner.decide(&DecisionContext {
-            cycle: 1,
-            modality: Modality::Language,
-            goal_text: "the cream candle on the side table",
-            candidates: &candidates,
-            memory: &memory,
-            graph: None,
-            goal: None,
-        }) {
+        let chosen = |config: RuleConfig, candidates: &[Candidate]| match RuleReasoner::new(config)
+            .decide(&DecisionContext {
+                cycle: 1,
+                modality: Modality::Language,
+                goal_text: "the cream candle on the side table",
+                candidates,
+                memory: &memory,
+                graph: None,
+                goal: None,
+            }) {
             Decision::Object { node_id, .. } => node_id.0,
             other => panic!("expected an object, got {other:?}"),
         };
-        assert_eq!(
-            chosen(&mut RuleReasoner::default()),
-            1,
-            "today: by relevance"
-        );
         let mut config = RuleConfig::default();
+        assert_eq!(chosen(config, &candidates), 1, "today: by relevance");
         config.set("rule-nearest-within", "0.03").unwrap();
-        assert_eq!(chosen(&mut RuleReasoner::new(config)), 2);
+        assert_eq!(chosen(config, &candidates), 2);
         config.set("rule-nearest-within", "0.2").unwrap();
-        assert_eq!(chosen(&mut RuleReasoner::new(config)), 3);
+        assert_eq!(chosen(config, &candidates), 3);
+        // Of the best matches, those detected often enough: none has 5 here, so all
+        // count; once node 2 has, it is taken over the nearer node 3.
+        config.set("rule-nearest-min-observations", "5").unwrap();
+        assert_eq!(chosen(config, &candidates), 3);
+        let mut well_seen = candidates.clone();
+        well_seen[1].observations = 6;
+        assert_eq!(chosen(config, &well_seen), 2);
+        config.set("rule-nearest-min-observations", "1").unwrap();
         config.set("rule-nearest-within", "off").unwrap();
         assert_eq!(config, RuleConfig::default());
         assert!(config.set("rule-nearest-within", "near").is_err());
