@@ -773,8 +773,7 @@ fn parts_of_one(
         // Neither may be absorbed.
         return None;
     }
-    let lo = a.min_corner().coords.inf(&b.min_corner().coords);
-    let hi = a.max_corner().coords.sup(&b.max_corner().coords);
+    let (lo, hi) = union_corners(a, b);
     if (hi - lo).max() > rule.max_side_m {
         return None;
     }
@@ -794,6 +793,14 @@ fn parts_of_one(
     } else {
         None
     }
+}
+
+/// Lower and upper corner of the box around both nodes' boxes.
+fn union_corners(a: &SceneNode, b: &SceneNode) -> (Vector3<f64>, Vector3<f64>) {
+    (
+        a.min_corner().coords.inf(&b.min_corner().coords),
+        a.max_corner().coords.sup(&b.max_corner().coords),
+    )
 }
 
 /// How [`parts_of_one`] found two nodes to be one object.
@@ -858,8 +865,7 @@ fn absorb_node(
 ) -> SceneNode {
     let mut node = keep.clone();
     if union {
-        let lo = keep.min_corner().coords.inf(&absorb.min_corner().coords);
-        let hi = keep.max_corner().coords.sup(&absorb.max_corner().coords);
+        let (lo, hi) = union_corners(keep, absorb);
         node.position_m = Point3::from((lo + hi) * 0.5);
         node.extent_m = hi - lo;
     }
@@ -1267,16 +1273,14 @@ mod tests {
         // Two faces of one bed, 0.6 m boxes whose padded boxes do not meet: centres 0.72 m
         // apart leave a 0.12 m gap.
         let parts = |g: &mut SceneGraph, label: &str, size: f64, gap: f64| {
-            g.integrate(
-                &cfg,
-                1,
-                &[det(label, 1.0, 1.0, 0.3, size, vec![1.0, 0.0], 1)],
-            );
-            g.integrate(
-                &cfg,
-                2,
-                &[det(label, 1.0, 1.0, 0.3, size, vec![1.0, 0.0], 2)],
-            );
+            // The first part is detected twice (it survives), the second once.
+            for seq in 1..=2 {
+                g.integrate(
+                    &cfg,
+                    seq,
+                    &[det(label, 1.0, 1.0, 0.3, size, vec![1.0, 0.0], seq)],
+                );
+            }
             g.integrate(
                 &cfg,
                 3,
