@@ -90,6 +90,36 @@ fn short_soak_samples_every_stage() {
             "{s}"
         );
     }
+    // A stage with `heap_reserve_mib` reports its reservation, and the reservation is
+    // resident from the first sample on; every stage reports its heap in use.
+    let mut reserved = 0;
+    for stage in &graph.stages {
+        let s = summary
+            .iter()
+            .find(|s| s["process"] == stage.name.as_str())
+            .expect("summary");
+        assert!(
+            s["heap_in_use_max_kib"].as_u64().is_some_and(|k| k > 0),
+            "{s}"
+        );
+        let mib: Option<u64> = stage
+            .env
+            .get(cgfm_launch::config::HEAP_RESERVE_ENV)
+            .map(|v| v.parse().expect("MiB"));
+        assert_eq!(
+            s["heap_reserved_kib"].as_u64(),
+            mib.map(|m| m * 1024),
+            "{s}"
+        );
+        if let Some(mib) = mib {
+            reserved += 1;
+            assert!(s["start_rss_kib"].as_u64() >= Some(mib * 1024), "{s}");
+        }
+    }
+    assert!(
+        reserved >= 3,
+        "the demo graph reserves the heaps of its small stages"
+    );
     // The verdict: an episode ended, every process has its numbers and met the targets.
     assert_eq!(report["pass"], true, "{}", report["summary"]);
     let first_end = report["first_episode_end_s"]
@@ -122,6 +152,17 @@ fn short_soak_samples_every_stage() {
         }
         let t_s = sample["t_s"].as_f64().expect("t_s");
         assert!((0.0..35.0).contains(&t_s), "{sample}");
+        // VmRSS's parts, read from the same /proc/<pid>/status, add up to it.
+        let part = |key: &str| {
+            sample[key]
+                .as_u64()
+                .unwrap_or_else(|| panic!("{key}: {sample}"))
+        };
+        assert_eq!(
+            part("anon_kib") + part("file_kib") + part("shmem_kib"),
+            part("rss_kib"),
+            "{sample}"
+        );
     }
     assert!(
         samples

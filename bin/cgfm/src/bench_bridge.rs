@@ -107,7 +107,7 @@ impl BridgeProcess {
     }
 
     fn cpu_ticks(&self) -> Option<u64> {
-        read_proc(self.child.id()).map(|(_, ticks)| ticks)
+        read_proc(self.child.id()).map(|r| r.ticks)
     }
 }
 

@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::drill::GraphRun;
 use crate::episode_args::EpisodeEnv;
-use crate::soak::read_proc;
+use crate::soak::{ProcReading, read_proc};
 use cgfm_picture::plot::LinePlot;
 
 /// Clock ticks per second of /proc/<pid>/stat times (USER_HZ).
@@ -316,7 +316,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             let proc = s.pid.and_then(read_proc);
             let cpu = match (s.pid, proc) {
-                (Some(pid), Some((_, ticks))) => {
+                (Some(pid), Some(reading)) => {
+                    let ticks = reading.ticks;
                     let cpu = cpu_last.get(&pid).and_then(|(t0, s0)| {
                         let dt = t_s - s0;
                         (dt > 0.0).then(|| (ticks - t0) as f64 / USER_HZ / dt * 100.0)
@@ -331,7 +332,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 entry.0 += c;
                 entry.1 += 1;
             }
-            if let Some((rss, _)) = proc {
+            if let Some(ProcReading { rss_kib: rss, .. }) = proc {
                 entry.2 = entry.2.max(rss);
             }
             samples.push(Sample {
@@ -339,7 +340,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 stage: s.name.clone(),
                 p50_ms: s.metrics.gauge("e2e_p50_ms"),
                 p99_ms: s.metrics.gauge("e2e_p99_ms"),
-                rss_kib: proc.map(|(rss, _)| rss),
+                rss_kib: proc.map(|r| r.rss_kib),
                 cpu_percent: cpu,
             });
         }

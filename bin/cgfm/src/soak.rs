@@ -65,6 +65,15 @@ pub struct Sample {
     pub process: String,
     pub pid: u32,
     pub rss_kib: u64,
+    /// VmRSS's parts ([`ProcReading`]): private, file-backed and shared-memory pages.
+    pub anon_kib: Option<u64>,
+    pub file_kib: Option<u64>,
+    pub shmem_kib: Option<u64>,
+    /// The stage's own heap gauges from its newest heartbeat (docs/drills.md, "Soak"):
+    /// bytes in live allocations, and the heap's reservation (0: none; the launcher
+    /// reports neither).
+    pub heap_in_use_kib: Option<u64>,
+    pub heap_reserved_kib: Option<u64>,
     /// CPU time over wall time since the previous sample of the same pid (100 = one core).
     pub cpu_percent: Option<f64>,
 }
@@ -87,6 +96,13 @@ pub struct ProcessSummary {
     pub max_rss_after_first_episode_kib: Option<u64>,
     /// `max_rss_after_first_episode_kib / rss_after_first_episode_kib − 1`.
     pub growth_after_first_episode: Option<f64>,
+    /// The stage's heap reservation (`heap_reserve_mib`), if it has one.
+    pub heap_reserved_kib: Option<u64>,
+    /// Bytes in live allocations: largest, and least-squares slope over the second half.
+    /// Not part of the verdict (it swings with the house); with a reserved heap it is
+    /// the number a leak moves before resident memory does.
+    pub heap_in_use_max_kib: Option<u64>,
+    pub heap_in_use_slope_kib_per_min: Option<f64>,
     /// Whether this process met both targets; `reasons` says why not.
     pub pass: bool,
     pub reasons: Vec<String>,
@@ -131,20 +147,44 @@ pub fn graph_max_rss_kib(samples: &[Sample]) -> Option<u64> {
     rounds.into_values().max()
 }
 
-/// VmRSS in KiB and utime+stime in ticks of a live process.
-pub(crate) fn read_proc(pid: u32) -> Option<(u64, u64)> {
+/// One reading of a live process from /proc: resident memory and CPU time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ProcReading {
+    /// VmRSS: every resident page.
+    pub rss_kib: u64,
+    /// The three parts of VmRSS (`None` on a kernel older than 4.5): private memory
+    /// (RssAnon: the heap and stacks), file-backed pages (RssFile: the binary's code and
+    /// libraries) and shared memory (RssShmem: the bus's segments mapped and touched).
+    pub anon_kib: Option<u64>,
+    pub file_kib: Option<u64>,
+    pub shmem_kib: Option<u64>,
+    /// utime + stime in clock ticks.
+    pub ticks: u64,
+}
+
+/// Reads [`ProcReading`] of a live process.
+pub(crate) fn read_proc(pid: u32) -> Option<ProcReading> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss_kib = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())?;
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name)?.strip_prefix(':'))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    };
+    let rss_kib = field("VmRSS")?;
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the parenthesised command name (which may hold spaces): state is
     // field 3, utime 14 and stime 15.
     let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
     let utime: u64 = fields.get(11)?.parse().ok()?;
     let stime: u64 = fields.get(12)?.parse().ok()?;
-    Some((rss_kib, utime + stime))
+    Some(ProcReading {
+        rss_kib,
+        anon_kib: field("RssAnon"),
+        file_kib: field("RssFile"),
+        shmem_kib: field("RssShmem"),
+        ticks: utime + stime,
+    })
 }
 
 /// Least-squares slope of `points` (x, y); `None` under two distinct x.
@@ -191,6 +231,11 @@ pub fn summarize(
             pids.sort_unstable();
             pids.dedup();
             let slope_kib_per_min = slope(&second_half);
+            let in_use_second_half: Vec<(f64, f64)> = mine
+                .iter()
+                .filter(|s| s.t_s >= duration_s / 2.0)
+                .filter_map(|s| Some((s.t_s / 60.0, s.heap_in_use_kib? as f64)))
+                .collect();
             let after: Vec<u64> = first_episode_end_s.map_or_else(Vec::new, |t0| {
                 mine.iter()
                     .filter(|s| s.t_s >= t0)
@@ -234,6 +279,13 @@ pub fn summarize(
                 rss_after_first_episode_kib: rss_after,
                 max_rss_after_first_episode_kib: max_after,
                 growth_after_first_episode: growth,
+                heap_reserved_kib: mine
+                    .iter()
+                    .filter_map(|s| s.heap_reserved_kib)
+                    .max()
+                    .filter(|&kib| kib > 0),
+                heap_in_use_max_kib: mine.iter().filter_map(|s| s.heap_in_use_kib).max(),
+                heap_in_use_slope_kib_per_min: slope(&in_use_second_half),
                 pass: reasons.is_empty(),
                 reasons,
             })
@@ -296,18 +348,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         next_sample += every;
         let t_s = started.elapsed().as_secs_f64();
         let status = graph.status();
-        let mut processes: Vec<(String, u32)> = vec![("launcher".to_owned(), graph.pid())];
+        // Each process with its heap gauges (in use, reserved) in KiB.
+        let mut processes: Vec<(String, u32, Option<u64>, Option<u64>)> =
+            vec![("launcher".to_owned(), graph.pid(), None, None)];
         if let Some(status) = &status {
             for s in status {
                 if let Some(pid) = s.pid {
-                    processes.push((s.name.clone(), pid));
+                    let gauge = |name| s.metrics.gauge(name).map(|v| v as u64);
+                    processes.push((
+                        s.name.clone(),
+                        pid,
+                        gauge("heap_in_use_kib"),
+                        gauge("heap_reserved_kib"),
+                    ));
                 }
             }
         }
-        for (process, pid) in processes {
-            let Some((rss_kib, ticks)) = read_proc(pid) else {
+        for (process, pid, heap_in_use_kib, heap_reserved_kib) in processes {
+            let Some(reading) = read_proc(pid) else {
                 continue;
             };
+            let ticks = reading.ticks;
             let now = Instant::now();
             let cpu_percent = last_cpu.get(&pid).map(|(t0, w0)| {
                 let wall = now.duration_since(*w0).as_secs_f64().max(1e-3);
@@ -318,7 +379,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 t_s,
                 process,
                 pid,
-                rss_kib,
+                rss_kib: reading.rss_kib,
+                anon_kib: reading.anon_kib,
+                file_kib: reading.file_kib,
+                shmem_kib: reading.shmem_kib,
+                heap_in_use_kib,
+                heap_reserved_kib,
                 cpu_percent,
             });
         }
@@ -427,14 +493,21 @@ fn write_outputs(out: &Path, report: &SoakReport) -> anyhow::Result<()> {
         &out.join("soak.json"),
         &serde_json::to_string_pretty(report)?,
     )?;
-    let mut csv = String::from("t_s,process,pid,rss_kib,cpu_percent\n");
+    let mut csv = String::from(
+        "t_s,process,pid,rss_kib,anon_kib,file_kib,shmem_kib,heap_in_use_kib,cpu_percent\n",
+    );
+    let kib = |v: Option<u64>| v.map_or(String::new(), |v| v.to_string());
     for s in &report.samples {
         csv.push_str(&format!(
-            "{:.3},{},{},{},{}\n",
+            "{:.3},{},{},{},{},{},{},{},{}\n",
             s.t_s,
             s.process,
             s.pid,
             s.rss_kib,
+            kib(s.anon_kib),
+            kib(s.file_kib),
+            kib(s.shmem_kib),
+            kib(s.heap_in_use_kib),
             s.cpu_percent.map_or(String::new(), |c| format!("{c:.2}"))
         ));
     }
@@ -475,13 +548,13 @@ fn print_summary(report: &SoakReport) {
         report.relaunches
     );
     println!(
-        "| process | samples | pids | start RSS MiB | end RSS MiB | max RSS MiB | RSS after 1st episode MiB | growth after it % | slope 2nd half KiB/min | mean CPU % | verdict |"
+        "| process | samples | pids | start RSS MiB | end RSS MiB | max RSS MiB | RSS after 1st episode MiB | growth after it % | slope 2nd half KiB/min | heap reserved MiB | heap in use max MiB / slope KiB/min | mean CPU % | verdict |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     let mib = |kib: u64| kib as f64 / 1024.0;
     for s in &report.summary {
         println!(
-            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} |",
             s.process,
             s.samples,
             s.pids,
@@ -494,6 +567,14 @@ fn print_summary(report: &SoakReport) {
                 .map_or("-".into(), |g| format!("{:.1}", g * 100.0)),
             s.slope_kib_per_min
                 .map_or("-".into(), |v| format!("{v:.1}")),
+            s.heap_reserved_kib
+                .map_or("-".into(), |v| format!("{:.0}", mib(v))),
+            s.heap_in_use_max_kib.map_or("-".into(), |v| format!(
+                "{:.1} / {}",
+                mib(v),
+                s.heap_in_use_slope_kib_per_min
+                    .map_or("-".into(), |v| format!("{v:.1}"))
+            )),
             s.mean_cpu_percent.map_or("-".into(), |v| format!("{v:.1}")),
             if s.pass {
                 "met".to_owned()
@@ -524,15 +605,25 @@ fn print_summary(report: &SoakReport) {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_graphs_memory_is_the_largest_round_without_the_launcher() {
-        let sample = |t_s: f64, process: &str, rss_kib: u64| Sample {
+    /// A sample of VmRSS alone (no parts, no CPU).
+    fn sample(t_s: f64, process: &str, pid: u32, rss_kib: u64) -> Sample {
+        Sample {
             t_s,
             process: process.to_owned(),
-            pid: 1,
+            pid,
             rss_kib,
+            anon_kib: None,
+            file_kib: None,
+            shmem_kib: None,
+            heap_in_use_kib: None,
+            heap_reserved_kib: None,
             cpu_percent: None,
-        };
+        }
+    }
+
+    #[test]
+    fn the_graphs_memory_is_the_largest_round_without_the_launcher() {
+        let sample = |t_s: f64, process: &str, rss_kib: u64| sample(t_s, process, 1, rss_kib);
         let samples = [
             sample(0.0, "launcher", 9000),
             sample(0.0, "mapping", 100),
@@ -565,11 +656,8 @@ mod tests {
             // Grows in the first minute (start-up), flat after.
             let rss_kib = if t_s < 60.0 { 1000 + i * 100 } else { 2000 };
             samples.push(Sample {
-                t_s,
-                process: "agent".into(),
-                pid: 7,
-                rss_kib,
                 cpu_percent: Some(50.0),
+                ..sample(t_s, "agent", 7, rss_kib)
             });
         }
         let summary = summarize(&samples, 120.0, Some(60.0), TARGETS);
@@ -596,13 +684,7 @@ mod tests {
         (0..=60)
             .map(|i| {
                 let t_s = i as f64 * 60.0; // an hour, a sample a minute
-                Sample {
-                    t_s,
-                    process: "mapping".into(),
-                    pid: 9,
-                    rss_kib: rss(t_s),
-                    cpu_percent: None,
-                }
+                sample(t_s, "mapping", 9, rss(t_s))
             })
             .collect()
     }
@@ -641,7 +723,12 @@ mod tests {
 
     #[test]
     fn own_process_is_readable_from_proc() {
-        let (rss_kib, _ticks) = read_proc(std::process::id()).expect("/proc/self");
-        assert!(rss_kib > 100, "{rss_kib} KiB");
+        let r = read_proc(std::process::id()).expect("/proc/self");
+        assert!(r.rss_kib > 100, "{} KiB", r.rss_kib);
+        // The parts add up to the whole (one read of /proc/self/status).
+        let parts = r.anon_kib.zip(r.file_kib).zip(r.shmem_kib);
+        let ((anon, file), shmem) = parts.expect("RssAnon, RssFile, RssShmem");
+        assert_eq!(anon + file + shmem, r.rss_kib);
+        assert!(anon > 0 && file > 0, "{r:?}");
     }
 }

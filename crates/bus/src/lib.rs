@@ -48,7 +48,10 @@ pub use message::{
     BytesPublisher, BytesSubscriber, MessagePublisher, MessageSubscriber, STALL_HOLD,
 };
 pub use permissions::{Restricted, restrict_own_files};
-pub use process::{die_with_parent, die_with_parent_by, release_free_heap};
+pub use process::{
+    HeapReserveError, HeapStats, die_with_parent, die_with_parent_by, heap_stats,
+    release_free_heap, reserve_heap,
+};
 pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};
 
 /// The default domain: the first element of every service and node name.

@@ -6,9 +6,12 @@
 //! its parent dies (`prctl(PR_SET_PDEATHSIG)`); [`die_with_parent_by`] sends another
 //! signal, e.g. SIGTERM to a launcher, which then stops its stages cleanly.
 //!
-//! [`release_free_heap`] hands the allocator's free pages back to the kernel: a stage's
+//! The C allocator's heap of a stage, one of two ways (docs/drills.md, "Soak"):
+//! [`release_free_heap`] hands the allocator's free pages back to the kernel (a stage's
 //! heap is flat over an hour of episodes, but glibc keeps what a larger house freed, and
-//! resident memory creeps up in steps (docs/drills.md, "Soak").
+//! resident memory creeps up in steps), or [`reserve_heap`] prefaults a fixed heap at
+//! start and keeps it (the ROS 2 real-time recipe: resident memory is the reservation,
+//! whatever the house). [`heap_stats`] says what the heap holds and what is in use.
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;
@@ -53,6 +56,90 @@ pub fn die_with_parent_by(command: &mut Command, signal: Signal) {
             Ok(())
         })
     };
+}
+
+/// What the C allocator holds ([`heap_stats`]), over every arena.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HeapStats {
+    /// Bytes in live allocations (glibc's `uordblks + hblkhd`).
+    pub in_use_bytes: u64,
+    /// Bytes the heap holds from the kernel, in use or free (`arena + hblkhd`).
+    pub held_bytes: u64,
+}
+
+/// The C allocator's [`HeapStats`] (glibc's `mallinfo2`); `None` where the C library is
+/// not glibc.
+pub fn heap_stats() -> Option<HeapStats> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallinfo2(3) has no preconditions: it takes each arena's lock, walks
+        // the allocator's own bookkeeping and returns a plain struct by value.
+        #[allow(unsafe_code)]
+        let info = unsafe { libc::mallinfo2() };
+        Some(HeapStats {
+            in_use_bytes: (info.uordblks + info.hblkhd) as u64,
+            held_bytes: (info.arena + info.hblkhd) as u64,
+        })
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
+}
+
+/// Why [`reserve_heap`] could not reserve.
+#[derive(Debug, thiserror::Error)]
+pub enum HeapReserveError {
+    #[error("a heap reservation needs glibc's allocator (this C library is not glibc)")]
+    Unsupported,
+    #[error("glibc refused mallopt({option}, {value})")]
+    Refused { option: &'static str, value: i32 },
+}
+
+/// Makes the C allocator's heap hold at least `bytes`, every page of it resident, and
+/// keep it: one arena for every thread, no block in its own mapping, the heap's top never
+/// given back (glibc's `M_ARENA_MAX` 1, `M_MMAP_MAX` 0, `M_TRIM_THRESHOLD` −1, as the ROS 2
+/// real-time guide prefaults a node's heap). Resident memory then stays at the
+/// reservation while the working set fits in it, and grows past it only if the heap
+/// does, which [`heap_stats`] shows. Call it first thing in `main`, before other threads
+/// start and before a large allocation, and never call [`release_free_heap`] after it.
+pub fn reserve_heap(bytes: u64) -> Result<HeapStats, HeapReserveError> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        for (option, name, value) in [
+            (libc::M_ARENA_MAX, "M_ARENA_MAX", 1),
+            (libc::M_MMAP_MAX, "M_MMAP_MAX", 0),
+            (libc::M_TRIM_THRESHOLD, "M_TRIM_THRESHOLD", -1),
+        ] {
+            // SAFETY: mallopt(3) only sets one of the allocator's tunables under its own
+            // lock; the three set here change where future blocks come from and when the
+            // heap shrinks, never a live allocation.
+            #[allow(unsafe_code)]
+            let done = unsafe { libc::mallopt(option, value) };
+            if done != 1 {
+                return Err(HeapReserveError::Refused {
+                    option: name,
+                    value,
+                });
+            }
+        }
+        // One block as large as the reservation less what is in use: wherever it lands,
+        // the heap then holds at least `bytes`.
+        let in_use = heap_stats().map_or(0, |s| s.in_use_bytes);
+        let grow = usize::try_from(bytes.saturating_sub(in_use)).unwrap_or(usize::MAX);
+        if grow > 0 {
+            // A non-zero fill writes every page (a zero fill may skip the fresh pages the
+            // kernel gave zeroed); freed, the block joins the heap's top, which stays.
+            let block = vec![0xA5u8; grow];
+            drop(std::hint::black_box(block));
+        }
+        heap_stats().ok_or(HeapReserveError::Unsupported)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        let _ = bytes;
+        Err(HeapReserveError::Unsupported)
+    }
 }
 
 /// Returns the C allocator's free memory to the kernel (glibc's `malloc_trim(0)`: the
@@ -126,6 +213,71 @@ mod tests {
             .find_map(|l| l.strip_prefix("RssAnon:"))
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
             .expect("RssAnon in /proc/self/status")
+    }
+
+    /// Runs `test` (an ignored test of this module) alone in a child process: the
+    /// allocator's tunables are the process's, and other tests trim its heap.
+    fn in_child_process(test: &str) {
+        let exe = std::env::current_exe().expect("test binary");
+        let output = Command::new(exe)
+            .args([
+                "--exact",
+                test,
+                "--ignored",
+                "--nocapture",
+                "--test-threads",
+                "1",
+            ])
+            .env("CGFM_HEAP_TEST_CHILD", "1")
+            .output()
+            .expect("running the test binary");
+        let text = String::from_utf8_lossy(&output.stdout).into_owned()
+            + &String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "{test} failed:\n{text}");
+        assert!(text.contains("1 passed"), "{test} did not run:\n{text}");
+    }
+
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn a_reserved_heap_is_resident_and_stays_put() {
+        in_child_process("process::tests::reserved_heap_child");
+    }
+
+    /// 64 MiB reserved: RssAnon rises by about that at once; a working set that fits (32
+    /// MiB of 64 KiB blocks, allocated and freed five times, and one 24 MiB block) neither
+    /// grows the heap nor moves RssAnon; the heap is not given back.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    #[ignore = "run by a_reserved_heap_is_resident_and_stays_put in its own process"]
+    fn reserved_heap_child() {
+        if std::env::var_os("CGFM_HEAP_TEST_CHILD").is_none() {
+            return;
+        }
+        const MIB: u64 = 1 << 20;
+        let before = anon_kib();
+        let reserved = reserve_heap(64 * MIB).expect("reserve");
+        assert!(reserved.held_bytes >= 64 * MIB, "{reserved:?}");
+        let after = anon_kib();
+        assert!(
+            after >= before + 60 * 1024,
+            "RssAnon {before} → {after} KiB"
+        );
+        for round in 0..5u8 {
+            let blocks: Vec<Vec<u8>> = (0..512).map(|_| vec![round | 1; 64 << 10]).collect();
+            drop(std::hint::black_box(blocks));
+            drop(std::hint::black_box(vec![round | 1; 24 << 20]));
+        }
+        let stats = heap_stats().expect("stats");
+        assert!(
+            stats.held_bytes <= reserved.held_bytes + 2 * MIB,
+            "the heap grew from {reserved:?} to {stats:?}"
+        );
+        let end = anon_kib();
+        assert!(
+            end.abs_diff(after) <= 2 * 1024,
+            "RssAnon moved from {after} to {end} KiB inside the reservation"
+        );
+        assert!(stats.in_use_bytes < 8 * MIB, "{stats:?}");
     }
 
     /// Free chunks below a live one stay resident until trimmed: 64 MiB in 16 KiB blocks

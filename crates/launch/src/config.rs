@@ -10,6 +10,8 @@
 //! args = ["--width", "320"]       # optional
 //! env = { CGFM_LOG = "debug" }    # optional
 //! rate_hz = 30                    # optional; passed as CGFM_RATE_HZ
+//! heap_reserve_mib = 48           # optional; prefault and keep a heap this large
+//!                                 # (passed as CGFM_HEAP_RESERVE_MIB; docs/drills.md)
 //! restart = "on-failure"          # never | on-failure | always (default on-failure)
 //! max_restarts = 5                # within restart_window_s, then the stage stays down
 //! restart_window_s = 60
@@ -42,6 +44,7 @@ const STAGE_KEYS: &[&str] = &[
     "args",
     "env",
     "rate_hz",
+    "heap_reserve_mib",
     "restart",
     "max_restarts",
     "restart_window_s",
@@ -55,12 +58,16 @@ const STAGE_KEYS: &[&str] = &[
 /// Where a stage's `bridge` table goes (as TOML text).
 pub const BRIDGE_CONFIG_ENV: &str = "CGFM_BRIDGE_CONFIG";
 
+/// Where a stage's `heap_reserve_mib` goes.
+pub const HEAP_RESERVE_ENV: &str = "CGFM_HEAP_RESERVE_MIB";
+
 /// Environment variables the launcher sets itself; a stage's `env` may not override them.
 const RESERVED_ENV: &[&str] = &[
     "CGFM_DOMAIN",
     "CGFM_STAGE",
     "CGFM_RATE_HZ",
     BRIDGE_CONFIG_ENV,
+    HEAP_RESERVE_ENV,
 ];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -397,6 +404,10 @@ impl Reader {
         {
             return Err(self.bad("rate_hz", format!("{rate_hz} must be in (0, 10000]")));
         }
+        // The stage runtime reserves the heap before the stage builds (cgfm-stage).
+        if let Some(mib) = self.opt_u64(table, "heap_reserve_mib", 1, 16 * 1024)? {
+            env.insert(HEAP_RESERVE_ENV.to_owned(), mib.to_string());
+        }
         let restart = match self.opt_str(table, "restart")?.as_deref() {
             None | Some("on-failure") => RestartPolicy::OnFailure,
             Some("never") => RestartPolicy::Never,
@@ -506,6 +517,30 @@ mod tests {
             .expect_err("not a table")
             .to_string();
         assert!(error.contains("stage `a`: key `bridge`"), "{error}");
+    }
+
+    #[test]
+    fn a_heap_reservation_reaches_the_stage_in_its_environment() {
+        let graph = parse(&GOOD.replace("rate_hz = 2.5", "rate_hz = 2.5\nheap_reserve_mib = 48"))
+            .expect("valid");
+        assert_eq!(graph.stages[0].env[HEAP_RESERVE_ENV], "48");
+        assert!(
+            !parse(GOOD).expect("valid").stages[0]
+                .env
+                .contains_key(HEAP_RESERVE_ENV)
+        );
+        for bad in ["0", "-1", "1.5", "\"big\"", "100000"] {
+            let text = GOOD.replace("rate_hz = 2.5", &format!("heap_reserve_mib = {bad}"));
+            let error = parse(&text).expect_err(bad).to_string();
+            assert!(
+                error.contains("stage `a`: key `heap_reserve_mib`"),
+                "{bad}: {error}"
+            );
+        }
+        let error = parse(&GOOD.replace("X = \"1\"", "CGFM_HEAP_RESERVE_MIB = \"8\""))
+            .expect_err("set by the launcher")
+            .to_string();
+        assert!(error.contains("CGFM_HEAP_RESERVE_MIB"), "{error}");
     }
 
     #[test]

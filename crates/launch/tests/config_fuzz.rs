@@ -54,6 +54,12 @@ fn check_accepted(graph: &GraphConfig) -> Result<(), TestCaseError> {
             prop_assert!(rate_hz > 0.0 && rate_hz <= 10_000.0, "rate_hz {}", rate_hz);
         }
         prop_assert!(stage.health_timeout >= Duration::from_millis(200));
+        if let Some(mib) = stage.env.get(cgfm_launch::config::HEAP_RESERVE_ENV) {
+            let mib: u64 = mib
+                .parse()
+                .map_err(|e| TestCaseError::fail(format!("{mib}: {e}")))?;
+            prop_assert!((1..=16 * 1024).contains(&mib), "heap_reserve_mib {}", mib);
+        }
     }
     Ok(())
 }
@@ -79,7 +85,7 @@ proptest! {
         lines in prop::collection::vec(
             prop_oneof![
                 Just("[[stage]]".to_owned()),
-                "(name|command|rate_hz|restart|max_restarts|health_timeout_ms|startup_timeout_ms|restart_delay_ms|args|env|domain|stop_timeout_ms|bogus) = (\"[a-z/ ]{0,8}\"|-?[0-9]{1,12}|-?[0-9]{1,3}\\.[0-9]{1,3}|nan|inf|-inf|true|\\[\\]|\\{\\})",
+                "(name|command|rate_hz|heap_reserve_mib|restart|max_restarts|health_timeout_ms|startup_timeout_ms|restart_delay_ms|args|env|domain|stop_timeout_ms|bogus) = (\"[a-z/ ]{0,8}\"|-?[0-9]{1,12}|-?[0-9]{1,3}\\.[0-9]{1,3}|nan|inf|-inf|true|\\[\\]|\\{\\})",
             ],
             0..16,
         )

@@ -13,6 +13,7 @@ def test_options_come_from_the_launchers_environment(monkeypatch: pytest.MonkeyP
     monkeypatch.setenv("CGFM_STAGE", "relay")
     monkeypatch.setenv("CGFM_RATE_HZ", "50")
     monkeypatch.delenv("CGFM_HEARTBEAT_MS", raising=False)
+    monkeypatch.delenv("CGFM_HEAP_RESERVE_MIB", raising=False)
     options = cgfm.Options.from_env("x", 10.0)
     assert (options.domain, options.name, options.rate_hz, options.heartbeat_interval_s) == (
         "t-1",
@@ -24,7 +25,13 @@ def test_options_come_from_the_launchers_environment(monkeypatch: pytest.MonkeyP
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("CGFM_RATE_HZ", "fast"), ("CGFM_RATE_HZ", "0"), ("CGFM_STAGE", "a/b"), ("CGFM_HEARTBEAT_MS", "0")],
+    [
+        ("CGFM_RATE_HZ", "fast"),
+        ("CGFM_RATE_HZ", "0"),
+        ("CGFM_STAGE", "a/b"),
+        ("CGFM_HEARTBEAT_MS", "0"),
+        ("CGFM_HEAP_RESERVE_MIB", "48"),
+    ],
 )
 def test_bad_options_name_the_variable(monkeypatch: pytest.MonkeyPatch, key: str, value: str) -> None:
     monkeypatch.setenv(key, value)

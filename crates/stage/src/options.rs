@@ -10,6 +10,11 @@ pub const ENV_DOMAIN: &str = "CGFM_DOMAIN";
 pub const ENV_STAGE: &str = "CGFM_STAGE";
 pub const ENV_RATE_HZ: &str = "CGFM_RATE_HZ";
 pub const ENV_HEARTBEAT_MS: &str = "CGFM_HEARTBEAT_MS";
+/// The stage's heap reservation in MiB (a graph file's `heap_reserve_mib`).
+pub const ENV_HEAP_RESERVE_MIB: &str = "CGFM_HEAP_RESERVE_MIB";
+
+/// The largest heap reservation a stage may ask for (16 GiB).
+pub const MAX_HEAP_RESERVE_MIB: u64 = 16 * 1024;
 
 /// Runtime settings of one stage process.
 #[derive(Clone, Debug, PartialEq)]
@@ -24,6 +29,10 @@ pub struct StageOptions {
     /// How long building the stage took (models loaded, checkpoint read), when
     /// [`crate::run_main`] built it; the heartbeat reports it as `startup_ms`.
     pub startup_ms: Option<f64>,
+    /// Prefault the heap to this many bytes at start and keep it
+    /// ([`cgfm_bus::reserve_heap`]); `None`: hand free heap pages back every 10 s
+    /// instead ([`cgfm_bus::release_free_heap`]).
+    pub heap_reserve_bytes: Option<u64>,
 }
 
 impl StageOptions {
@@ -74,12 +83,27 @@ impl StageOptions {
                 }
             },
         };
+        let heap_reserve_bytes = match lookup(ENV_HEAP_RESERVE_MIB) {
+            None => None,
+            Some(text) => match text.trim().parse::<u64>() {
+                Ok(mib) if (1..=MAX_HEAP_RESERVE_MIB).contains(&mib) => Some(mib << 20),
+                _ => {
+                    return Err(StageError::Option {
+                        key: ENV_HEAP_RESERVE_MIB,
+                        reason: format!(
+                            "`{text}` must be a whole number of MiB in 1..={MAX_HEAP_RESERVE_MIB}"
+                        ),
+                    });
+                }
+            },
+        };
         Ok(Self {
             domain,
             name,
             rate_hz,
             heartbeat_interval,
             startup_ms: None,
+            heap_reserve_bytes,
         })
     }
 
@@ -98,13 +122,16 @@ mod tests {
         assert_eq!(options.domain, "cgfm");
         assert_eq!(options.name, "sink");
         assert_eq!(options.tick_period(), Duration::from_millis(100));
+        assert_eq!(options.heap_reserve_bytes, None);
         let options = StageOptions::from_lookup("sink", 10.0, |key| match key {
             ENV_DOMAIN => Some("test-1".into()),
             ENV_RATE_HZ => Some("50".into()),
+            ENV_HEAP_RESERVE_MIB => Some("48".into()),
             _ => None,
         })
         .expect("overrides");
         assert_eq!((options.domain.as_str(), options.rate_hz), ("test-1", 50.0));
+        assert_eq!(options.heap_reserve_bytes, Some(48 << 20));
     }
 
     #[test]
@@ -114,6 +141,10 @@ mod tests {
             (ENV_RATE_HZ, "0"),
             (ENV_STAGE, "a/b"),
             (ENV_HEARTBEAT_MS, "0"),
+            (ENV_HEAP_RESERVE_MIB, "0"),
+            (ENV_HEAP_RESERVE_MIB, "-4"),
+            (ENV_HEAP_RESERVE_MIB, "64.5"),
+            (ENV_HEAP_RESERVE_MIB, "99999999"),
         ] {
             let error =
                 StageOptions::from_lookup("x", 1.0, |k| (k == key).then(|| value.to_owned()))

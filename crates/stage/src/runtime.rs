@@ -282,6 +282,8 @@ impl Outbox for BusOutbox {
 /// Runs `stage` on the bus until SIGTERM/SIGINT, the launcher's shutdown event, or a
 /// stage error. Dropping the node on return removes this process's iceoryx2 resources.
 pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageError> {
+    // A stage run by its own `main` (a viewer, a recorder) reserves here, after building.
+    reserve_heap_once(options)?;
     let started = Instant::now();
     let bus = Bus::open(&options.domain, &options.name)?;
     let heartbeat = bus.publisher::<Heartbeat>()?;
@@ -307,8 +309,8 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
     )?;
 
     let mut beats = HeartbeatBuilder::new(&options.name, started);
-    let mut trim = HeapTrim::new(started);
-    let gauges = |stage: &S, trim: &HeapTrim| {
+    let mut trim = HeapUpkeep::new(started, options.heap_reserve_bytes);
+    let gauges = |stage: &S, trim: &HeapUpkeep| {
         let mut gauges = stage.gauges();
         gauges.extend(options.startup_ms.map(|ms| ("startup_ms", ms)));
         gauges.extend(trim.gauges());
@@ -376,23 +378,60 @@ pub fn run<S: Stage>(stage: &mut S, options: &StageOptions) -> Result<(), StageE
     stage.finish()
 }
 
-/// Every [`HeapTrim::PERIOD`] the stage hands its allocator's free pages back to the
-/// kernel ([`cgfm_bus::release_free_heap`]). A stage's heap is flat from episode to
-/// episode, but glibc keeps the pages a larger house or a burst of frames freed, so
-/// resident memory rose in steps over an hour without any leak (docs/drills.md, "Soak").
-struct HeapTrim {
+/// Reserves the heap as `options.heap_reserve_bytes` asks ([`cgfm_bus::reserve_heap`]),
+/// once per process: [`run_main`] does it before building the stage, [`run`] for a stage
+/// with its own `main`.
+fn reserve_heap_once(options: &StageOptions) -> Result<(), StageError> {
+    static RESERVED: std::sync::Once = std::sync::Once::new();
+    let Some(bytes) = options.heap_reserve_bytes else {
+        return Ok(());
+    };
+    let mut result = Ok(());
+    RESERVED.call_once(|| {
+        let reserving = Instant::now();
+        result = cgfm_bus::reserve_heap(bytes)
+            .map(|stats| {
+                tracing::info!(
+                    reserve_mib = bytes >> 20,
+                    held_mib = stats.held_bytes >> 20,
+                    ms = reserving.elapsed().as_secs_f64() * 1e3,
+                    "heap reserved"
+                );
+            })
+            .map_err(|e| StageError::Option {
+                key: crate::options::ENV_HEAP_RESERVE_MIB,
+                reason: e.to_string(),
+            });
+    });
+    result
+}
+
+/// The stage's C heap, looked after once every [`HeapUpkeep::PERIOD`]. Without a
+/// reservation the stage hands its allocator's free pages back to the kernel
+/// ([`cgfm_bus::release_free_heap`]): a stage's heap is flat from episode to episode, but
+/// glibc keeps the pages a larger house or a burst of frames freed, so resident memory
+/// rose in steps over an hour without any leak. With one (`heap_reserve_mib`,
+/// [`cgfm_bus::reserve_heap`] in [`run_main`]) the heap is prefaulted and kept, and
+/// nothing is trimmed. Either way the heartbeat says what the heap holds and what is in
+/// use, the number a leak moves (docs/drills.md, "Soak").
+struct HeapUpkeep {
     last: Instant,
+    /// The reservation's size, when the heap is reserved.
+    reserved_bytes: Option<u64>,
+    stats: Option<cgfm_bus::HeapStats>,
     trims: u64,
     last_ms: f64,
     max_ms: f64,
 }
 
-impl HeapTrim {
+impl HeapUpkeep {
     const PERIOD: Duration = Duration::from_secs(10);
 
-    fn new(now: Instant) -> Self {
+    fn new(now: Instant, reserved_bytes: Option<u64>) -> Self {
         Self {
             last: now,
+            reserved_bytes,
+            stats: cgfm_bus::heap_stats(),
             trims: 0,
             last_ms: 0.0,
             max_ms: 0.0,
@@ -403,22 +442,33 @@ impl HeapTrim {
         if now.saturating_duration_since(self.last) < Self::PERIOD {
             return;
         }
-        let began = Instant::now();
-        cgfm_bus::release_free_heap();
-        let ms = began.elapsed().as_secs_f64() * 1e3;
         self.last = now;
-        self.trims += 1;
-        self.last_ms = ms;
-        self.max_ms = self.max_ms.max(ms);
+        if self.reserved_bytes.is_none() {
+            let began = Instant::now();
+            cgfm_bus::release_free_heap();
+            let ms = began.elapsed().as_secs_f64() * 1e3;
+            self.trims += 1;
+            self.last_ms = ms;
+            self.max_ms = self.max_ms.max(ms);
+        }
+        self.stats = cgfm_bus::heap_stats();
     }
 
-    /// `heap_trims`, `heap_trim_ms` (the last), `heap_trim_ms_max`.
-    fn gauges(&self) -> [(&'static str, f64); 3] {
-        [
+    /// `heap_trims`, `heap_trim_ms` (the last), `heap_trim_ms_max`; `heap_reserved_kib`
+    /// (0: not reserved); `heap_in_use_kib` and `heap_held_kib` where the allocator says.
+    fn gauges(&self) -> Vec<(&'static str, f64)> {
+        let kib = |bytes: u64| (bytes / 1024) as f64;
+        let mut gauges = vec![
             ("heap_trims", self.trims as f64),
             ("heap_trim_ms", self.last_ms),
             ("heap_trim_ms_max", self.max_ms),
-        ]
+            ("heap_reserved_kib", kib(self.reserved_bytes.unwrap_or(0))),
+        ];
+        if let Some(stats) = self.stats {
+            gauges.push(("heap_in_use_kib", kib(stats.in_use_bytes)));
+            gauges.push(("heap_held_kib", kib(stats.held_bytes)));
+        }
+        gauges
     }
 }
 
@@ -534,6 +584,9 @@ pub fn run_main<S: Stage>(
         .with_writer(std::io::stderr)
         .init();
     let result = StageOptions::from_env(default_name, default_rate_hz).and_then(|mut options| {
+        // Before the stage builds (a model, a checkpoint) and before the bus starts
+        // threads: every block afterwards comes from the reserved heap.
+        reserve_heap_once(&options)?;
         let building = Instant::now();
         let mut stage = build(&options)?;
         options.startup_ms = Some(building.elapsed().as_secs_f64() * 1e3);
@@ -552,19 +605,47 @@ pub fn run_main<S: Stage>(
 mod tests {
     use super::*;
 
+    fn gauge(upkeep: &HeapUpkeep, name: &str) -> Option<f64> {
+        upkeep
+            .gauges()
+            .into_iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| v)
+    }
+
     #[test]
     fn the_heap_is_trimmed_once_a_period_and_the_gauges_say_so() {
         let start = Instant::now();
-        let mut trim = HeapTrim::new(start);
+        let mut trim = HeapUpkeep::new(start, None);
         trim.when_due(start + Duration::from_secs(9));
-        assert_eq!(trim.gauges()[0], ("heap_trims", 0.0));
-        trim.when_due(start + HeapTrim::PERIOD);
-        assert_eq!(trim.gauges()[0], ("heap_trims", 1.0));
+        assert_eq!(gauge(&trim, "heap_trims"), Some(0.0));
+        trim.when_due(start + HeapUpkeep::PERIOD);
+        assert_eq!(gauge(&trim, "heap_trims"), Some(1.0));
         // The period runs from the last trim.
-        trim.when_due(start + HeapTrim::PERIOD + Duration::from_secs(1));
-        assert_eq!(trim.gauges()[0], ("heap_trims", 1.0));
-        let [_, (last, last_ms), (max, max_ms)] = trim.gauges();
-        assert_eq!((last, max), ("heap_trim_ms", "heap_trim_ms_max"));
-        assert!(last_ms >= 0.0 && max_ms >= last_ms);
+        trim.when_due(start + HeapUpkeep::PERIOD + Duration::from_secs(1));
+        assert_eq!(gauge(&trim, "heap_trims"), Some(1.0));
+        let (last_ms, max_ms) = (
+            gauge(&trim, "heap_trim_ms"),
+            gauge(&trim, "heap_trim_ms_max"),
+        );
+        assert!(last_ms.zip(max_ms).is_some_and(|(l, m)| l >= 0.0 && m >= l));
+        assert_eq!(gauge(&trim, "heap_reserved_kib"), Some(0.0));
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        {
+            let in_use = gauge(&trim, "heap_in_use_kib").expect("in use");
+            let held = gauge(&trim, "heap_held_kib").expect("held");
+            assert!(in_use > 0.0 && held >= in_use, "{in_use} {held}");
+        }
+    }
+
+    /// A reserved heap is never trimmed; the gauges carry the reservation.
+    #[test]
+    fn a_reserved_heap_is_not_trimmed() {
+        let start = Instant::now();
+        let mut upkeep = HeapUpkeep::new(start, Some(48 << 20));
+        upkeep.when_due(start + HeapUpkeep::PERIOD);
+        upkeep.when_due(start + HeapUpkeep::PERIOD * 2);
+        assert_eq!(gauge(&upkeep, "heap_trims"), Some(0.0));
+        assert_eq!(gauge(&upkeep, "heap_reserved_kib"), Some(48.0 * 1024.0));
     }
 }

@@ -90,6 +90,12 @@ class Options:
             heartbeat_ms = 0
         if not 1 <= heartbeat_ms <= 60_000:
             raise StageError(f"CGFM_HEARTBEAT_MS: `{text}` must be an integer in 1..=60000")
+        if os.environ.get("CGFM_HEAP_RESERVE_MIB") is not None:
+            raise StageError(
+                "CGFM_HEAP_RESERVE_MIB: a graph file's heap_reserve_mib reserves glibc's heap of a"
+                " Rust stage; a Python stage cannot keep CPython's heap that way: remove the key"
+                " from this stage"
+            )
         return Options(domain, name, rate_hz, heartbeat_ms / 1000.0)
 
 
