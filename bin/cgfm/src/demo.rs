@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use cgfm_eval::report::{PolicySummary, markdown_table};
+use cgfm_launch::control::StageStatus;
 use cgfm_launch::harness::{GraphSpec, LaunchedGraph};
 use cgfm_sim_stage::EpisodeResult;
 use nix::sys::signal::{Signal, kill};
@@ -318,7 +319,44 @@ impl SideStage {
 /// The launched graph's status as a Markdown table (`None` while the launcher does not
 /// answer).
 pub(crate) fn graph_status(launcher: &LaunchedGraph) -> Option<String> {
-    let stages = launcher.try_status()?;
+    launcher.try_status().map(|stages| status_table(&stages))
+}
+
+/// The graph's status once every live stage has sent a heartbeat after `since` (e.g. the
+/// moment the result appeared), so its gauges count everything up to then; the newest
+/// status when `patience` runs out first.
+pub(crate) fn graph_status_after(
+    launcher: &LaunchedGraph,
+    since: Instant,
+    patience: Duration,
+) -> Option<String> {
+    // A heartbeat received this long after `since` left its stage after `since`: the
+    // launcher drains the bus far more often than that.
+    const IN_FLIGHT: Duration = Duration::from_millis(50);
+    let mut newest = None;
+    loop {
+        let asked = Instant::now();
+        if let Some(stages) = launcher.try_status() {
+            let fresh = stages.iter().filter(|s| s.pid.is_some()).all(|s| {
+                s.ms_since_heartbeat.is_some_and(|ms| {
+                    asked
+                        .checked_sub(Duration::from_millis(ms))
+                        .is_some_and(|received| received > since + IN_FLIGHT)
+                })
+            });
+            newest = Some(status_table(&stages));
+            if fresh {
+                return newest;
+            }
+        }
+        if since.elapsed() > patience {
+            return newest;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn status_table(stages: &[StageStatus]) -> String {
     let mut text = String::from(
         "| stage | state | pid | restarts | uptime s | heartbeat ms | rate Hz | in | out | last latency ms | rejected | gauges |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
@@ -347,7 +385,7 @@ pub(crate) fn graph_status(launcher: &LaunchedGraph) -> Option<String> {
             gauges.join(", ")
         ));
     }
-    Some(text)
+    text
 }
 
 /// `report.json` (the keys of `cgfm eval --json`), `report.md` (titled by `command`) and

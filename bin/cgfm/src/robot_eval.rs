@@ -20,7 +20,7 @@ use cgfm_eval::report::{
 };
 use cgfm_sim_stage::EpisodeResult;
 
-use crate::demo::{ensure_running, graph_status, launch_graph};
+use crate::demo::{ensure_running, graph_status_after, launch_graph};
 use crate::episode_args::EpisodeShape;
 use crate::eval::{SeedList, paired_heading, parse_seeds};
 use crate::scene::write_text;
@@ -220,8 +220,9 @@ fn run_graph(
             log_path.display()
         );
     }
-    // The graph's gauges at the end (frames skipped, collisions, stops, timeouts).
-    if let Some(status) = graph_status(&launcher) {
+    // The graph's gauges at the end (frames skipped, collisions, stops, timeouts), from
+    // heartbeats sent after the result: the last Stop is counted in them.
+    if let Some(status) = graph_status_after(&launcher, Instant::now(), Duration::from_secs(5)) {
         write_text(&dir.join("status.md"), &status)?;
     }
     drop(launcher);
