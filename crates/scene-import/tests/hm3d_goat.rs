@@ -236,14 +236,6 @@ fn glb(
     support::glb_container(json, bin)
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("cgfm-hm3d-{name}-{}-{n}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
 /// Writes `<dir>/fixt.basis.glb`, `fixt.semantic.glb`, `fixt.semantic.txt`.
 fn write_hm3d(dir: &Path, parts: &[Part]) -> [PathBuf; 3] {
     let (v, c, t) = soup(parts);
@@ -270,7 +262,7 @@ fn options() -> Hm3dOptions {
 }
 
 fn imported() -> cgfm_scene_import::hm3d::Hm3dImport {
-    let dir = temp_dir("scene");
+    let dir = support::TempDir::new("hm3d-scene");
     let [b, s, t] = write_hm3d(&dir, &fixture());
     read_hm3d(&b, &s, &t, &options()).expect("import")
 }
@@ -391,7 +383,7 @@ fn refused(dir: &Path, parts: &[Part], edit: &dyn Fn(&[PathBuf; 3])) -> String {
 
 #[test]
 fn bad_hm3d_files_are_refused_naming_file_and_element() {
-    let dir = temp_dir("bad");
+    let dir = support::TempDir::new("hm3d-bad");
     // A truncated semantic GLB.
     let err = refused(&dir, &fixture(), &|[_, s, _]| {
         let bytes = std::fs::read(s).expect("read");
@@ -603,7 +595,8 @@ fn goat_episodes_import_plain_and_gzipped_and_run() {
     let text = goat_json(yaw_q(std::f64::consts::FRAC_PI_2), "chair_5");
     let plain = parse_goat("fixt.json", text.as_bytes()).expect("json");
     // Through a file, as the dataset ships it.
-    let path = temp_dir("goat").join("fixt.json.gz");
+    let dir = support::TempDir::new("hm3d-goat");
+    let path = dir.join("fixt.json.gz");
     std::fs::write(&path, gzip(&text)).expect("write");
     let gz = parse_goat("fixt.json.gz", &std::fs::read(&path).expect("read")).expect("gzip");
     let a = import_goat("fixt.json", &plain, &scenes, GoatOptions::default()).expect("import");
@@ -765,7 +758,7 @@ fn a_million_triangles_import_in_seconds() {
             boxes,
         });
     }
-    let dir = temp_dir("large");
+    let dir = support::TempDir::new("hm3d-large");
     let [b, s, t] = write_hm3d(&dir, &parts);
     let started = std::time::Instant::now();
     let import = read_hm3d(&b, &s, &t, &options()).expect("import");

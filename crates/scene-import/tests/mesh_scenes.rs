@@ -80,15 +80,6 @@ fn cuboid_mesh(c: &Cuboid, offset: [f64; 3]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     (v, t)
 }
 
-/// A fresh directory per test and process (tests of one binary run in parallel).
-fn temp_dir(name: &str) -> PathBuf {
-    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("cgfm-mesh-{name}-{}-{n}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
 fn write_obj(dir: &Path) -> PathBuf {
     let mut obj = String::from("# test room\nmtllib room.mtl\n");
     let mut mtl = String::new();
@@ -220,12 +211,11 @@ fn import(path: &Path) -> Scene {
 }
 
 fn scenes() -> Vec<Scene> {
-    let dir = temp_dir("import");
+    let dir = support::TempDir::new("mesh-import");
     let obj = write_obj(&dir);
     let glb = dir.join("room.glb");
     std::fs::write(&glb, glb_bytes()).expect("glb");
     let scenes = vec![import(&obj), import(&glb)];
-    std::fs::remove_dir_all(&dir).ok();
     scenes
 }
 
@@ -464,7 +454,7 @@ fn grid_body_and_camera_agree() {
 
 #[test]
 fn a_scene_references_a_model_file_by_path_pose_and_scale() {
-    let dir = temp_dir("resolve");
+    let dir = support::TempDir::new("mesh-resolve");
     write_obj(&dir);
     let mut scene = scenes().remove(0);
     // The chair again, as the whole OBJ file at half scale in a 2.1 m box at (2, 1.5).
@@ -501,12 +491,11 @@ fn a_scene_references_a_model_file_by_path_pose_and_scale() {
     }
     let err = resolve_mesh_files(&mut missing, &dir).expect_err("missing");
     assert!(err.to_string().contains("nope.glb"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn bad_files_are_refused_naming_file_and_element() {
-    let dir = temp_dir("bad");
+    let dir = support::TempDir::new("mesh-bad");
     let check = |name: &str, bytes: &[u8], expect: &[&str]| {
         let path = dir.join(name);
         std::fs::write(&path, bytes).expect("write");
@@ -549,5 +538,4 @@ fn bad_files_are_refused_naming_file_and_element() {
     let bin_start = 20 + json_len + 8;
     nan[bin_start..bin_start + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     check("nan.glb", &nan, &["node 'floor'", "vertex 0", "not finite"]);
-    std::fs::remove_dir_all(&dir).ok();
 }

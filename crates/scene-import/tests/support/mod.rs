@@ -1,4 +1,35 @@
-//! What the scene-import tests share: the GLB container their hand-made glTF goes in.
+//! What the scene-import tests share: the GLB container their hand-made glTF goes in and
+//! the scratch directory their files are written to.
+
+use std::path::{Path, PathBuf};
+
+/// A fresh directory per test and process (tests of one binary run in parallel), removed
+/// when dropped — also when the test fails.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// `<tmp>/cgfm-<prefix>-<pid>-<n>`.
+    pub fn new(prefix: &str) -> Self {
+        static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("cgfm-{prefix}-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        Self(dir)
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 
 /// A binary glTF: the 12-byte header, the JSON chunk (space-padded) and the BIN chunk
 /// (zero-padded), each to 4 bytes as the format requires.
