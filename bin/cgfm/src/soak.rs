@@ -221,19 +221,22 @@ pub fn summarize(
             let mine: Vec<&Sample> = samples.iter().filter(|s| s.process == name).collect();
             let first = mine.first()?;
             let last = mine.last()?;
-            let second_half: Vec<(f64, f64)> = mine
+            let second_half: Vec<&Sample> = mine
                 .iter()
+                .copied()
                 .filter(|s| s.t_s >= duration_s / 2.0)
+                .collect();
+            let rss_second_half: Vec<(f64, f64)> = second_half
+                .iter()
                 .map(|s| (s.t_s / 60.0, s.rss_kib as f64))
                 .collect();
             let cpu: Vec<f64> = mine.iter().filter_map(|s| s.cpu_percent).collect();
             let mut pids: Vec<u32> = mine.iter().map(|s| s.pid).collect();
             pids.sort_unstable();
             pids.dedup();
-            let slope_kib_per_min = slope(&second_half);
-            let in_use_second_half: Vec<(f64, f64)> = mine
+            let slope_kib_per_min = slope(&rss_second_half);
+            let in_use_second_half: Vec<(f64, f64)> = second_half
                 .iter()
-                .filter(|s| s.t_s >= duration_s / 2.0)
                 .filter_map(|s| Some((s.t_s / 60.0, s.heap_in_use_kib? as f64)))
                 .collect();
             let after: Vec<u64> = first_episode_end_s.map_or_else(Vec::new, |t0| {
