@@ -27,8 +27,12 @@ fi
 step "format"
 cargo fmt --all -- --check
 
-step "build (binaries the process tests start)"
-cargo build --workspace --bins
+step "build (binaries the process tests start, and the tests)"
+# One build for both: built alone, the binaries would resolve features without the
+# dev-dependencies (criterion, proptest turn on features of shared crates), and the test
+# step would build zerocopy, bitflags, itertools and everything above them — zenoh,
+# tokenizers, most of the workspace — a second time.
+cargo build --workspace --bins --tests
 
 step "lint"
 cargo clippy --workspace --all-targets -- -D warnings

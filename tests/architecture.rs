@@ -296,3 +296,76 @@ fn the_demo_script_builds_every_stage_of_the_demo_graph() {
         );
     }
 }
+
+/// Every proc macro this workspace builds on Linux is in the root manifest's
+/// `[profile.dev.package]` at `opt-level = 0` (the table says why), and every crate named
+/// there at 0 is still in the build: a dependency update that brings a new proc macro
+/// shows here, not as a slower CI.
+#[test]
+fn proc_macros_are_built_unoptimised() {
+    let root = workspace_root();
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let output = std::process::Command::new(cargo)
+        .args(["metadata", "--offline", "--format-version", "1"])
+        .args(["--filter-platform", "x86_64-unknown-linux-gnu"])
+        .arg("--manifest-path")
+        .arg(root.join("Cargo.toml"))
+        .output()
+        .expect("running cargo metadata");
+    assert!(
+        output.status.success(),
+        "cargo metadata: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let metadata: serde_json::Value =
+        serde_json::from_slice(&output.stdout).expect("cargo metadata's JSON");
+    let built: BTreeSet<&str> = metadata["resolve"]["nodes"]
+        .as_array()
+        .expect("resolve nodes")
+        .iter()
+        .filter_map(|n| n["id"].as_str())
+        .collect();
+    let packages = metadata["packages"].as_array().expect("packages");
+    let in_build: Vec<&serde_json::Value> = packages
+        .iter()
+        .filter(|p| p["id"].as_str().is_some_and(|id| built.contains(id)))
+        .collect();
+    let names: BTreeSet<&str> = in_build.iter().filter_map(|p| p["name"].as_str()).collect();
+    let proc_macros: BTreeSet<&str> = in_build
+        .iter()
+        .filter(|p| {
+            p["targets"].as_array().is_some_and(|targets| {
+                targets.iter().any(|t| {
+                    t["kind"]
+                        .as_array()
+                        .is_some_and(|k| k.iter().any(|k| k == "proc-macro"))
+                })
+            })
+        })
+        .filter_map(|p| p["name"].as_str())
+        .collect();
+    assert!(proc_macros.contains("serde_derive"), "{proc_macros:?}");
+
+    let manifest: toml::Value = toml::from_str(
+        &std::fs::read_to_string(root.join("Cargo.toml")).expect("the root Cargo.toml"),
+    )
+    .expect("the root Cargo.toml parses");
+    let table = manifest["profile"]["dev"]["package"]
+        .as_table()
+        .expect("[profile.dev.package]");
+    let unoptimised: BTreeSet<&str> = table
+        .iter()
+        .filter(|(_, v)| v.get("opt-level").and_then(toml::Value::as_integer) == Some(0))
+        .map(|(k, _)| k.as_str())
+        .collect();
+    let missing: Vec<&&str> = proc_macros.difference(&unoptimised).collect();
+    assert!(
+        missing.is_empty(),
+        "proc macros built optimised (add them to [profile.dev.package] in Cargo.toml with opt-level = 0): {missing:?}"
+    );
+    let stale: Vec<&&str> = unoptimised.difference(&names).collect();
+    assert!(
+        stale.is_empty(),
+        "[profile.dev.package] names crates no longer in the build: {stale:?}"
+    );
+}

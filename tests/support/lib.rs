@@ -31,7 +31,7 @@ pub fn binary(name: &str) -> PathBuf {
     let path = profile_dir.join(name);
     assert!(
         path.is_file(),
-        "{} is missing: build the binaries first (`cargo build --workspace --bins`, as scripts/test.sh does)",
+        "{} is missing: build the binaries first (`cargo build --workspace --bins --tests`, as scripts/test.sh does)",
         path.display()
     );
     path
