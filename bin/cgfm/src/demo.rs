@@ -326,33 +326,26 @@ pub(crate) fn graph_status(launcher: &LaunchedGraph) -> Option<String> {
 /// moment the result appeared), so its gauges count everything up to then; the newest
 /// status when `patience` runs out first.
 pub(crate) fn graph_status_after(
-    launcher: &LaunchedGraph,
+    launcher: &mut LaunchedGraph,
     since: Instant,
     patience: Duration,
 ) -> Option<String> {
     // A heartbeat received this long after `since` left its stage after `since`: the
     // launcher drains the bus far more often than that.
     const IN_FLIGHT: Duration = Duration::from_millis(50);
-    let mut newest = None;
-    loop {
+    let fresh = |stages: &[StageStatus]| {
         let asked = Instant::now();
-        if let Some(stages) = launcher.try_status() {
-            let fresh = stages.iter().filter(|s| s.pid.is_some()).all(|s| {
-                s.ms_since_heartbeat.is_some_and(|ms| {
-                    asked
-                        .checked_sub(Duration::from_millis(ms))
-                        .is_some_and(|received| received > since + IN_FLIGHT)
-                })
-            });
-            newest = Some(status_table(&stages));
-            if fresh {
-                return newest;
-            }
-        }
-        if since.elapsed() > patience {
-            return newest;
-        }
-        std::thread::sleep(Duration::from_millis(50));
+        stages.iter().filter(|s| s.pid.is_some()).all(|s| {
+            s.ms_since_heartbeat.is_some_and(|ms| {
+                asked
+                    .checked_sub(Duration::from_millis(ms))
+                    .is_some_and(|received| received > since + IN_FLIGHT)
+            })
+        })
+    };
+    match launcher.wait_for(patience, "a heartbeat from every stage", fresh) {
+        Ok(stages) => Some(status_table(&stages)),
+        Err(_) => graph_status(launcher),
     }
 }
 

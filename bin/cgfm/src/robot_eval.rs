@@ -222,7 +222,8 @@ fn run_graph(
     }
     // The graph's gauges at the end (frames skipped, collisions, stops, timeouts), from
     // heartbeats sent after the result: the last Stop is counted in them.
-    if let Some(status) = graph_status_after(&launcher, Instant::now(), Duration::from_secs(5)) {
+    if let Some(status) = graph_status_after(&mut launcher, Instant::now(), Duration::from_secs(5))
+    {
         write_text(&dir.join("status.md"), &status)?;
     }
     drop(launcher);
