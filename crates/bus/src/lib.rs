@@ -49,8 +49,8 @@ pub use message::{
 };
 pub use permissions::{Restricted, restrict_own_files};
 pub use process::{
-    HeapReserveError, HeapStats, die_with_parent, die_with_parent_by, heap_stats,
-    release_free_heap, reserve_heap,
+    HeapReserveError, HeapStats, MAX_HEAP_RESERVE_MIB, die_with_parent, die_with_parent_by,
+    heap_stats, release_free_heap, reserve_heap,
 };
 pub use request::{MAX_REQUEST_RESPONSE_BYTES, RequestClient, RequestServer};
 

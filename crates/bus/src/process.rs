@@ -87,6 +87,10 @@ pub fn heap_stats() -> Option<HeapStats> {
     }
 }
 
+/// The largest heap reservation a stage may ask for, in MiB (16 GiB): the graph file's
+/// `heap_reserve_mib` and the stage runtime's `CGFM_HEAP_RESERVE_MIB` both stop here.
+pub const MAX_HEAP_RESERVE_MIB: u64 = 16 * 1024;
+
 /// Why [`reserve_heap`] could not reserve.
 #[derive(Debug, thiserror::Error)]
 pub enum HeapReserveError {

@@ -405,7 +405,9 @@ impl Reader {
             return Err(self.bad("rate_hz", format!("{rate_hz} must be in (0, 10000]")));
         }
         // The stage runtime reserves the heap before the stage builds (cgfm-stage).
-        if let Some(mib) = self.opt_u64(table, "heap_reserve_mib", 1, 16 * 1024)? {
+        if let Some(mib) =
+            self.opt_u64(table, "heap_reserve_mib", 1, cgfm_bus::MAX_HEAP_RESERVE_MIB)?
+        {
             env.insert(HEAP_RESERVE_ENV.to_owned(), mib.to_string());
         }
         let restart = match self.opt_str(table, "restart")?.as_deref() {

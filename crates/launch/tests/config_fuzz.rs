@@ -58,7 +58,11 @@ fn check_accepted(graph: &GraphConfig) -> Result<(), TestCaseError> {
             let mib: u64 = mib
                 .parse()
                 .map_err(|e| TestCaseError::fail(format!("{mib}: {e}")))?;
-            prop_assert!((1..=16 * 1024).contains(&mib), "heap_reserve_mib {}", mib);
+            prop_assert!(
+                (1..=cgfm_bus::MAX_HEAP_RESERVE_MIB).contains(&mib),
+                "heap_reserve_mib {}",
+                mib
+            );
         }
     }
     Ok(())

@@ -14,7 +14,7 @@ pub const ENV_HEARTBEAT_MS: &str = "CGFM_HEARTBEAT_MS";
 pub const ENV_HEAP_RESERVE_MIB: &str = "CGFM_HEAP_RESERVE_MIB";
 
 /// The largest heap reservation a stage may ask for (16 GiB).
-pub const MAX_HEAP_RESERVE_MIB: u64 = 16 * 1024;
+pub use cgfm_bus::MAX_HEAP_RESERVE_MIB;
 
 /// Runtime settings of one stage process.
 #[derive(Clone, Debug, PartialEq)]
@@ -71,32 +71,30 @@ impl StageOptions {
                 reason: format!("{rate_hz} must be in (0, 10000]"),
             });
         }
-        let heartbeat_interval = match lookup(ENV_HEARTBEAT_MS) {
-            None => Self::DEFAULT_HEARTBEAT_INTERVAL,
-            Some(text) => match text.trim().parse::<u64>() {
-                Ok(ms) if (1..=60_000).contains(&ms) => Duration::from_millis(ms),
-                _ => {
-                    return Err(StageError::Option {
-                        key: ENV_HEARTBEAT_MS,
-                        reason: format!("`{text}` must be an integer in 1..=60000"),
-                    });
-                }
-            },
-        };
-        let heap_reserve_bytes = match lookup(ENV_HEAP_RESERVE_MIB) {
-            None => None,
-            Some(text) => match text.trim().parse::<u64>() {
-                Ok(mib) if (1..=MAX_HEAP_RESERVE_MIB).contains(&mib) => Some(mib << 20),
-                _ => {
-                    return Err(StageError::Option {
-                        key: ENV_HEAP_RESERVE_MIB,
+        // A whole number in `range` (`what` names its unit in the error), if set.
+        let whole = |key: &'static str, range: std::ops::RangeInclusive<u64>, what: &str| {
+            lookup(key)
+                .map(|text| match text.trim().parse::<u64>() {
+                    Ok(n) if range.contains(&n) => Ok(n),
+                    _ => Err(StageError::Option {
+                        key,
                         reason: format!(
-                            "`{text}` must be a whole number of MiB in 1..={MAX_HEAP_RESERVE_MIB}"
+                            "`{text}` must be {what} in {}..={}",
+                            range.start(),
+                            range.end()
                         ),
-                    });
-                }
-            },
+                    }),
+                })
+                .transpose()
         };
+        let heartbeat_interval = whole(ENV_HEARTBEAT_MS, 1..=60_000, "an integer")?
+            .map_or(Self::DEFAULT_HEARTBEAT_INTERVAL, Duration::from_millis);
+        let heap_reserve_bytes = whole(
+            ENV_HEAP_RESERVE_MIB,
+            1..=MAX_HEAP_RESERVE_MIB,
+            "a whole number of MiB",
+        )?
+        .map(|mib| mib << 20);
         Ok(Self {
             domain,
             name,
